@@ -1,0 +1,219 @@
+"""Assemble the classifier's samples from decoded sensor frames (pure: no bus, no clock).
+
+The sensor frames of ``engine.dbc`` arrive every 10 ms (``EngineSpeedThrottle``) and 20 ms
+(``IntakeManifold``); the classifier works on one sample per period, 0.5 s as in Sec. 2 and
+Sec. 6 of the paper. :class:`SampleAssembler` cuts the stream of checked frames into periods
+of the *frames' own time stamps* (simulated time on a ``virtual`` bus that preserves the
+broadcaster's stamps, reception time on a real interface), so a simulated hour can be
+diagnosed in seconds and the result does not depend on how busy the host is.
+
+**Mean within the period, not the latest value.** The value of a signal in a sample is the
+mean of its valid values received in the period. Decimating a 50-100 Hz stream to 2 Hz by
+taking one value keeps all of the measurement noise (2 % in Sec. 5.1, drawn per frame by the
+simulator) and aliases anything faster than 1 Hz into the sample; the period mean is the
+simplest anti-alias filter, cuts white noise by the square root of the frame count (about 5
+for 25 pressure frames, 7 for 50 speed frames) and so lowers the false-alarm rate of the
+residual test (eq. 10-11), and a lost or rejected frame only shrinks the count instead of
+shifting the value. Its cost is a lag of half a period (0.25 s) in transients, small against
+the engine's settling time of several seconds (Sec. 6). ``SampleMode.LATEST`` (the value at the
+end of the period, as the paper's sampled data sets are taken) is kept for comparison.
+
+**Staleness.** A signal is stale when its last valid frame is older than ``stale_timeout_s``
+at the end of a period. Then that period yields no sample but a :class:`StaleSignals`
+outcome: the service must not classify held or partial data, and reports lost communication
+with the sensor source. When *every* frame stops, the frame time stops too; the wall-clock
+side of that is :class:`WallClockWatchdog`, driven by the service's own timer.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+__all__ = [
+    "CLASSIFIER_SIGNALS",
+    "SampleMode",
+    "Sample",
+    "StaleSignals",
+    "SampleAssembler",
+    "WallClockWatchdog",
+]
+
+CLASSIFIER_SIGNALS: tuple[tuple[str, float], ...] = (
+    ("ThrottleAngle", 1.0),  # deg
+    ("ManifoldPressure", 1.0),  # bar
+    ("ManifoldTemperature", 1.0),  # K
+    ("EngineSpeed", 1e-3),  # rpm on the bus -> krpm for the classifier
+)
+"""The DBC signals of the classifier's input ``x_raw`` in its order, with the factor from the
+DBC unit to the classifier's unit: [throttle_deg, manifold_pressure_bar,
+manifold_temperature_k, engine_speed_krpm] (Fig. 3 of the paper)."""
+
+
+class SampleMode(enum.StrEnum):
+    MEAN = "mean"
+    LATEST = "latest"
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One classifier sample: the period ``[start_s, end_s)`` and the input vector."""
+
+    start_s: float
+    end_s: float
+    x_raw: tuple[float, float, float, float]
+    frame_counts: tuple[int, ...]
+    """Valid values of each signal averaged into the sample (0 = held from before)."""
+
+    @property
+    def throttle_deg(self) -> float:
+        return self.x_raw[0]
+
+    @property
+    def manifold_pressure_bar(self) -> float:
+        return self.x_raw[1]
+
+    @property
+    def manifold_temperature_k(self) -> float:
+        return self.x_raw[2]
+
+    @property
+    def engine_speed_krpm(self) -> float:
+        return self.x_raw[3]
+
+
+@dataclass(frozen=True)
+class StaleSignals:
+    """A period that yields no sample because these signals had no valid frame in time."""
+
+    start_s: float
+    end_s: float
+    signals: tuple[str, ...]
+
+
+@dataclass
+class _Accumulator:
+    total: float = 0.0
+    count: int = 0
+    latest: float = math.nan
+    last_valid_s: float = -math.inf
+
+
+@dataclass
+class SampleAssembler:
+    """Cut checked sensor values into classifier periods of their own time stamps.
+
+    Call :meth:`add` with each valid frame's time stamp and decoded physical values; it
+    returns the outcomes of the periods that the frame closes (usually none, one at each
+    period boundary). Periods are aligned to multiples of ``period_s`` so that two services
+    on the same bus sample alike. Frames whose stamp goes back by more than one period (a
+    simulator restarted at t = 0, a clock step) restart the clock.
+    """
+
+    period_s: float = 0.5
+    stale_timeout_s: float = 0.25
+    mode: SampleMode = SampleMode.MEAN
+    signals: Sequence[tuple[str, float]] = CLASSIFIER_SIGNALS
+    _acc: dict[str, _Accumulator] = field(init=False, repr=False)
+    _period_start_s: float | None = field(init=False, repr=False, default=None)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.period_s) and self.period_s > 0):
+            raise ValueError(f"sample period {self.period_s!r} s must be > 0")
+        if not (math.isfinite(self.stale_timeout_s) and self.stale_timeout_s > 0):
+            raise ValueError(f"stale timeout {self.stale_timeout_s!r} s must be > 0")
+        self.mode = SampleMode(self.mode)
+        self._acc = {name: _Accumulator() for name, _ in self.signals}
+
+    @property
+    def period_start_s(self) -> float | None:
+        """Start of the period being filled (None before the first frame)."""
+        return self._period_start_s
+
+    def reset(self) -> None:
+        """Forget everything: the next frame starts a new clock (and a startup grace)."""
+        self._period_start_s = None
+        self._acc = {name: _Accumulator() for name, _ in self.signals}
+
+    def add(self, t_s: float, values: Mapping[str, float]) -> list[Sample | StaleSignals]:
+        """Account one frame's values at stamp ``t_s``; outcomes of the periods it closes."""
+        if not math.isfinite(t_s):
+            return []
+        outcomes: list[Sample | StaleSignals] = []
+        start = self._period_start_s
+        if start is not None and t_s < start - self.period_s:
+            self.reset()
+            start = None
+        if start is None:
+            start = math.floor(t_s / self.period_s) * self.period_s
+            self._period_start_s = start
+            # Startup grace: a signal not yet seen counts as fresh from the first frame on.
+            for acc in self._acc.values():
+                acc.last_valid_s = t_s
+        if t_s >= start + self.period_s:
+            outcomes.append(self._close(start, start + self.period_s))
+            start += self.period_s
+            gap_end = math.floor(t_s / self.period_s) * self.period_s
+            if gap_end > start:
+                # Whole periods without a frame: one outcome for all of them, so that a jump
+                # of the stamps (to epoch time, say) cannot make this loop for ever.
+                outcomes.append(self._close(start, gap_end))
+                start = gap_end
+        self._period_start_s = start
+        for name, value in values.items():
+            signal = self._acc.get(name)
+            if signal is None or not math.isfinite(value):
+                continue
+            signal.total += value
+            signal.count += 1
+            signal.latest = value
+            signal.last_valid_s = max(signal.last_valid_s, t_s)
+        return outcomes
+
+    def _close(self, start_s: float, end_s: float) -> Sample | StaleSignals:
+        stale = tuple(
+            name
+            for name, _ in self.signals
+            if end_s - self._acc[name].last_valid_s > self.stale_timeout_s
+            or math.isnan(self._acc[name].latest)
+        )
+        x: list[float] = []
+        counts: list[int] = []
+        for name, factor in self.signals:
+            acc = self._acc[name]
+            use_mean = self.mode is SampleMode.MEAN and acc.count > 0
+            x.append((acc.total / acc.count if use_mean else acc.latest) * factor)
+            counts.append(acc.count)
+            acc.total, acc.count = 0.0, 0
+        if stale:
+            return StaleSignals(start_s, end_s, stale)
+        return Sample(start_s, end_s, (x[0], x[1], x[2], x[3]), tuple(counts))
+
+
+@dataclass
+class WallClockWatchdog:
+    """Lost communication on the receiver's own clock: no valid sensor frame for a while.
+
+    :class:`SampleAssembler` sees a signal go stale only while other frames still arrive;
+    when the sender falls silent altogether, only a local clock notices. ``feed`` on each
+    valid frame, ``expired`` from a periodic timer (both with ``time.monotonic()``).
+    """
+
+    timeout_s: float = 1.0
+    _last_s: float | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.timeout_s) and self.timeout_s > 0):
+            raise ValueError(f"watchdog timeout {self.timeout_s!r} s must be > 0")
+
+    def feed(self, now_s: float) -> None:
+        self._last_s = now_s
+
+    def expired(self, now_s: float) -> bool:
+        """True when frames were seen once and none came for ``timeout_s``."""
+        return self._last_s is not None and now_s - self._last_s > self.timeout_s
+
+    def silent_for_s(self, now_s: float) -> float:
+        return 0.0 if self._last_s is None else now_s - self._last_s
