@@ -21,6 +21,7 @@ bound by the runtime into ``handler(request, functional) -> bytes | None``.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import threading
@@ -216,10 +217,8 @@ class ObdServer:
         self.notifier.add_listener(self.router)
 
     def stop(self) -> None:
-        try:
+        with contextlib.suppress(ValueError):  # never started, or already removed
             self.notifier.remove_listener(self.router)
-        except ValueError:
-            pass  # never started, or already removed
         self._stop.set()
         for thread in self._threads:
             thread.join(2.0)
