@@ -1,0 +1,428 @@
+"""The mean value engine model of the paper, Sec. 2 (eq. 1-4): pure physics, no I/O.
+
+States: manifold pressure p_i [bar], manifold temperature T_i [K] (adiabatic manifold,
+eq. 1-2, with the leak of eq. 4) and crankshaft speed n [krpm] (eq. 3). Sub-models follow the
+generic MVEM of Hendricks et al. (the paper's [22]): throttle flow, speed-density port flow,
+indicated efficiency, friction, pumping and load power. EGR is 1/6 of the total manifold
+inflow when healthy; a stuck valve passes (1 - fraction closed) of that. lambda = 1 with ideal
+fuelling (no fuel film, see docs/engine-model.md). Everything is scalar float arithmetic so a
+fixed-step integrator can call it cheaply.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from scipy.optimize import brentq
+
+from simulator.params import EngineParameters
+
+__all__ = [
+    "AirPathState",
+    "Flows",
+    "Derivatives",
+    "SteadyState",
+    "throttle_angle_coefficient",
+    "pressure_ratio_coefficient",
+    "throttle_flow_kg_s",
+    "port_flow_kg_s",
+    "healthy_egr_ratio",
+    "egr_flow_kg_s",
+    "leak_flow_kg_s",
+    "fuel_flow_kg_s",
+    "indicated_efficiency",
+    "friction_power_kw",
+    "pumping_power_kw",
+    "load_power_kw",
+    "torque_delay_s",
+    "mixing_temperature_k",
+    "flows",
+    "derivatives",
+    "steady_state",
+    "steady_throttle_for_speed",
+]
+
+# Below this pressure ratio's distance from 1 the sqrt flow law is replaced by its chord to 0,
+# so the flow's slope (and the fixed-step integrator's stiffness) stays finite at p_r -> 1.
+_LINEAR_BAND = 0.005
+
+
+@dataclass(frozen=True, slots=True)
+class AirPathState:
+    """The model's three states."""
+
+    manifold_pressure_bar: float
+    manifold_temperature_k: float
+    engine_speed_krpm: float
+
+
+@dataclass(frozen=True, slots=True)
+class Flows:
+    """Mass flows [kg/s] at one instant, and the fresh-air fraction of the manifold gas."""
+
+    throttle_kg_s: float
+    egr_kg_s: float
+    leak_kg_s: float
+    port_kg_s: float
+    fresh_air_fraction: float
+
+    @property
+    def inflow_kg_s(self) -> float:
+        return self.throttle_kg_s + self.egr_kg_s
+
+    @property
+    def outflow_kg_s(self) -> float:
+        return self.port_kg_s + self.leak_kg_s
+
+
+@dataclass(frozen=True, slots=True)
+class Derivatives:
+    manifold_pressure_bar_s: float
+    manifold_temperature_k_s: float
+    engine_speed_krpm_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class SteadyState:
+    """An equilibrium of eq. 1-3 and the flows and inputs that hold it."""
+
+    state: AirPathState
+    throttle_deg: float
+    flows: Flows
+
+
+def throttle_angle_coefficient(throttle_deg: float) -> float:
+    """beta_1(alpha) = 1 - 1.4073 cos(alpha) + 0.4087 cos^2(alpha), alpha from closed [deg]."""
+    c = math.cos(math.radians(throttle_deg))
+    return 1.0 - 1.4073 * c + 0.4087 * c * c
+
+
+def _beta2(pressure_ratio: float) -> float:
+    return math.sqrt(max(pressure_ratio**0.4404 - pressure_ratio**2.3143, 0.0)) / 0.7404
+
+
+def pressure_ratio_coefficient(pressure_ratio: float, critical_ratio: float = 0.4125) -> float:
+    """beta_2(p_r): 1 when choked (p_r < p_c), else (1/0.7404) sqrt(p_r^0.4404 - p_r^2.3143).
+
+    No reverse flow: 0 for p_r >= 1. Within 0.5 % of p_r = 1 the chord to 0 replaces the
+    square root (its slope is infinite at 1).
+    """
+    if pressure_ratio <= critical_ratio:
+        return 1.0
+    if pressure_ratio >= 1.0:
+        return 0.0
+    edge = 1.0 - _LINEAR_BAND
+    if pressure_ratio > edge:
+        return _beta2(edge) * (1.0 - pressure_ratio) / _LINEAR_BAND
+    return _beta2(pressure_ratio)
+
+
+def throttle_flow_kg_s(
+    params: EngineParameters, throttle_deg: float, manifold_pressure_bar: float
+) -> float:
+    """Air mass flow past the throttle plate (Hendricks): m_at1 p_a/sqrt(T_a) b1 b2 + m_at0."""
+    ratio = manifold_pressure_bar / params.ambient_pressure_bar
+    return (
+        params.throttle_flow_coefficient
+        * params.ambient_pressure_bar
+        / math.sqrt(params.ambient_temperature_k)
+        * throttle_angle_coefficient(throttle_deg)
+        * pressure_ratio_coefficient(ratio, params.critical_pressure_ratio)
+        + params.throttle_leakage_kg_s
+    )
+
+
+def port_flow_kg_s(
+    params: EngineParameters,
+    manifold_pressure_bar: float,
+    manifold_temperature_k: float,
+    engine_speed_krpm: float,
+) -> float:
+    """Speed-density port flow: V_d n 1000 / (120 R T_i) * (s_i p_i - y_i), never negative."""
+    charge_bar = max(
+        params.port_flow_slope * manifold_pressure_bar - params.port_flow_offset_bar, 0.0
+    )
+    return (
+        params.displacement_m3
+        * max(engine_speed_krpm, 0.0)
+        * 1000.0
+        / (120.0 * params.gas_constant * manifold_temperature_k)
+        * charge_bar
+    )
+
+
+def healthy_egr_ratio(params: EngineParameters) -> float:
+    """EGR / throttle flow when healthy: a share s of the total inflow is s / (1 - s) of air."""
+    share = params.egr_share_of_inflow
+    return share / (1.0 - share)
+
+
+def egr_flow_kg_s(
+    params: EngineParameters, throttle_kg_s: float, egr_closed_fraction: float = 0.0
+) -> float:
+    """EGR flow (Sec. 2.2.1/2.2.3): 1/6 of the inflow, times (1 - fraction closed) when stuck."""
+    return throttle_kg_s * healthy_egr_ratio(params) * (1.0 - egr_closed_fraction)
+
+
+def leak_flow_kg_s(inflow_kg_s: float, leak_fraction: float = 0.0) -> float:
+    """The leak Delta_l of eq. 4: a fraction of the total manifold inflow, leaving at T_i."""
+    return leak_fraction * inflow_kg_s
+
+
+def fuel_flow_kg_s(params: EngineParameters, flows: Flows) -> float:
+    """Ideal lambda fuelling of the fresh air the ports take in (no fuel film)."""
+    fresh_air = flows.port_kg_s * flows.fresh_air_fraction
+    return fresh_air / (params.stoichiometric_air_fuel_ratio * params.air_fuel_lambda)
+
+
+def indicated_efficiency(
+    manifold_pressure_bar: float, engine_speed_krpm: float, air_fuel_lambda: float = 1.0
+) -> float:
+    """eta_i = eta_n eta_p eta_lambda (Hendricks' regressions; n in krpm, p_i in bar)."""
+    n = max(engine_speed_krpm, 0.05)
+    p = manifold_pressure_bar
+    eta_n = 0.558 * (1.0 - 0.392 * n**-0.36)
+    eta_p = 0.9301 + 0.2154 * p - 0.1657 * p * p
+    lam = min(air_fuel_lambda, 1.0)
+    eta_lambda = -1.299 + 3.599 * lam - 1.332 * lam * lam
+    return eta_n * eta_p * eta_lambda
+
+
+def friction_power_kw(params: EngineParameters, engine_speed_krpm: float) -> float:
+    """P_f = n (1.673 + 0.272 n + 0.0135 n^2) V_d[L] / 1.27 [kW] (form used with [22])."""
+    n = engine_speed_krpm
+    return n * (1.673 + 0.272 * n + 0.0135 * n * n) * params.displacement_l / 1.27
+
+
+def pumping_power_kw(
+    params: EngineParameters, manifold_pressure_bar: float, engine_speed_krpm: float
+) -> float:
+    """P_p: the pumping loop's work, (p_a - p_i) V_d per two revolutions [kW].
+
+    V_d[L] 1e-3 * dp[bar] 1e5 * n[krpm] 1000/120 / 1000 = V_d dp n / 1.2; an exhaust back
+    pressure of p_a is assumed.
+    """
+    return (
+        params.displacement_l
+        * (params.ambient_pressure_bar - manifold_pressure_bar)
+        * engine_speed_krpm
+        / 1.2
+    )
+
+
+def load_power_kw(
+    params: EngineParameters, engine_speed_krpm: float, load_factor: float = 1.0
+) -> float:
+    """P_b = load_factor k_b n^3 [kW] (a fan-/road-like load; load_factor is the profile)."""
+    return load_factor * params.load_coefficient_kw_krpm3 * engine_speed_krpm**3
+
+
+def torque_delay_s(params: EngineParameters, engine_speed_krpm: float) -> float:
+    """Injection-torque delay Delta_tau_d of eq. 3: a fixed number of crank revolutions."""
+    return 60.0 * params.torque_delay_revolutions / (1000.0 * max(engine_speed_krpm, 0.3))
+
+
+def mixing_temperature_k(params: EngineParameters, egr_closed_fraction: float = 0.0) -> float:
+    """Steady T_i: the inflows' mixing temperature (what eq. 1-2 give at equilibrium)."""
+    egr = healthy_egr_ratio(params) * (1.0 - egr_closed_fraction)
+    return (params.ambient_temperature_k + egr * params.egr_temperature_k) / (1.0 + egr)
+
+
+def flows(
+    params: EngineParameters,
+    state: AirPathState,
+    throttle_deg: float,
+    *,
+    leak_fraction: float = 0.0,
+    egr_closed_fraction: float = 0.0,
+) -> Flows:
+    """The manifold's mass flows at ``state``.
+
+    The fresh-air fraction of the gas the ports take in is taken quasi-statically as that of
+    the inflow (the manifold's mixing is much faster than the speed dynamics).
+    """
+    m_at = throttle_flow_kg_s(params, throttle_deg, state.manifold_pressure_bar)
+    m_egr = egr_flow_kg_s(params, m_at, egr_closed_fraction)
+    inflow = m_at + m_egr
+    return Flows(
+        throttle_kg_s=m_at,
+        egr_kg_s=m_egr,
+        leak_kg_s=leak_flow_kg_s(inflow, leak_fraction),
+        port_kg_s=port_flow_kg_s(
+            params,
+            state.manifold_pressure_bar,
+            state.manifold_temperature_k,
+            state.engine_speed_krpm,
+        ),
+        fresh_air_fraction=m_at / inflow if inflow > 0.0 else 1.0,
+    )
+
+
+def derivatives(
+    params: EngineParameters,
+    state: AirPathState,
+    throttle_deg: float,
+    *,
+    leak_fraction: float = 0.0,
+    egr_closed_fraction: float = 0.0,
+    load_factor: float = 1.0,
+    delayed_fuel_kg_s: float | None = None,
+) -> Derivatives:
+    """dp_i/dt (eq. 1, with the leak of eq. 4), dT_i/dt (eq. 2), dn/dt (eq. 3).
+
+    ``delayed_fuel_kg_s`` is m_f(t - Delta_tau_d); without it the present fuel flow is used
+    (no delay, as at a steady state).
+    """
+    f = flows(
+        params,
+        state,
+        throttle_deg,
+        leak_fraction=leak_fraction,
+        egr_closed_fraction=egr_closed_fraction,
+    )
+    p = state.manifold_pressure_bar
+    temp = state.manifold_temperature_k
+    n = state.engine_speed_krpm
+    kappa = params.heat_capacity_ratio
+    r = params.gas_constant
+    v = params.manifold_volume_m3
+    t_a = params.ambient_temperature_k
+    t_egr = params.egr_temperature_k
+    outflow = f.port_kg_s + f.leak_kg_s
+    # eq. 1 / eq. 4: the leak leaves at T_i like the port flow.
+    dp = kappa * r / v * (-outflow * temp + f.throttle_kg_s * t_a + f.egr_kg_s * t_egr)
+    # eq. 2: energy balance of the adiabatic manifold; the leak is an outflow at T_i.
+    dtemp = (
+        r
+        * temp
+        / (p * v)
+        * (
+            -outflow * (kappa - 1.0) * temp
+            + f.throttle_kg_s * (kappa * t_a - temp)
+            + f.egr_kg_s * (kappa * t_egr - temp)
+        )
+    )
+    fuel = fuel_flow_kg_s(params, f) if delayed_fuel_kg_s is None else delayed_fuel_kg_s
+    indicated_kw = (
+        params.fuel_heating_value_kj_kg * indicated_efficiency(p, n, params.air_fuel_lambda) * fuel
+    )
+    loss_kw = (
+        friction_power_kw(params, n)
+        + pumping_power_kw(params, p, n)
+        + load_power_kw(params, n, load_factor)
+    )
+    # eq. 3: I n dn/dt = H_u eta_i m_f(t - dtau) - (P_f + P_p + P_b).
+    dn = (indicated_kw - loss_kw) / (params.inertia_kw_s_krpm2 * max(n, 0.05))
+    return Derivatives(dp, dtemp, dn)
+
+
+def _steady_pressure(
+    params: EngineParameters,
+    throttle_deg: float,
+    temp: float,
+    n: float,
+    leak_fraction: float,
+    egr_closed_fraction: float,
+) -> float:
+    """p_i at which throttle + EGR in = port + leak out (mass balance), for given T_i and n."""
+    inflow_per_air = 1.0 + healthy_egr_ratio(params) * (1.0 - egr_closed_fraction)
+
+    def imbalance(p: float) -> float:
+        m_at = throttle_flow_kg_s(params, throttle_deg, p)
+        return m_at * inflow_per_air * (1.0 - leak_fraction) - port_flow_kg_s(params, p, temp, n)
+
+    top = params.ambient_pressure_bar
+    bottom = params.port_flow_offset_bar / params.port_flow_slope
+    return float(brentq(imbalance, bottom, top, xtol=1e-12))
+
+
+def steady_state(
+    params: EngineParameters,
+    throttle_deg: float,
+    *,
+    leak_fraction: float = 0.0,
+    egr_closed_fraction: float = 0.0,
+    load_factor: float = 1.0,
+) -> SteadyState:
+    """The equilibrium of eq. 1-3 at a throttle angle (the torque delay does not matter there).
+
+    T_i is the inflows' mixing temperature, p_i closes the mass balance at each speed, and the
+    speed is the root of the power balance of eq. 3 (nested Brent searches).
+    """
+    temp = mixing_temperature_k(params, egr_closed_fraction)
+
+    def state_at(n: float) -> AirPathState:
+        p = _steady_pressure(params, throttle_deg, temp, n, leak_fraction, egr_closed_fraction)
+        return AirPathState(p, temp, n)
+
+    def speed_rate(n: float) -> float:
+        d = derivatives(
+            params,
+            state_at(n),
+            throttle_deg,
+            leak_fraction=leak_fraction,
+            egr_closed_fraction=egr_closed_fraction,
+            load_factor=load_factor,
+        )
+        return d.engine_speed_krpm_s
+
+    low, high = 0.2, 12.0
+    if speed_rate(low) <= 0.0 or speed_rate(high) >= 0.0:
+        raise ValueError(
+            f"no steady state in {low}-{high} krpm at throttle {throttle_deg} deg "
+            f"(load factor {load_factor})"
+        )
+    n = float(brentq(speed_rate, low, high, xtol=1e-12))
+    state = state_at(n)
+    return SteadyState(
+        state,
+        throttle_deg,
+        flows(
+            params,
+            state,
+            throttle_deg,
+            leak_fraction=leak_fraction,
+            egr_closed_fraction=egr_closed_fraction,
+        ),
+    )
+
+
+def steady_throttle_for_speed(
+    params: EngineParameters,
+    engine_speed_krpm: float,
+    *,
+    leak_fraction: float = 0.0,
+    egr_closed_fraction: float = 0.0,
+    load_factor: float = 1.0,
+    throttle_range_deg: tuple[float, float] = (5.0, 85.0),
+) -> SteadyState:
+    """The steady state whose speed is ``engine_speed_krpm`` (the PID's equilibrium)."""
+
+    def speed_error(throttle: float) -> float:
+        try:
+            ss = steady_state(
+                params,
+                throttle,
+                leak_fraction=leak_fraction,
+                egr_closed_fraction=egr_closed_fraction,
+                load_factor=load_factor,
+            )
+        except ValueError:  # no equilibrium: the engine stalls at this throttle
+            return -engine_speed_krpm
+        return ss.state.engine_speed_krpm - engine_speed_krpm
+
+    low, high = throttle_range_deg
+    if speed_error(low) > 0.0 or speed_error(high) < 0.0:
+        raise ValueError(
+            f"engine speed {engine_speed_krpm} krpm is not reachable with the throttle "
+            f"in {low}-{high} deg"
+        )
+    throttle = float(brentq(speed_error, low, high, xtol=1e-10))
+    return steady_state(
+        params,
+        throttle,
+        leak_fraction=leak_fraction,
+        egr_closed_fraction=egr_closed_fraction,
+        load_factor=load_factor,
+    )

@@ -1,0 +1,353 @@
+"""A running engine: the model of simulator.model integrated in time, with faults and sensors.
+
+:class:`EngineSimulation` integrates eq. 1-4 with a fixed-step classical Runge-Kutta scheme
+(5 ms by default; the fastest eigenvalues of the manifold are about -50 1/s, so the step is
+well inside RK4's stability region and cheap enough for real-time broadcasting). Inputs
+(throttle, load, fault magnitudes, the delayed fuel flow of eq. 3) are held over a step, as a
+digital controller holds its output; steps are cut at fault onsets so a fault starts exactly
+at its time. Sensor faults and noise act on :meth:`EngineSimulation.measure` only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from simulator import model
+from simulator.faults import Fault, FaultFamily
+from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, SpeedController
+from simulator.params import DEFAULT_PARAMETERS, EngineParameters
+
+__all__ = [
+    "Measurement",
+    "FaultMagnitudes",
+    "EngineSimulation",
+    "reference_measurement",
+    "DEFAULT_STEP_S",
+]
+
+DEFAULT_STEP_S = 0.005
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """The four signals the classifier sees, in the data sets' column order."""
+
+    COLUMNS: ClassVar[tuple[str, ...]] = (
+        "throttle_deg",
+        "manifold_pressure_bar",
+        "manifold_temperature_k",
+        "engine_speed_krpm",
+    )
+
+    throttle_deg: float
+    manifold_pressure_bar: float
+    manifold_temperature_k: float
+    engine_speed_krpm: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array(
+            [
+                self.throttle_deg,
+                self.manifold_pressure_bar,
+                self.manifold_temperature_k,
+                self.engine_speed_krpm,
+            ]
+        )
+
+
+@dataclass(frozen=True)
+class FaultMagnitudes:
+    """The effective magnitude of each fault family at one instant (healthy by default)."""
+
+    leak_fraction: float = 0.0
+    egr_closed_fraction: float = 0.0
+    temperature_factor: float = 1.0
+    pressure_factor: float = 1.0
+
+    @classmethod
+    def at(cls, faults: Iterable[Fault], t_s: float) -> FaultMagnitudes:
+        """Magnitudes of the faults active at ``t_s``; per family the latest onset wins."""
+        latest: dict[FaultFamily, Fault] = {}
+        for fault in faults:
+            if fault.active(t_s):
+                known = latest.get(fault.family)
+                if known is None or fault.onset_s >= known.onset_s:
+                    latest[fault.family] = fault
+
+        def size(family: FaultFamily) -> float:
+            fault = latest.get(family)
+            return fault.magnitude if fault is not None else family.healthy_magnitude
+
+        return cls(
+            leak_fraction=size(FaultFamily.LEAK),
+            egr_closed_fraction=size(FaultFamily.EGR),
+            temperature_factor=size(FaultFamily.TEMP_SENSOR),
+            pressure_factor=size(FaultFamily.PRESSURE_SENSOR),
+        )
+
+
+def reference_measurement(params: EngineParameters | None = None) -> Measurement:
+    """The normalisation reference of Sec. 5.1: the healthy steady state at 30 deg."""
+    ss = model.steady_state(params or DEFAULT_PARAMETERS, NOMINAL_THROTTLE_DEG)
+    return Measurement(
+        ss.throttle_deg,
+        ss.state.manifold_pressure_bar,
+        ss.state.manifold_temperature_k,
+        ss.state.engine_speed_krpm,
+    )
+
+
+class EngineSimulation:
+    """The engine running in an operating mode, with faults that start at given times.
+
+    The run starts at time 0 from the steady state of the mode's starting input (throttle, or
+    the throttle that holds the starting speed reference) with the faults whose onset is 0
+    already present, i.e. the engine has been running like that. Fault onsets are times on
+    this simulation's clock. Measurement noise (Sec. 5.1) is zero-mean normal with a standard
+    deviation of ``noise_fraction`` times each sensor signal's value at the 30 deg reference;
+    the throttle is the known input and carries none. The PID acts on the true speed, so the
+    noise seed never changes the engine's trajectory.
+    """
+
+    def __init__(
+        self,
+        params: EngineParameters | None = None,
+        *,
+        mode: OperatingMode | None = None,
+        faults: Sequence[Fault] = (),
+        noise_fraction: float = 0.0,
+        seed: int | None = None,
+        step_s: float = DEFAULT_STEP_S,
+    ) -> None:
+        if not (math.isfinite(noise_fraction) and noise_fraction >= 0.0):
+            raise ValueError(f"noise fraction {noise_fraction!r} must be >= 0")
+        if not (math.isfinite(step_s) and 0.0 < step_s <= 0.05):
+            raise ValueError(f"integration step {step_s!r} s must be in (0, 0.05]")
+        self.params = params or DEFAULT_PARAMETERS
+        self.mode = mode or OperatingMode(throttle=Constant(value=NOMINAL_THROTTLE_DEG))
+        self.noise_fraction = noise_fraction
+        self.step_s = step_s
+        self._faults: list[Fault] = list(faults)
+        self._t = 0.0
+        self._rng = np.random.default_rng(seed)
+        reference = reference_measurement(self.params)
+        self._noise_std = noise_fraction * np.abs(reference.as_array())
+        self._noise_std[0] = 0.0
+
+        start = FaultMagnitudes.at(self._faults, 0.0)
+        load = self.mode.load.start_value
+        if self.mode.speed_reference is not None:
+            ss = model.steady_throttle_for_speed(
+                self.params,
+                self.mode.speed_reference.start_value,
+                leak_fraction=start.leak_fraction,
+                egr_closed_fraction=start.egr_closed_fraction,
+                load_factor=load,
+                throttle_range_deg=(self.mode.pid.throttle_min_deg, self.mode.pid.throttle_max_deg),
+            )
+            self._controller: SpeedController | None = SpeedController(
+                self.mode.pid, ss.throttle_deg
+            )
+        else:
+            assert self.mode.throttle is not None
+            ss = model.steady_state(
+                self.params,
+                self.mode.throttle.start_value,
+                leak_fraction=start.leak_fraction,
+                egr_closed_fraction=start.egr_closed_fraction,
+                load_factor=load,
+            )
+            self._controller = None
+        self._state = ss.state
+        self._throttle_deg = ss.throttle_deg
+        fuel = model.fuel_flow_kg_s(self.params, ss.flows)
+        # (time, fuel flow) at step starts, for m_f(t - dtau_d) of eq. 3.
+        self._fuel_history: deque[tuple[float, float]] = deque([(-1.0, fuel), (0.0, fuel)])
+
+    # --- clock and state -------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        return self._t
+
+    @property
+    def state(self) -> model.AirPathState:
+        return self._state
+
+    @property
+    def throttle_deg(self) -> float:
+        """The throttle angle applied now (the PID's output in closed loop)."""
+        return self._throttle_deg
+
+    @property
+    def faults(self) -> tuple[Fault, ...]:
+        return tuple(self._faults)
+
+    def add_fault(self, fault: Fault) -> None:
+        """Inject a fault; its ``onset_s`` is on this clock (active now if already past)."""
+        self._faults.append(fault)
+
+    def active_faults(self) -> tuple[Fault, ...]:
+        return tuple(f for f in self._faults if f.active(self._t))
+
+    def magnitudes(self) -> FaultMagnitudes:
+        return FaultMagnitudes.at(self._faults, self._t)
+
+    def flows(self) -> model.Flows:
+        m = self.magnitudes()
+        return model.flows(
+            self.params,
+            self._state,
+            self._throttle_deg,
+            leak_fraction=m.leak_fraction,
+            egr_closed_fraction=m.egr_closed_fraction,
+        )
+
+    # --- integration -------------------------------------------------------------------------
+    def advance_to(self, t_s: float) -> None:
+        """Integrate the true state up to ``t_s`` (no-op if it is not ahead of the clock)."""
+        if not math.isfinite(t_s):
+            raise ValueError(f"time {t_s!r} s must be finite")
+        while self._t < t_s - 1e-12:
+            h = min(self.step_s, t_s - self._t)
+            for fault in self._faults:
+                if self._t + 1e-12 < fault.onset_s < self._t + h:
+                    h = fault.onset_s - self._t
+            self._step(h)
+
+    def _delayed_fuel(self, delay_s: float) -> float:
+        when = self._t - delay_s
+        history = self._fuel_history
+        later_t, later_fuel = history[-1]
+        for earlier_t, earlier_fuel in reversed(history):
+            if earlier_t <= when:
+                if later_t == earlier_t:
+                    return earlier_fuel
+                w = (when - earlier_t) / (later_t - earlier_t)
+                return earlier_fuel + w * (later_fuel - earlier_fuel)
+            later_t, later_fuel = earlier_t, earlier_fuel
+        return history[0][1]
+
+    def _step(self, h: float) -> None:
+        params = self.params
+        t = self._t
+        m = FaultMagnitudes.at(self._faults, t)
+        load = self.mode.load(t)
+        if self._controller is not None:
+            assert self.mode.speed_reference is not None
+            error = self.mode.speed_reference(t) - self._state.engine_speed_krpm
+            self._throttle_deg = self._controller.update(error, h)
+        else:
+            assert self.mode.throttle is not None
+            self._throttle_deg = self.mode.throttle(t)
+        throttle = self._throttle_deg
+        state = self._state
+        present = model.flows(
+            params,
+            state,
+            throttle,
+            leak_fraction=m.leak_fraction,
+            egr_closed_fraction=m.egr_closed_fraction,
+        )
+        self._fuel_history[-1] = (t, model.fuel_flow_kg_s(params, present))
+        fuel = self._delayed_fuel(model.torque_delay_s(params, state.engine_speed_krpm))
+
+        def rate(p: float, temp: float, n: float) -> model.Derivatives:
+            return model.derivatives(
+                params,
+                model.AirPathState(p, temp, n),
+                throttle,
+                leak_fraction=m.leak_fraction,
+                egr_closed_fraction=m.egr_closed_fraction,
+                load_factor=load,
+                delayed_fuel_kg_s=fuel,
+            )
+
+        p0 = state.manifold_pressure_bar
+        t0 = state.manifold_temperature_k
+        n0 = state.engine_speed_krpm
+        k1 = rate(p0, t0, n0)
+        k2 = rate(
+            p0 + 0.5 * h * k1.manifold_pressure_bar_s,
+            t0 + 0.5 * h * k1.manifold_temperature_k_s,
+            n0 + 0.5 * h * k1.engine_speed_krpm_s,
+        )
+        k3 = rate(
+            p0 + 0.5 * h * k2.manifold_pressure_bar_s,
+            t0 + 0.5 * h * k2.manifold_temperature_k_s,
+            n0 + 0.5 * h * k2.engine_speed_krpm_s,
+        )
+        k4 = rate(
+            p0 + h * k3.manifold_pressure_bar_s,
+            t0 + h * k3.manifold_temperature_k_s,
+            n0 + h * k3.engine_speed_krpm_s,
+        )
+        sixth = h / 6.0
+        self._state = model.AirPathState(
+            p0
+            + sixth
+            * (
+                k1.manifold_pressure_bar_s
+                + 2.0 * (k2.manifold_pressure_bar_s + k3.manifold_pressure_bar_s)
+                + k4.manifold_pressure_bar_s
+            ),
+            t0
+            + sixth
+            * (
+                k1.manifold_temperature_k_s
+                + 2.0 * (k2.manifold_temperature_k_s + k3.manifold_temperature_k_s)
+                + k4.manifold_temperature_k_s
+            ),
+            n0
+            + sixth
+            * (
+                k1.engine_speed_krpm_s
+                + 2.0 * (k2.engine_speed_krpm_s + k3.engine_speed_krpm_s)
+                + k4.engine_speed_krpm_s
+            ),
+        )
+        self._t = t + h
+        self._fuel_history.append((self._t, self._fuel_history[-1][1]))
+        # Keep about a second of history: far more than the longest delay (~0.25 s at idle).
+        while len(self._fuel_history) > 2 and self._fuel_history[1][0] < self._t - 1.0:
+            self._fuel_history.popleft()
+
+    # --- sensors -----------------------------------------------------------------------------
+    def true_measurement(self) -> Measurement:
+        """The physical values now: no sensor fault, no noise."""
+        s = self._state
+        return Measurement(
+            self._throttle_deg,
+            s.manifold_pressure_bar,
+            s.manifold_temperature_k,
+            s.engine_speed_krpm,
+        )
+
+    def measure(self) -> Measurement:
+        """What the sensors report now: sensor-fault factors active now, then seeded noise."""
+        m = self.magnitudes()
+        s = self._state
+        values = np.array(
+            [
+                self._throttle_deg,
+                s.manifold_pressure_bar * m.pressure_factor,
+                s.manifold_temperature_k * m.temperature_factor,
+                s.engine_speed_krpm,
+            ]
+        )
+        if self.noise_fraction > 0.0:
+            values = values + self._rng.normal(0.0, 1.0, 4) * self._noise_std
+        return Measurement(*(float(v) for v in values))
+
+    def sample(self, times_s: Iterable[float]) -> np.ndarray:
+        """Advance to each time in turn and measure: rows x 4 in Measurement's column order."""
+        rows = []
+        for t in times_s:
+            self.advance_to(t)
+            rows.append(self.measure().as_array())
+        return np.array(rows).reshape(-1, 4)
