@@ -1,0 +1,83 @@
+"""``engine-sim dataset NAME --out FILE``: write one of the paper's data sets."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from tqdm import tqdm
+
+from simulator.datasets import DATASETS, DEFAULT_NOISE, build_dataset, get_spec
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = sub.add_parser(
+        "dataset",
+        help="write one of the paper's data sets (.npz, or CSV)",
+        description="Simulate a named data set of the paper (Sec. 5.1 / Table 2, Sec. 6) and "
+        "write it as .npz (X, state, set_id, t_s, meta) or CSV.",
+    )
+    parser.add_argument("name", nargs="?", metavar="NAME", help="data set name (see --list)")
+    parser.add_argument("--list", action="store_true", help="list the data sets and exit")
+    parser.add_argument("--out", metavar="FILE", help="output file")
+    parser.add_argument("--csv", action="store_true", help="write CSV instead of .npz")
+    parser.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    parser.add_argument(
+        "--noise",
+        type=float,
+        default=DEFAULT_NOISE,
+        help=f"noise standard deviation as a fraction of each signal (default {DEFAULT_NOISE})",
+    )
+    parser.add_argument(
+        "--sets",
+        metavar="IDS",
+        help="only these set ids, comma-separated (e.g. 0,5 of sec5)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run, parser=parser)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    parser: argparse.ArgumentParser = args.parser
+    if args.list:
+        for spec in DATASETS.values():
+            rows = sum(len(s.sample_times_s) for s in spec.sets) * 17
+            print(f"{spec.name:<14} {rows:>5} rows  {spec.description}")
+        return 0
+    if args.name is None:
+        parser.error("NAME is required (or --list)")
+    if args.out is None:
+        parser.error("--out FILE is required")
+    try:
+        spec = get_spec(args.name)
+    except ValueError as exc:
+        parser.error(f"NAME: {exc}")
+    if not 0.0 <= args.noise <= 0.5:
+        parser.error(f"--noise {args.noise}: must be a fraction in [0, 0.5]")
+    set_ids = None
+    if args.sets:
+        try:
+            set_ids = [int(v) for v in args.sets.split(",")]
+        except ValueError:
+            parser.error(f"--sets {args.sets!r}: expected comma-separated integers")
+    try:
+        total = spec.runs(set_ids)
+    except ValueError as exc:
+        parser.error(f"--sets: {exc}")
+    with tqdm(total=total, unit="run", desc=spec.name, disable=args.quiet) as bar:
+        dataset = build_dataset(
+            spec.name, seed=args.seed, noise=args.noise, progress=bar.update, set_ids=set_ids
+        )
+    try:
+        if args.csv:
+            dataset.save_csv(args.out)
+        else:
+            dataset.save_npz(args.out)
+    except OSError as exc:
+        print(
+            f"engine-sim dataset: error: --out {args.out}: {exc.strerror or exc}", file=sys.stderr
+        )
+        return 1
+    print(f"wrote {len(dataset)} rows of {spec.name} to {args.out}")
+    return 0
