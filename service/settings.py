@@ -23,13 +23,15 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
+from service.dtc_memory import DebounceConfig
+from service.obd.ecu_view import DEFAULT_ECU_NAME, DEFAULT_VIN, EcuIdentity
 from service.sampling import SampleMode
 
 __all__ = ["ServiceSettings", "SettingsError", "default_state_dir", "load_settings", "ENV_PREFIX"]
 
 ENV_PREFIX = "FDI_"
 
-_VIN_FORBIDDEN = set("IOQ")
+_DEBOUNCE = DebounceConfig()
 
 _config_file: contextvars.ContextVar[Path | None] = contextvars.ContextVar(
     "fdi_config_file", default=None
@@ -101,38 +103,30 @@ class ServiceSettings(BaseSettings):
     residual_threshold: float | None = Field(
         None, gt=0, lt=1, description="fault threshold r_t of eq. 11 (default: the model's)"
     )
-    pending_after: int = Field(3, ge=1, description="consecutive faulty samples -> pending DTC")
-    confirmed_after: int = Field(
-        10, ge=1, description="consecutive faulty samples -> confirmed DTC, MIL on"
+    pending_after_samples: int = Field(
+        _DEBOUNCE.pending_after_samples, ge=1, description="consecutive faulty samples: pending"
     )
-    healed_after: int = Field(
-        40, ge=1, description="consecutive fault-free samples -> MIL off (healing)"
+    confirmed_after_samples: int = Field(
+        _DEBOUNCE.confirmed_after_samples,
+        ge=1,
+        description="consecutive faulty samples: confirmed, MIL on, permanent DTC",
+    )
+    passed_after_samples: int = Field(
+        _DEBOUNCE.passed_after_samples,
+        ge=1,
+        description="consecutive fault-free samples that make a passing run",
+    )
+    mil_off_after_passes: int = Field(
+        _DEBOUNCE.mil_off_after_passes, ge=1, description="passing runs: MIL off"
+    )
+    erase_after_passes: int = Field(
+        _DEBOUNCE.erase_after_passes, ge=1, description="passing runs: confirmed DTC aged out"
     )
     save_interval_s: float = Field(30.0, gt=0, description="periodic state save (wall clock)")
     status_interval_s: float = Field(10.0, gt=0, description="status line period (wall clock)")
     fault_frame_cycle_s: float = Field(1.0, gt=0, description="FdiFaultStatus cycle time")
-    vin: str = Field("WFD0APFD000000001", description="vehicle identification number (mode 09)")
-    ecu_name: str = Field("ECM-AirPathFDI", description="ECU name (mode 09 PID 0A)")
-
-    @field_validator("vin")
-    @classmethod
-    def _check_vin(cls, vin: str) -> str:
-        vin = vin.strip().upper()
-        if len(vin) != 17 or not vin.isascii() or not vin.isalnum():
-            raise ValueError("a VIN is 17 letters and digits")
-        if _VIN_FORBIDDEN & set(vin):
-            raise ValueError("a VIN never contains I, O or Q")
-        return vin
-
-    @field_validator("ecu_name")
-    @classmethod
-    def _check_ecu_name(cls, name: str) -> str:
-        acronym, dash, rest = name.partition("-")
-        if not name.isascii() or not name.isprintable():
-            raise ValueError("the ECU name must be printable ASCII")
-        if not dash or not (1 <= len(acronym) <= 4) or not rest or len(rest) > 15:
-            raise ValueError("expected ACRONYM-Name: 1-4 characters, '-', 1-15 characters")
-        return name
+    vin: str = Field(DEFAULT_VIN, description="vehicle identification number (mode 09)")
+    ecu_name: str = Field(DEFAULT_ECU_NAME, description="ECU name ACRONYM-Name (mode 09 0A)")
 
     @field_validator("model")
     @classmethod
@@ -142,13 +136,26 @@ class ServiceSettings(BaseSettings):
         return path
 
     @model_validator(mode="after")
-    def _check_debounce(self) -> ServiceSettings:
-        if self.confirmed_after < self.pending_after:
-            raise ValueError(
-                f"confirmed_after ({self.confirmed_after}) must be >= pending_after "
-                f"({self.pending_after})"
-            )
+    def _check_parts(self) -> ServiceSettings:
+        # The parts validate themselves; their ValueErrors name the fields.
+        self.debounce_config()
+        self.identity()
         return self
+
+    def identity(self) -> EcuIdentity:
+        """Mode 09's VIN and ECU name."""
+        return EcuIdentity(vin=self.vin, ecu_name=self.ecu_name)
+
+    def debounce_config(self) -> DebounceConfig:
+        """The DTC memory's debouncing, from these settings."""
+        return DebounceConfig(
+            pending_after_samples=self.pending_after_samples,
+            confirmed_after_samples=self.confirmed_after_samples,
+            passed_after_samples=self.passed_after_samples,
+            mil_off_after_passes=self.mil_off_after_passes,
+            erase_after_passes=self.erase_after_passes,
+            sample_period_s=self.sample_period_s,
+        )
 
     @classmethod
     def settings_customise_sources(

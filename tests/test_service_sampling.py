@@ -134,21 +134,21 @@ def test_settings_errors_name_the_setting(tmp_path):
     with pytest.raises(SettingsError, match="VIN never contains I, O or Q"):
         load_settings(vin="1HGCM82633A00435I")
     bad_file = tmp_path / "fdi.toml"
-    bad_file.write_text("pending_after = [\n")
+    bad_file.write_text("pending_after_samples = [\n")
     with pytest.raises(SettingsError, match=str(bad_file)):
         load_settings(config_file=bad_file)
     good_file = tmp_path / "good.toml"
-    good_file.write_text("[fdi-service]\npending_after = 2\nconfirmed_after = 4\n")
-    settings = load_settings(config_file=good_file, confirmed_after=5)
-    assert (settings.pending_after, settings.confirmed_after) == (2, 5)
+    good_file.write_text("[fdi-service]\npending_after_samples = 2\nconfirmed_after_samples = 4\n")
+    settings = load_settings(config_file=good_file, confirmed_after_samples=5)
+    assert (settings.pending_after_samples, settings.confirmed_after_samples) == (2, 5)
 
 
 def test_environment_overrides_the_file_and_cli_overrides_both(tmp_path, monkeypatch):
     config = tmp_path / "fdi.json"
-    config.write_text('{"stale_timeout_s": 0.4, "healed_after": 7}')
+    config.write_text('{"stale_timeout_s": 0.4, "erase_after_passes": 7}')
     monkeypatch.setenv("FDI_STALE_TIMEOUT_S", "0.3")
     settings = load_settings(config_file=config)
-    assert (settings.stale_timeout_s, settings.healed_after) == (0.3, 7)
+    assert (settings.stale_timeout_s, settings.erase_after_passes) == (0.3, 7)
     assert load_settings(config_file=config, stale_timeout_s=0.2).stale_timeout_s == 0.2
     state = tmp_path / "a" / "b"
     assert load_settings(state_dir=state).prepare_state_dir().is_dir()
