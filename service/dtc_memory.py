@@ -73,7 +73,7 @@ class DebounceConfig:
     """Debouncing thresholds; validated, errors name the field."""
 
     pending_after_samples: int = 3
-    confirmed_after_samples: int = 6
+    confirmed_after_samples: int = 10
     passed_after_samples: int = 10
     mil_off_after_passes: int = 3
     erase_after_passes: int = 40
@@ -453,6 +453,10 @@ class DtcMemory:
             self._freeze_frame = None
 
     # --- persistence ---------------------------------------------------------------------
+
+    def copy(self) -> DtcMemory:
+        """An independent copy (a consistent snapshot for a reader in another thread)."""
+        return DtcMemory.from_dict(self.to_dict(), self.config)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able state (the configuration is not part of it: it comes from settings)."""
