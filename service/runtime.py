@@ -1,0 +1,571 @@
+"""The diagnostic service at run time: one bus, one Notifier, the parts wired together.
+
+Threads, each with one job:
+
+- the python-can **Notifier** thread (one for the bus, shared by every listener): the sensor
+  listener checks and decodes frames and cuts them into samples (cheap, never blocks), the
+  OBD server's ISO-TP router hands request frames to can-isotp, and a third listener counts
+  bus errors so that the Notifier keeps running through them;
+- the **diagnosis** thread: classifies and adapts on every sample (eq. 5-12, Fig. 4), feeds
+  the DTC memory, persists it whenever its status changes, sends the fault frame on change;
+- the **housekeeping** thread, on the wall clock: the lost-communication watchdog, the fault
+  frame's cycle, the periodic save of the adapted model and the DTC memory, the status line;
+- two **OBD server** threads (service/obd_server.py), answering from the DTC memory under the
+  same lock as the diagnosis thread updates it.
+
+The classifier's clock is the frames' time stamps (service/sampling.py); the wall clock only
+paces housekeeping. State lives in the state directory: ``dtc-memory.json`` (written on every
+DTC status change, so a kill -9 loses no confirmed DTC) and ``adapted-model.npz`` (the
+classifier as it has adapted, saved every ``save_interval_s`` and at shutdown).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from dbc import load_engine_database
+from dbc.codec import COUNTER_MODULO, FrameCodec
+from service.adaptive import (
+    Diagnosis,
+    NonFiniteInputError,
+    OnlineClassifier,
+    default_model_path,
+    load_model,
+    save_model,
+)
+from service.dtc_memory import DtcEvent, DtcMemory, SampleVerdict
+from service.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
+from service.frames_rx import RateLimitedLog, SensorFrameListener, sensor_frame_ids
+from service.live_values import LiveValues
+from service.model_io import ModelFileError
+from service.obd import handle as obd_handle
+from service.obd.ecu_view import EcuView
+from service.obd_server import ObdServer
+from service.sampling import Sample, SampleAssembler, StaleSignals, WallClockWatchdog
+from service.settings import ServiceSettings
+from service.state_store import DTC_MEMORY_FILE, StateStore
+from simulator.faults import FaultFamily
+
+__all__ = [
+    "ADAPTED_MODEL_FILE",
+    "Service",
+    "ServiceCounters",
+    "SampleReport",
+    "load_classifier",
+]
+
+log = logging.getLogger(__name__)
+
+ADAPTED_MODEL_FILE = "adapted-model.npz"
+_SPEED_FRAME = 0x120  # EngineSpeedThrottle
+_MANIFOLD_FRAME = 0x121  # IntakeManifold
+
+
+@dataclass
+class ServiceCounters:
+    """What the status line reports (monotonic since start)."""
+
+    frames: int = 0
+    bad_frames: int = 0
+    ignored_frames: int = 0
+    samples: int = 0
+    stale_periods: int = 0
+    diagnoses: int = 0
+    fault_diagnoses: int = 0
+    unknown_inputs: int = 0
+    dtc_events: int = 0
+    confirmed_dtcs: int = 0
+    pending_dtcs: int = 0
+    obd_requests: int = 0
+    obd_answers: int = 0
+    obd_negative: int = 0
+    isotp_errors: int = 0
+    fault_frames: int = 0
+    send_errors: int = 0
+    bus_errors: int = 0
+    internal_errors: int = 0
+    saves: int = 0
+
+    def line(self) -> str:
+        return " ".join(f"{name}={value}" for name, value in asdict(self).items())
+
+
+@dataclass(frozen=True)
+class SampleReport:
+    """What observers hear after each period: the sample (or why none), verdict, DTC events."""
+
+    end_s: float
+    sample: Sample | None
+    diagnosis: Diagnosis | None
+    events: tuple[DtcEvent, ...]
+    communication_lost: bool
+
+
+Observer = Callable[[SampleReport], None]
+
+
+class _WatchdogExpired:
+    """Queue marker: a wall-clock sample period passed without any valid sensor frame."""
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def load_classifier(settings: ServiceSettings, store: StateStore) -> tuple[OnlineClassifier, str]:
+    """The classifier to run and where it came from (``adapted`` or the base model's path).
+
+    The adapted model of the state directory continues where the last run stopped, if it was
+    learned from the same base model (same SHA-256); a corrupt one is set aside by name.
+    Raises :class:`ModelFileError` when the base model itself cannot be read.
+    """
+    base = settings.model or default_model_path()
+    if not base.is_file():
+        raise ModelFileError(base, "no such file")
+    base_sha = _sha256(base)
+    adapted_path = store.path(ADAPTED_MODEL_FILE)
+    classifier: OnlineClassifier | None = None
+    origin = str(base)
+    if adapted_path.exists():
+        try:
+            adapted = load_model(adapted_path)
+        except ModelFileError as exc:
+            # StateStore sets corrupt files aside under a name that says when (by name, logged).
+            store._set_aside(ADAPTED_MODEL_FILE, exc)
+        else:
+            if adapted.provenance.get("base_sha256") == base_sha:
+                classifier, origin = adapted, "adapted"
+            else:
+                log.warning(
+                    "%s was adapted from another base model than %s: starting from %s",
+                    adapted_path,
+                    base,
+                    base,
+                )
+    if classifier is None:
+        classifier = load_model(base)
+        classifier.provenance = {
+            **classifier.provenance,
+            "base_model": str(base),
+            "base_sha256": base_sha,
+        }
+    if settings.residual_threshold is not None:
+        classifier.threshold = settings.residual_threshold
+    return classifier, origin
+
+
+def sensor_filters(
+    request_ids: tuple[int, ...], codec: FrameCodec
+) -> list[can.typechecking.CanFilter]:
+    """Hardware acceptance filters: exactly the sensor frames and the OBD request IDs."""
+    ids = (*sensor_frame_ids(codec), *request_ids)
+    return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in ids]
+
+
+class _BusErrorListener(can.Listener):
+    """Counts error frames and receive errors; handling them keeps the Notifier running."""
+
+    def __init__(self, counters: ServiceCounters, error_log: RateLimitedLog) -> None:
+        self.counters = counters
+        self.error_log = error_log
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self.counters.bus_errors += 1
+            self.error_log.warning("CAN error frame received")
+
+    def on_error(self, exc: Exception) -> None:
+        self.counters.bus_errors += 1
+        self.error_log.warning("bus receive error: %s", exc)
+        time.sleep(0.05)  # a bus that keeps failing must not spin the Notifier thread
+
+
+class Service:
+    """The diagnostic service on one python-can bus (which the caller opens and shuts down)."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        settings: ServiceSettings,
+        *,
+        codec: FrameCodec | None = None,
+    ) -> None:
+        self.bus = bus
+        self.settings = settings
+        self.codec = codec or FrameCodec(load_engine_database())
+        settings.prepare_state_dir()
+        self.store = StateStore(settings.state_dir)
+        self.memory: DtcMemory = self.store.load_dtc_memory(settings.debounce_config())
+        self.classifier, self.model_origin = load_classifier(settings, self.store)
+        self.identity = settings.identity()
+        self.counters = ServiceCounters()
+        self.sampler = SampleAssembler(
+            period_s=settings.sample_period_s,
+            stale_timeout_s=settings.stale_timeout_s,
+            mode=settings.sample_mode,
+        )
+        self.watchdog = (
+            WallClockWatchdog(settings.watchdog_timeout_s)
+            if settings.watchdog_timeout_s > 0
+            else None
+        )
+        self.pacer = FaultFramePacer(settings.fault_frame_cycle_s)
+        self.listener = SensorFrameListener(self.codec, self._on_valid_frame)
+        self._error_log = RateLimitedLog(log)
+        self._lock = threading.RLock()  # DTC memory, last diagnosis, fault frame, live values
+        self._model_lock = threading.Lock()  # the classifier (stepped vs saved)
+        self._send_lock = threading.Lock()
+        self._outcomes: queue.Queue[Sample | StaleSignals | _WatchdogExpired] = queue.Queue()
+        self._progress = threading.Condition()
+        self._observers: list[Observer] = []
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._latest: dict[int, tuple[float, Mapping[str, float]]] = {}
+        self._newest_stamp_s = -math.inf
+        self.last_diagnosis: Diagnosis | None = None
+        self.communication_lost = False
+        self.last_sample_end_s = -math.inf
+        self._fault_frame_counter = 0
+        self.notifier: can.Notifier | None = None
+        self.obd: ObdServer | None = None
+        self.started_wall_s = time.monotonic()
+
+    # --- life cycle ----------------------------------------------------------------------
+
+    def add_observer(self, observer: Observer) -> None:
+        """Called in the diagnosis thread after each period (for the demo, tests, logs)."""
+        self._observers.append(observer)
+
+    def start(self) -> None:
+        log.info(
+            "starting: model=%s state_dir=%s dtcs=%s",
+            self.model_origin,
+            self.settings.state_dir,
+            ",".join(d.code for d in self.memory.confirmed_dtcs()) or "none",
+        )
+        self.notifier = can.Notifier(
+            self.bus,
+            [self.listener, _BusErrorListener(self.counters, self._error_log)],
+            timeout=0.1,
+        )
+        self.obd = ObdServer(self.send, self.notifier, self._answer_obd)
+        try:
+            self.bus.set_filters(sensor_filters(self.obd.request_ids, self.codec))
+        except (can.CanError, NotImplementedError) as exc:
+            log.warning("bus filters not set (%s); filtering in software", exc)
+        self.obd.start()
+        if self.watchdog is not None:
+            self.watchdog.feed(time.monotonic())  # startup grace
+        for target, name in (
+            (self._diagnose_loop, "fdi-diagnosis"),
+            (self._housekeep, "fdi-housekeeping"),
+        ):
+            thread = threading.Thread(target=target, name=name, daemon=True)
+            thread.start()
+            self._threads.append(thread)
+
+    def stop(self) -> None:
+        """Stop receiving, finish the queued samples, end the operation cycle, save state."""
+        if self.obd is not None:
+            self.obd.stop()
+        if self.notifier is not None:
+            self.notifier.stop()
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(5.0)
+        self._threads.clear()
+        self._drain()
+        with self._lock:
+            events = self.memory.end_operation_cycle()
+        for event in events:
+            log.info("operation cycle end: %s", event)
+        self.save_state()
+        self._refresh_counters()
+        log.info("stopped: %s", self.counters.line())
+
+    def __enter__(self) -> Service:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # --- bus -----------------------------------------------------------------------------
+
+    def send(self, msg: can.Message) -> None:
+        """Put one frame on the bus (thread-safe); a refused frame is counted, not raised."""
+        try:
+            with self._send_lock:
+                self.bus.send(msg, timeout=0.1)
+        except can.CanError as exc:
+            self.counters.send_errors += 1
+            self._error_log.warning("frame 0x%03X not sent: %s", msg.arbitration_id, exc)
+
+    def _on_valid_frame(self, frame_id: int, t_s: float, values: Mapping[str, float]) -> None:
+        # Notifier thread: keep it short. Exceptions here would reach the bus error listener.
+        if self.watchdog is not None:
+            self.watchdog.feed(time.monotonic())
+        with self._lock:
+            self._latest[frame_id] = (t_s, values)
+            self._newest_stamp_s = max(self._newest_stamp_s, t_s)
+        for outcome in self.sampler.add(t_s, values):
+            self._outcomes.put(outcome)
+
+    # --- diagnosis -----------------------------------------------------------------------
+
+    def _diagnose_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                outcome = self._outcomes.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self._process_guarded(outcome)
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                outcome = self._outcomes.get_nowait()
+            except queue.Empty:
+                return
+            self._process_guarded(outcome)
+
+    def _process_guarded(self, outcome: Sample | StaleSignals | _WatchdogExpired) -> None:
+        try:
+            self._process(outcome)
+        except Exception:
+            self.counters.internal_errors += 1
+            log.exception("failed to process %r; carrying on", outcome)
+
+    def _process(self, outcome: Sample | StaleSignals | _WatchdogExpired) -> None:
+        diagnosis: Diagnosis | None = None
+        sample = outcome if isinstance(outcome, Sample) else None
+        if sample is not None:
+            self.counters.samples += 1
+            try:
+                with self._model_lock:
+                    diagnosis = self.classifier.step(sample.x_raw)
+            except NonFiniteInputError as exc:
+                self._error_log.warning("sample not classified: %s", exc)
+                return
+            self.counters.diagnoses += 1
+            if diagnosis.unknown:
+                self.counters.unknown_inputs += 1
+                verdict = SampleVerdict.unknown()
+            elif diagnosis.family is FaultFamily.NONE:
+                verdict = SampleVerdict.fault_free()
+            else:
+                self.counters.fault_diagnoses += 1
+                verdict = SampleVerdict.fault(diagnosis.family, diagnosis.size_estimate_percent)
+            live = LiveValues(
+                manifold_pressure_bar=sample.manifold_pressure_bar,
+                manifold_temperature_k=sample.manifold_temperature_k,
+                engine_speed_krpm=sample.engine_speed_krpm,
+                throttle_deg=sample.throttle_deg,
+                intake_manifold_valid=True,
+                engine_speed_throttle_valid=True,
+            )
+            end_s = sample.end_s
+        else:
+            self.counters.stale_periods += 1
+            verdict = SampleVerdict.lost_communication()
+            live = self.live_values()
+            if isinstance(outcome, StaleSignals):
+                end_s = outcome.end_s
+                if not self.communication_lost:
+                    log.warning(
+                        "t=%.2f s: sensor frames stale (%s): no sample, lost communication",
+                        end_s,
+                        ", ".join(outcome.signals),
+                    )
+            else:
+                end_s = self.last_sample_end_s
+                if not self.communication_lost:
+                    log.warning("no valid sensor frame on the wall clock: lost communication")
+        with self._lock:
+            if sample is not None and self.communication_lost:
+                log.info("t=%.2f s: sensor frames back", end_s)
+            self.communication_lost = sample is None
+            if diagnosis is not None:
+                self.last_diagnosis = diagnosis
+            events = tuple(self.memory.record(verdict, live))
+            snapshot = self.memory.to_dict() if events else None
+            status = self._fault_status()
+            send_frame = self.pacer.due(status, time.monotonic())
+        if snapshot is not None:
+            self.counters.dtc_events += len(events)
+            self._save_dtc_snapshot(snapshot)
+            for event in events:
+                log.info("t=%.2f s: DTC %s", end_s, event)
+        if send_frame:
+            self._send_fault_frame(status)
+        report = SampleReport(end_s, sample, diagnosis, events, sample is None)
+        with self._progress:
+            if math.isfinite(end_s):
+                self.last_sample_end_s = max(self.last_sample_end_s, end_s)
+            self._progress.notify_all()
+        for observer in self._observers:
+            observer(report)
+
+    def wait_for_sample(self, end_s: float, timeout_s: float = 10.0) -> bool:
+        """Wait until the period ending at ``end_s`` (frame time) has been diagnosed."""
+        deadline = time.monotonic() + timeout_s
+        with self._progress:
+            while self.last_sample_end_s < end_s - 1e-9:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._progress.wait(remaining)
+        return True
+
+    # --- fault frame ---------------------------------------------------------------------
+
+    def _fault_status(self) -> FaultStatus:
+        return fault_status(
+            self.last_diagnosis, self.memory, communication_lost=self.communication_lost
+        )
+
+    def _send_fault_frame(self, status: FaultStatus) -> None:
+        with self._send_lock:
+            counter = self._fault_frame_counter
+            self._fault_frame_counter = (counter + 1) % COUNTER_MODULO
+        payload = self.codec.encode(FAULT_FRAME, status.signals(), counter)
+        self.send(
+            can.Message(
+                arbitration_id=self.codec.message(FAULT_FRAME).frame_id,
+                data=payload,
+                is_extended_id=False,
+            )
+        )
+        self.counters.fault_frames += 1
+
+    # --- OBD -----------------------------------------------------------------------------
+
+    def live_values(self) -> LiveValues:
+        """The latest received values; a frame is valid while fresh (stamps and wall clock)."""
+        silent = self.watchdog is not None and self.watchdog.expired(time.monotonic())
+        with self._lock:
+            newest = self._newest_stamp_s
+            values: dict[str, Any] = {}
+            for frame_id, flag in (
+                (_SPEED_FRAME, "engine_speed_throttle_valid"),
+                (_MANIFOLD_FRAME, "intake_manifold_valid"),
+            ):
+                entry = self._latest.get(frame_id)
+                if entry is None:
+                    continue
+                t_s, decoded = entry
+                values.update(decoded)
+                values[flag] = not silent and newest - t_s <= self.settings.stale_timeout_s
+        return LiveValues(
+            manifold_pressure_bar=values.get("ManifoldPressure", math.nan),
+            manifold_temperature_k=values.get("ManifoldTemperature", math.nan),
+            engine_speed_krpm=values.get("EngineSpeed", math.nan) / 1000.0,
+            throttle_deg=values.get("ThrottleAngle", math.nan),
+            intake_manifold_valid=values.get("intake_manifold_valid", False),
+            engine_speed_throttle_valid=values.get("engine_speed_throttle_valid", False),
+        )
+
+    def _answer_obd(self, request: bytes, functional: bool) -> bytes | None:
+        live = self.live_values()
+        with self._lock:
+            view = EcuView(live, self.memory, self.identity, self._clear_diagnostics)
+            return obd_handle(request, view, functional)
+
+    def _clear_diagnostics(self) -> None:
+        # Service 04, called by the OBD handler with self._lock held.
+        with self._lock:
+            events = self.memory.clear()
+            snapshot = self.memory.to_dict()
+            status = self._fault_status()
+            send_frame = self.pacer.due(status, time.monotonic())
+        self.counters.dtc_events += len(events)
+        log.info("service 04: DTCs, freeze frame and monitor results cleared")
+        self._save_dtc_snapshot(snapshot)
+        if send_frame:
+            self._send_fault_frame(status)
+
+    # --- housekeeping (wall clock) -------------------------------------------------------
+
+    def _housekeep(self) -> None:
+        period = self.settings.sample_period_s
+        next_lost_s = next_save_s = next_status_s = time.monotonic()
+        next_save_s += self.settings.save_interval_s
+        next_status_s += self.settings.status_interval_s
+        while not self._stop.wait(0.05):
+            now = time.monotonic()
+            try:
+                if self.watchdog is not None and self.watchdog.expired(now):
+                    if now >= next_lost_s:
+                        self._outcomes.put(_WatchdogExpired())
+                        next_lost_s = now + period
+                else:
+                    next_lost_s = now
+                with self._lock:
+                    status = self._fault_status()
+                    send_frame = self.pacer.due(status, now)
+                if send_frame:
+                    self._send_fault_frame(status)
+                if now >= next_save_s:
+                    next_save_s = now + self.settings.save_interval_s
+                    self.save_state()
+                if now >= next_status_s:
+                    next_status_s = now + self.settings.status_interval_s
+                    self._refresh_counters()
+                    log.info("status %s", self.counters.line())
+            except Exception:
+                self.counters.internal_errors += 1
+                log.exception("housekeeping failed; carrying on")
+
+    def _refresh_counters(self) -> None:
+        counters = self.counters
+        counters.frames = self.listener.frames
+        counters.bad_frames = self.listener.bad_frames
+        counters.ignored_frames = self.listener.ignored
+        with self._lock:
+            counters.confirmed_dtcs = len(self.memory.confirmed_dtcs())
+            counters.pending_dtcs = len(self.memory.pending_dtcs())
+        if self.obd is not None:
+            obd = self.obd.counters
+            counters.obd_requests = obd.requests
+            counters.obd_answers = obd.answers
+            counters.obd_negative = obd.negative_answers
+            counters.isotp_errors = obd.isotp_errors
+
+    def status(self) -> ServiceCounters:
+        """The counters as of now."""
+        self._refresh_counters()
+        return self.counters
+
+    # --- state ---------------------------------------------------------------------------
+
+    def _save_dtc_snapshot(self, snapshot: dict[str, Any]) -> None:
+        try:
+            self.store.write_json(DTC_MEMORY_FILE, snapshot)
+        except OSError as exc:
+            self._error_log.warning("DTC memory not saved to %s: %s", self.store.directory, exc)
+        else:
+            self.counters.saves += 1
+
+    def save_state(self) -> None:
+        """Save the DTC memory and the adapted classifier (atomically, each its own file)."""
+        with self._lock:
+            snapshot = self.memory.to_dict()
+        self._save_dtc_snapshot(snapshot)
+        try:
+            with self._model_lock:
+                save_model(self.classifier, self.store.path(ADAPTED_MODEL_FILE))
+        except OSError as exc:
+            self._error_log.warning("adapted model not saved to %s: %s", self.store.directory, exc)
+        else:
+            self.counters.saves += 1
