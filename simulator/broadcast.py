@@ -48,12 +48,21 @@ __all__ = [
     "sensor_signals",
     "SensorFrameEncoder",
     "SensorBroadcaster",
+    "describe_fault",
 ]
 
 log = logging.getLogger(__name__)
 
 ENGINE_NODE = "ENGINE"
 """The DBC node whose frames the simulator sends."""
+
+
+def describe_fault(fault: Fault) -> str:
+    """``leak 0.1 (+10.0 %) from t=20.000 s``, for the log."""
+    return (
+        f"{fault.family.value} {fault.magnitude:g} ({fault.size_percent:+.1f} %) "
+        f"from t={fault.onset_s:.3f} s"
+    )
 
 
 @dataclass(frozen=True)
@@ -279,9 +288,9 @@ class SensorBroadcaster:
         sim_origin_s = self.next_tick_s
         wall_origin_s = self._clock()
         log.info(
-            "broadcasting from t=%.3f s at %gx real time%s",
+            "broadcasting from t=%.3f s %s%s",
             sim_origin_s,
-            self.speed,
+            "unpaced" if math.isinf(self.speed) else f"at {self.speed:g}x real time",
             "" if duration_s is None else f" for {duration_s:g} s",
         )
         while not self._stop.is_set() and self.next_tick_s <= end_s + 1e-9:
@@ -342,13 +351,7 @@ class SensorBroadcaster:
             if fault.onset_s < self.simulation.t_s:
                 fault = dataclasses.replace(fault, onset_s=self.simulation.t_s)
             self.simulation.add_fault(fault)
-            log.info(
-                "scheduled fault %s %g (%+.1f %%) at t=%.3f s",
-                fault.family.value,
-                fault.magnitude,
-                fault.size_percent,
-                fault.onset_s,
-            )
+            log.info("scheduled fault %s", describe_fault(fault))
         return fault
 
     def inject_faults(self, faults: Sequence[Fault]) -> None:
@@ -360,13 +363,7 @@ class SensorBroadcaster:
         for fault in self.simulation.active_faults():
             if fault not in self._announced:
                 self._announced.add(fault)
-                log.info(
-                    "t=%.3f s: injecting fault %s %g (%+.1f %%)",
-                    self.simulation.t_s,
-                    fault.family.value,
-                    fault.magnitude,
-                    fault.size_percent,
-                )
+                log.info("t=%.3f s: fault active: %s", self.t_s, describe_fault(fault))
 
     # -- bus --------------------------------------------------------------------------------
 

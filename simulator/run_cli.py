@@ -16,9 +16,20 @@ from typing import Any
 
 import can
 import can.cli
+import can.util
 
-from simulator.broadcast import SensorBroadcaster
+from simulator.broadcast import SensorBroadcaster, describe_fault
 from simulator.faults import Fault, parse_fault
+from simulator.modes import (
+    OperatingMode,
+    Profile,
+    Scenario,
+    load_scenario,
+    parse_load,
+    parse_mode,
+)
+from simulator.params import aged
+from simulator.simulation import EngineSimulation
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +40,20 @@ DEFAULT_NOISE_FRACTION = 0.02
 def _fault(text: str) -> Fault:
     try:
         return parse_fault(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _mode(text: str) -> OperatingMode:
+    try:
+        return parse_mode(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _load(text: str) -> Profile:
+    try:
+        return parse_load(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
@@ -60,8 +85,8 @@ def _duration(text: str) -> float:
 
 def _noise(text: str) -> float:
     value = _number(text, "fraction of each signal's mean", allow_zero=True)
-    if value >= 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: the noise is a fraction below 1, e.g. 0.02")
+    if value > 0.5:
+        raise argparse.ArgumentTypeError(f"{text!r}: the noise is a fraction <= 0.5, e.g. 0.02")
     return value
 
 
@@ -80,7 +105,37 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         ),
     )
     can.cli.add_bus_arguments(parser)
-    scenario = parser.add_argument_group("operating mode and faults")
+    scenario = parser.add_argument_group(
+        "operating mode and faults",
+        "Options given here override the --scenario file's; --fault adds to its faults.",
+    )
+    scenario.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="a JSON scenario (mode, faults, noise_fraction, aged, seed; see simulator/modes.py)",
+    )
+    scenario.add_argument(
+        "--mode",
+        type=_mode,
+        metavar="PROFILE|pid:PROFILE",
+        help=(
+            "open-loop throttle profile in deg (30, step:22:38@5, sine:25:35:20, saw:25:35:20, "
+            "random:20:40:6) or a PID speed reference in krpm (pid:3.0, pid:sine:2.5:3.5:30); "
+            "default: constant 30 deg"
+        ),
+    )
+    scenario.add_argument(
+        "--load",
+        type=_load,
+        metavar="PROFILE",
+        help="load-power factor profile on k_b n^3 (1.0, sine:0.8:1.2:30, saw:0.8:1.2:30)",
+    )
+    scenario.add_argument(
+        "--aged",
+        action="store_true",
+        default=None,
+        help="engine displacement +1 %% (the ageing of Sec. 6.3)",
+    )
     scenario.add_argument(
         "--fault",
         action="append",
@@ -98,7 +153,6 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         nargs="?",
         type=_noise,
         const=DEFAULT_NOISE_FRACTION,
-        default=0.0,
         metavar="FRACTION",
         help=(
             "measurement noise as a fraction of each signal's mean amplitude "
@@ -126,10 +180,63 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
 
 def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser) -> can.BusABC:
     try:
+        can.util.load_config(
+            config={k: getattr(args, k) for k in ("interface", "channel") if k in args}
+        )
+    except can.CanInterfaceNotImplementedError:
+        parser.error(
+            "no CAN interface: give --interface (e.g. -i virtual, -i socketcan -c vcan0), "
+            "set CAN_INTERFACE, or write a python-can config file"
+        )
+    try:
         return can.cli.create_bus_from_namespace(args)
     except argparse.ArgumentError as exc:
         cause = exc.__cause__ or exc
         parser.error(f"bus options (--interface/--channel/--bitrate): cannot open the bus: {cause}")
+
+
+def simulation_from_args(
+    args: argparse.Namespace, parser: argparse.ArgumentParser
+) -> EngineSimulation:
+    """The simulation the options describe: the scenario file, then the options over it.
+
+    The faults go into the simulation from the start, so that one with onset 0 is present in
+    the initial steady state (the engine has been running with it) rather than a step at 0.
+    """
+    scenario = Scenario()
+    if args.scenario is not None:
+        try:
+            scenario = load_scenario(args.scenario)
+        except ValueError as exc:
+            parser.error(f"argument --scenario: {exc}")
+    mode = args.mode or scenario.mode
+    if args.load is not None:
+        mode = mode.model_copy(update={"load": args.load})
+    noise = scenario.noise_fraction if args.noise is None else args.noise
+    seed = scenario.seed if args.seed is None else args.seed
+    params = aged() if (scenario.aged if args.aged is None else args.aged) else None
+    faults = [*scenario.fault_list(), *args.fault]
+    simulation = EngineSimulation(params, mode=mode, faults=faults, noise_fraction=noise, seed=seed)
+    log.info(
+        "mode: %s; load: %s; noise %g; seed %s%s",
+        _describe(mode.speed_reference, "speed reference [krpm]")
+        if mode.closed_loop
+        else _describe(mode.throttle, "throttle [deg]"),
+        _describe(mode.load, "factor"),
+        noise,
+        seed,
+        "; aged engine (V_d +1 %)" if params is not None else "",
+    )
+    for fault in faults:
+        log.info("scheduled fault %s", describe_fault(fault))
+    return simulation
+
+
+def _describe(profile: Profile | None, unit: str) -> str:
+    if profile is None:
+        return "-"
+    fields = ", ".join(f"{k}={v}" for k, v in profile.model_dump().items() if k != "kind")
+    return f"{profile.kind} {unit} ({fields})"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -138,12 +245,9 @@ def run(args: argparse.Namespace) -> int:
         # What is injected and when is this command's output, shown without -v.
         for name in ("simulator.broadcast", __name__):
             logging.getLogger(name).setLevel(logging.INFO)
-    from simulator.simulation import EngineSimulation
-
-    simulation = EngineSimulation(noise_fraction=args.noise, seed=args.seed)
+    simulation = simulation_from_args(args, parser)
     bus = _open_bus(args, parser)
     broadcaster = SensorBroadcaster(bus, simulation, speed=args.speed)
-    broadcaster.inject_faults(args.fault)
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         log.info("%s: stopping", signal.Signals(signum).name)
