@@ -51,6 +51,15 @@ class StateStore:
             raise StateFileError(f"state directory {self.directory} is not a directory")
         self.set_aside: list[Path] = []
         """Corrupt files renamed by this store, in order."""
+        self._remove_stale_temporaries()
+
+    def _remove_stale_temporaries(self) -> None:
+        # A kill between creating the temporary file and renaming it leaves it behind; it
+        # never held the only copy of anything, the target file is intact.
+        for stale in self.directory.glob(".*.tmp"):
+            with contextlib.suppress(OSError):
+                stale.unlink()
+                log.info("removed unfinished state write %s", stale)
 
     def path(self, name: str) -> Path:
         if not name or "/" in name or name.startswith("."):
