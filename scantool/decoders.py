@@ -127,7 +127,7 @@ _SPARK = (
     "heated catalyst",
     "evaporative system",
     "secondary air system",
-    "A/C refrigerant",
+    "reserved",  # A/C refrigerant in early J1979, reserved since
     "oxygen sensor",
     "oxygen sensor heater",
     "EGR/VVT system",

@@ -191,8 +191,7 @@ def _positive(result: ScanResult, answers: Iterable[EcuAnswer], request: bytes) 
             report.refusals.append(f"{mode} ({request.hex(' ').upper()}): {nrc}")
         elif answer.payload[:1] != bytes([request[0] + 0x40]):
             report.errors.append(
-                f"unexpected answer {answer.payload.hex(' ').upper()} to "
-                f"{request.hex(' ').upper()}"
+                f"unexpected answer {answer.payload.hex(' ').upper()} to {request.hex(' ').upper()}"
             )
         else:
             positive.append(answer)
@@ -205,7 +204,7 @@ def _ask(
     return _positive(result, client.request(request, ecu), request)
 
 
-def _decode_error(result: ScanResult, answer: EcuAnswer, exc: DecodeError) -> None:
+def _decode_error(result: ScanResult, answer: EcuAnswer, exc: Exception) -> None:
     result.ecu(answer.ecu_id).errors.append(str(exc))
 
 

@@ -15,8 +15,10 @@ Recordings used (public traces of real vehicles):
 - a 2018 Jaguar: ``0100`` -> ``41 00 BF FE B9 93`` and ``090A`` answered by the engine
   (0x7E8, "ECM-EngineControl") and the transmission (0x7E9, "TCM-TransmisCtrl"), their
   multi-frame answers interleaved on the bus;
-- mode 06 of an EGR monitor bank 1 (``46 31 BD 17 07 47 00 63 FF FF``) and of a catalyst
-  monitor bank 1 (``46 21 A9 86 02 E5 02 D0 7F FF``), two-frame answers with 0x00 padding.
+- the ELM327-emulator project's "car" scenario, captured from a real car: ``41 00 BE 3F A8
+  13``, monitor status, live values, ``43 00``, mode 02 refused (``7F 02 12``), and mode 06
+  with the EGR monitor bank 1 (``46 31 BD 17 07 47 00 63 FF FF``) and catalyst, O2 sensor and
+  misfire monitors, multi-frame answers with 0x00 padding.
 """
 
 from __future__ import annotations
@@ -152,11 +154,36 @@ JAGUAR = {
     ],
 }
 
-MODE06 = {
+# The ELM327-emulator project's "car" scenario, answers captured from a real car's engine
+# ECU (first recorded value of each request).
+CAR = {
+    bytes.fromhex("0100"): ["7E8 06 41 00 BE 3F A8 13"],
+    bytes.fromhex("0101"): ["7E8 06 41 01 00 07 A1 00"],
+    bytes.fromhex("010B"): ["7E8 03 41 0B 26"],
+    bytes.fromhex("010C"): ["7E8 04 41 0C 14 5F"],
+    bytes.fromhex("010F"): ["7E8 03 41 0F 39"],
+    bytes.fromhex("0111"): ["7E8 03 41 11 2B"],
+    bytes.fromhex("03"): ["7E8 02 43 00"],
+    bytes.fromhex("07"): ["7E8 02 47 00"],
+    bytes.fromhex("020200"): ["7E8 03 7F 02 12"],
     bytes.fromhex("0600"): ["7E8 06 46 00 C0 00 00 01"],
-    bytes.fromhex("0620"): ["7E8 06 46 20 80 01 00 00"],
+    bytes.fromhex("0601"): [
+        "7E8 10 13 46 01 8E 0B 02 27",
+        "7E8 21 00 A9 4D BA 01 91 8D",
+        "7E8 22 01 9D 00 B4 02 2F 00",
+    ],
+    bytes.fromhex("0620"): ["7E8 06 46 20 80 00 80 01"],
     bytes.fromhex("0621"): ["7E8 10 0A 46 21 A9 86 02 E5", "7E8 21 02 D0 7F FF 00 00 00"],
     bytes.fromhex("0631"): ["7E8 10 0A 46 31 BD 17 07 47", "7E8 21 00 63 FF FF 00 00 00"],
+    bytes.fromhex("0640"): ["7E8 06 46 40 00 00 00 01"],
+    bytes.fromhex("0660"): ["7E8 06 46 60 00 00 00 01"],
+    bytes.fromhex("0680"): ["7E8 06 46 80 00 00 00 01"],
+    bytes.fromhex("06A0"): ["7E8 06 46 A0 F8 00 00 00"],
+    bytes.fromhex("06A1"): [
+        "7E8 10 13 46 A1 0B 24 00 00",
+        "7E8 21 00 00 FF FF A1 0C 24",
+        "7E8 22 00 00 00 00 FF FF 00",
+    ],
 }
 
 

@@ -1,0 +1,65 @@
+"""``obd-scan dtc``: confirmed, pending and permanent DTCs with their description and size."""
+
+from __future__ import annotations
+
+import argparse
+
+from scantool import render
+from scantool.command import add_obd_options, open_client, outcome, print_json
+from scantool.scan import DTC_MODES, EcuReport, ScanResult, read_dtcs
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "dtc",
+        help="confirmed, pending and permanent DTCs, with the fault size the ECU reports",
+        description="Read modes 03, 07 and 0A; for an ECU with DTCs also its freeze frames "
+        "(mode 02) and on-board test results (mode 06), which give the fault's size.",
+    )
+    add_obd_options(parser, ecu=False)
+    parser.add_argument(
+        "--no-details", action="store_true", help="codes only: skip freeze frames and mode 06"
+    )
+    parser.set_defaults(func=run)
+
+
+def _dtc_lines(report: EcuReport, kind: str) -> list[str]:
+    entries = report.dtcs.get(kind)
+    if entries is None:
+        return [f"  {kind:<10} (no answer)"]
+    if not entries:
+        return [f"  {kind:<10} none"]
+    lines = []
+    for dtc in entries:
+        text = dtc["description"] or "(no standard description known)"
+        lines.append(f"  {kind:<10} {dtc['code']}  {text}")
+        for test in report.related_tests(dtc["code"]):
+            lines.append(f"  {'':<10}   size: {render.test_line(test)}")
+        frame = report.freeze_frame_of(dtc["code"])
+        if frame is not None:
+            shown = ", ".join(f"{v.name} {v.text}" for v in frame[1] if v.pid != 0x02)
+            lines.append(f"  {'':<10}   freeze frame {frame[0]}: {shown}")
+    return lines
+
+
+def format_dtcs(result: ScanResult) -> list[str]:
+    lines = [f"bus: {result.bus}"]
+    for ecu_id in sorted(result.ecus):
+        report = result.ecus[ecu_id]
+        lines.append(render.ecu_heading(report))
+        if report.status is not None:
+            lines.append(f"  status     {render.status_line(report.status)}")
+        for kind in DTC_MODES:
+            lines.extend(_dtc_lines(report, kind))
+        lines.extend(f"  {line}" for line in render.refusal_lines(report))
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    with open_client(args) as client:
+        result = read_dtcs(client, details=not args.no_details)
+    if args.json:
+        print_json(result.as_dict())
+    elif result.answered:
+        print("\n".join(format_dtcs(result)))
+    return int(outcome(result, "modes 03/07/0A", args.timeout))

@@ -1,0 +1,49 @@
+"""``obd-scan freeze``: the freeze frames (mode 02) each ECU stored with its DTCs."""
+
+from __future__ import annotations
+
+import argparse
+
+from scantool import render
+from scantool.command import add_obd_options, open_client, outcome, print_json
+from scantool.scan import ScanResult, read_freeze_frames
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "freeze",
+        help="freeze frames: the conditions stored when a DTC was set",
+        description="Read mode 02 frames 0, 1, ... from each ECU that answers.",
+    )
+    add_obd_options(parser)
+    parser.set_defaults(func=run)
+
+
+def format_frames(result: ScanResult) -> list[str]:
+    lines = [f"bus: {result.bus}"]
+    for ecu_id in sorted(result.ecus):
+        report = result.ecus[ecu_id]
+        lines.append(render.ecu_heading(report))
+        if not report.freeze_frames:
+            lines.append("  no freeze frame stored")
+        for frame, values in report.freeze_frames.items():
+            lines.append(f"  frame {frame}")
+            lines.extend(f"    {render.value_line(v)}" for v in values)
+        lines.extend(f"  {line}" for line in render.refusal_lines(report))
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    with open_client(args) as client:
+        result = ScanResult(client.bus_name)
+        if args.ecu is not None:
+            ecus = [args.ecu]
+        else:
+            ecus = [a.ecu_id for a in client.request(b"\x02\x00\x00")]
+        for ecu_id in ecus:
+            read_freeze_frames(client, result, ecu_id)
+    if args.json:
+        print_json(result.as_dict())
+    elif result.answered:
+        print("\n".join(format_frames(result)))
+    return int(outcome(result, "mode 02", args.timeout))
