@@ -214,11 +214,15 @@ class EngineSimulation:
         if not math.isfinite(t_s):
             raise ValueError(f"time {t_s!r} s must be finite")
         while self._t < t_s - 1e-12:
-            h = min(self.step_s, t_s - self._t)
+            t_next = min(self._t + self.step_s, t_s)
             for fault in self._faults:
-                if self._t + 1e-12 < fault.onset_s < self._t + h:
-                    h = fault.onset_s - self._t
-            self._step(h)
+                # Component faults change the physics: a step must start at their onset.
+                # Sensor faults act on measure() only and leave the steps alone.
+                if not fault.family.is_sensor and self._t + 1e-12 < fault.onset_s < t_next:
+                    t_next = fault.onset_s
+            self._step(t_next)
+        # A remainder below 1e-12 s is rounding of the summed steps: land on t_s exactly.
+        self._t = max(self._t, t_s)
 
     def _delayed_fuel(self, delay_s: float) -> float:
         when = self._t - delay_s
@@ -233,9 +237,10 @@ class EngineSimulation:
             later_t, later_fuel = earlier_t, earlier_fuel
         return history[0][1]
 
-    def _step(self, h: float) -> None:
+    def _step(self, t_next: float) -> None:
         params = self.params
         t = self._t
+        h = t_next - t
         m = FaultMagnitudes.at(self._faults, t)
         load = self.mode.load(t)
         if self._controller is not None:
@@ -255,7 +260,10 @@ class EngineSimulation:
             egr_closed_fraction=m.egr_closed_fraction,
         )
         self._fuel_history[-1] = (t, model.fuel_flow_kg_s(params, present))
-        fuel = self._delayed_fuel(model.torque_delay_s(params, state.engine_speed_krpm))
+        delay = model.torque_delay_s(params, state.engine_speed_krpm)
+        # Without a delay the fuel follows each Runge-Kutta stage; with one, the fuel injected
+        # a delay ago is held over the step (an injection per cycle, far longer than a step).
+        fuel = self._delayed_fuel(delay) if delay > 0.0 else None
 
         def rate(p: float, temp: float, n: float) -> model.Derivatives:
             return model.derivatives(
@@ -311,7 +319,7 @@ class EngineSimulation:
                 + k4.engine_speed_krpm_s
             ),
         )
-        self._t = t + h
+        self._t = t_next
         self._fuel_history.append((self._t, self._fuel_history[-1][1]))
         # Keep about a second of history: far more than the longest delay (~0.25 s at idle).
         while len(self._fuel_history) > 2 and self._fuel_history[1][0] < self._t - 1.0:
