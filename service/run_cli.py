@@ -1,0 +1,160 @@
+"""``fdi-service run``: the diagnostic service on a CAN bus, until SIGINT or SIGTERM.
+
+The bus is configured the python-can way (``--interface/--channel/--bitrate``,
+``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE``, python-can config files); the service's
+own options are the fields of :class:`service.settings.ServiceSettings`, one flag each
+(``--state-dir``, ``--model``, ``--sample-period-s`` ...), over ``FDI_*`` variables and a
+``--config`` file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import enum
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+import can
+import can.cli
+
+from service.model_io import ModelFileError
+from service.runtime import Service
+from service.settings import ServiceSettings, SettingsError, load_settings
+from service.state_store import StateFileError
+
+__all__ = ["add_parser", "add_settings_arguments", "settings_from_args", "run", "JsonFormatter"]
+
+log = logging.getLogger(__name__)
+
+
+class JsonFormatter(logging.Formatter):
+    """One JSON object per log record (for journald/ELK-style collection)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        entry = {
+            "time": time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created))
+            + f".{int(record.msecs):03d}Z",
+            "level": record.levelname.lower(),
+            "logger": record.name,
+            "message": record.getMessage(),
+        }
+        if record.exc_info:
+            entry["exception"] = self.formatException(record.exc_info)
+        return json.dumps(entry)
+
+
+def _field_type(annotation: Any) -> Any:
+    """The argparse type of a settings field (``Path | None`` -> ``Path``)."""
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
+        annotation = next(a for a in typing.get_args(annotation) if a is not type(None))
+    return annotation
+
+
+def add_settings_arguments(parser: argparse.ArgumentParser, *, skip: tuple[str, ...] = ()) -> None:
+    """One flag per :class:`ServiceSettings` field; unset flags leave env/file/default."""
+    group = parser.add_argument_group(
+        "service settings (also FDI_<NAME> variables or a --config file)"
+    )
+    group.add_argument("--config", type=Path, metavar="FILE", help="settings file, TOML or JSON")
+    for name, field in ServiceSettings.model_fields.items():
+        if name in skip:
+            continue
+        kind = _field_type(field.annotation)
+        default = field.get_default(call_default_factory=True)
+        if isinstance(default, enum.Enum):
+            default = default.value
+        options: dict[str, Any] = {
+            "dest": name,
+            "default": None,
+            "help": f"{field.description} (default: {default})",
+        }
+        if isinstance(kind, type) and issubclass(kind, enum.Enum):
+            options["choices"] = [member.value for member in kind]
+        else:
+            options["type"] = kind
+            options["metavar"] = (
+                name.rsplit("_", 1)[-1].upper()
+                if kind in (int, float)
+                else ("DIR" if name.endswith("_dir") else "FILE" if kind is Path else "TEXT")
+            )
+        group.add_argument("--" + name.replace("_", "-"), **options)
+
+
+def settings_from_args(args: argparse.Namespace, **overrides: Any) -> ServiceSettings:
+    """Settings from the parsed flags (those given), the environment and ``--config``."""
+    given = {name: getattr(args, name, None) for name in ServiceSettings.model_fields}
+    given.update(overrides)
+    return load_settings(args.config, **given)
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    parser: argparse.ArgumentParser = sub.add_parser(
+        "run",
+        help="run the diagnostic service on a CAN bus",
+        description=(
+            "Decode the engine's sensor frames, diagnose and adapt on every sample, keep the "
+            "DTC memory, broadcast FdiFaultStatus and answer OBD-II requests (0x7DF/0x7E0 -> "
+            "0x7E8) until SIGINT/SIGTERM, which save the state and stop cleanly."
+        ),
+        epilog="example: fdi-service run -i socketcan -c vcan0 --state-dir /var/lib/airpath-fdi",
+    )
+    can.cli.add_bus_arguments(parser)
+    add_settings_arguments(parser)
+    parser.add_argument("--log-json", action="store_true", help="log one JSON object per line")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def _configure_logging(args: argparse.Namespace) -> None:
+    # A service reports its status line and DTC events at INFO even without -v.
+    if not getattr(args, "verbose", 0):
+        logging.getLogger("service").setLevel(logging.INFO)
+    if args.log_json:
+        for handler in logging.getLogger().handlers:
+            handler.setFormatter(JsonFormatter())
+
+
+def run(args: argparse.Namespace) -> int:
+    _configure_logging(args)
+    try:
+        settings = settings_from_args(args)
+    except SettingsError as exc:
+        print(f"fdi-service run: {exc}", file=sys.stderr)
+        return 2
+    try:
+        bus = can.cli.create_bus_from_namespace(args)
+    except (can.CanError, ValueError, OSError, ImportError) as exc:
+        print(f"fdi-service run: cannot open the CAN bus: {exc}", file=sys.stderr)
+        return 2
+    try:
+        try:
+            service = Service(bus, settings)
+        except (ModelFileError, StateFileError, SettingsError) as exc:
+            print(f"fdi-service run: {exc}", file=sys.stderr)
+            return 2
+        stop = threading.Event()
+
+        def on_signal(signum: int, _frame: types.FrameType | None) -> None:
+            log.info("%s received: stopping", signal.Signals(signum).name)
+            stop.set()
+
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        service.start()
+        try:
+            while not stop.wait(0.5):
+                pass
+        finally:
+            service.stop()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    finally:
+        bus.shutdown()
+    return 0
