@@ -345,11 +345,13 @@ class SensorBroadcaster:
     def inject_fault(self, fault: Fault) -> Fault:
         """Add ``fault`` to the running simulation; an onset already past means now.
 
-        Returns the fault as added (with its onset moved to the current time if it was past).
+        "Now" is the next tick, the first whose frames are not sent yet, so that the first
+        frame after the onset carries the fault. Returns the fault as added (with its onset
+        so moved if it was past).
         """
         with self._lock:
-            if fault.onset_s < self.simulation.t_s:
-                fault = dataclasses.replace(fault, onset_s=self.simulation.t_s)
+            if fault.onset_s < self.next_tick_s:
+                fault = dataclasses.replace(fault, onset_s=self.next_tick_s)
             self.simulation.add_fault(fault)
             log.info("scheduled fault %s", describe_fault(fault))
         return fault

@@ -2,16 +2,27 @@
 
 from __future__ import annotations
 
+import logging
+import sys
+
+import can
 import pytest
+from e2e_support import ProcessGroup, start_hub, wait_for
 
 from dbc import load_engine_database
-from dbc.codec import FrameCodec
+from dbc.codec import AliveCounterCheck, FrameCodec
 from simulator.broadcast import (
     CyclicFrame,
     FrameSchedule,
+    SensorBroadcaster,
     SensorFrameEncoder,
     cyclic_frames,
+    sensor_signals,
 )
+from simulator.cli import main as engine_sim
+from simulator.faults import Fault, FaultFamily
+from simulator.modes import parse_mode
+from simulator.simulation import EngineSimulation
 
 
 @pytest.fixture(scope="module")
@@ -90,3 +101,280 @@ def test_encoder_counters_step_per_frame_and_checksums_hold(database, codec):
     assert database.decode_message(manifold_frame.frame_id, payload)[
         "ManifoldPressure"
     ] == pytest.approx(0.61, abs=0.00005)
+
+
+# -- frames on a python-can virtual bus, through the real simulation -------------------------
+
+RESOLUTION = {  # half a DBC step: the most rounding may move a value
+    "EngineSpeed": 0.25 / 2,
+    "ThrottleAngle": 0.01 / 2,
+    "ManifoldPressure": 0.0001 / 2,
+    "ManifoldTemperature": 0.01 / 2,
+}
+
+
+@pytest.fixture
+def virtual_bus(request):
+    """A sending bus that keeps the broadcaster's simulated-time stamps, and a receiver."""
+    channel = f"test-broadcast-{request.node.name}"
+    sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    receiver = can.Bus(interface="virtual", channel=channel)
+    yield sender, receiver
+    receiver.shutdown()
+    sender.shutdown()
+
+
+def drain(bus: can.BusABC) -> list[can.Message]:
+    messages = []
+    while (msg := bus.recv(timeout=0)) is not None:
+        messages.append(msg)
+    return messages
+
+
+def decoded_by_name(database, messages):
+    """(simulated time, {signal: value}) per frame, by message name; cantools decodes."""
+    frames: dict[str, list[tuple[float, dict]]] = {}
+    for msg in messages:
+        message = database.get_message_by_frame_id(msg.arbitration_id)
+        frames.setdefault(message.name, []).append(
+            (msg.timestamp, message.decode(msg.data, decode_choices=False))
+        )
+    return frames
+
+
+def test_frames_match_the_model_state_within_the_dbc_resolution(virtual_bus, database):
+    sender, receiver = virtual_bus
+    # A throttle step, so that every signal moves while the frames are sent.
+    simulation = EngineSimulation(mode=parse_mode("step:22:38@0.5"))
+    broadcaster = SensorBroadcaster(sender, simulation)
+    truth = {}
+    while broadcaster.next_tick_s <= 2.0:
+        broadcaster.step()
+        truth[round(simulation.t_s, 3)] = sensor_signals(simulation.true_measurement())
+    frames = decoded_by_name(database, drain(receiver))
+    assert {name: len(v) for name, v in frames.items()} == {
+        "EngineSpeedThrottle": 201,
+        "IntakeManifold": 101,
+    }
+    checked = 0
+    for name, received in frames.items():
+        for t_s, values in received:
+            for signal, value in values.items():
+                if signal in RESOLUTION:
+                    assert value == pytest.approx(
+                        truth[round(t_s, 3)][signal], abs=RESOLUTION[signal] + 1e-9
+                    ), (name, signal, t_s)
+                    checked += 1
+    assert checked == 2 * (201 + 101)
+    speeds = [values["EngineSpeed"] for _, values in frames["EngineSpeedThrottle"]]
+    assert speeds[-1] > speeds[0] + 100  # the step really moved the engine
+
+
+def test_frames_arrive_at_the_dbc_cycle_times_over_simulated_time(virtual_bus, database):
+    sender, receiver = virtual_bus
+    broadcaster = SensorBroadcaster(sender, EngineSimulation(noise_fraction=0.02, seed=3))
+    assert broadcaster.run_until(10.0) == 1001 + 501
+    received = drain(receiver)
+    for message in database.messages:
+        if "ENGINE" not in message.senders:
+            continue
+        stamps = [m.timestamp for m in received if m.arbitration_id == message.frame_id]
+        assert len(stamps) == round(10_000 / message.cycle_time) + 1
+        gaps = {round(b - a, 6) for a, b in zip(stamps, stamps[1:], strict=False)}
+        assert gaps == {message.cycle_time / 1000}
+    assert broadcaster.send_errors == 0
+
+
+def test_counters_step_and_checksums_hold_on_the_bus(virtual_bus, codec):
+    sender, receiver = virtual_bus
+    SensorBroadcaster(sender, EngineSimulation(noise_fraction=0.02, seed=4)).run_until(1.0)
+    checks: dict[int, AliveCounterCheck] = {}
+    counters: dict[int, list[int]] = {}
+    for msg in drain(receiver):
+        values = codec.decode(msg.arbitration_id, bytes(msg.data))  # raises on a bad CRC
+        counter = values[codec.counter_signal(msg.arbitration_id)]
+        counters.setdefault(msg.arbitration_id, []).append(counter)
+        assert checks.setdefault(msg.arbitration_id, AliveCounterCheck()).accept(counter)
+    assert set(counters) == {0x120, 0x121}
+    for frame_id, sequence in counters.items():
+        assert sequence == [k % 16 for k in range(len(sequence))]
+        assert checks[frame_id].jumps == 0 and checks[frame_id].repeats == 0
+
+
+def test_a_fault_at_a_time_shows_in_the_decoded_frames(virtual_bus, database):
+    sender, receiver = virtual_bus
+    simulation = EngineSimulation()
+    broadcaster = SensorBroadcaster(sender, simulation)
+    broadcaster.inject_fault(Fault(FaultFamily.PRESSURE_SENSOR, 1.2, onset_s=1.0))
+    broadcaster.run_until(2.0)
+    manifold = decoded_by_name(database, drain(receiver))["IntakeManifold"]
+    before = [v for t, v in manifold if t < 1.0 - 1e-9]
+    after = [v for t, v in manifold if t >= 1.0 - 1e-9]
+    assert len(before) == 50 and len(after) == 51
+    p0 = before[-1]["ManifoldPressure"]
+    assert all(v["ManifoldPressure"] == pytest.approx(p0, abs=1e-4) for v in before)
+    # a sensor fault multiplies the measurement only; the engine and T_i stay where they were
+    assert all(v["ManifoldPressure"] == pytest.approx(1.2 * p0, abs=2e-4) for v in after)
+    t0 = before[-1]["ManifoldTemperature"]
+    assert all(v["ManifoldTemperature"] == pytest.approx(t0, abs=0.02) for v in after)
+
+
+def test_a_fault_injected_while_running_in_a_thread(virtual_bus, database, caplog):
+    sender, receiver = virtual_bus
+    caplog.set_level(logging.INFO, logger="simulator.broadcast")
+    simulation = EngineSimulation()
+    broadcaster = SensorBroadcaster(sender, simulation, speed=50.0)
+    broadcaster.start()
+    try:
+        wait_for("0.5 simulated s", lambda: True if broadcaster.t_s >= 0.5 else None, 10, 0.01)
+        leak = broadcaster.inject_fault(Fault(FaultFamily.LEAK, 0.2))  # onset 0: now
+        wait_for(
+            "the leak's effect",
+            lambda: True if broadcaster.t_s > leak.onset_s + 2 else None,
+            20,
+            0.01,
+        )
+    finally:
+        broadcaster.stop()
+    assert not broadcaster.running
+    assert leak.onset_s >= 0.5
+    frames = decoded_by_name(database, drain(receiver))
+    manifold = frames["IntakeManifold"]
+    p_before = [v["ManifoldPressure"] for t, v in manifold if t < leak.onset_s - 1e-9]
+    p_after = [v["ManifoldPressure"] for t, v in manifold if t > leak.onset_s + 1.5]
+    assert p_before and p_after
+    # A leak of 20 % of the air intake (eq. 4) lowers p_i at a fixed throttle.
+    assert p_after[-1] < p_before[-1] - 0.02
+    # and the last frame (0x120 goes out at every tick) is the state where the thread stopped
+    last_t, last = frames["EngineSpeedThrottle"][-1]
+    assert last_t == pytest.approx(simulation.t_s)
+    assert last["EngineSpeed"] == pytest.approx(
+        sensor_signals(simulation.true_measurement())["EngineSpeed"],
+        abs=RESOLUTION["EngineSpeed"],
+    )
+    assert f"t={leak.onset_s:.3f} s: fault active: leak 0.2" in caplog.text
+
+
+# -- engine-sim run --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def no_bus_config(monkeypatch, tmp_path):
+    """No CAN_* variables and no python-can config file in reach."""
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["--speed", "0"], "argument --speed: '0': times real time must be > 0"),
+        (["--speed", "fast"], "argument --speed: 'fast' is not a number"),
+        (["--duration", "-1"], "argument --duration: '-1'"),
+        (["--fault", "leak:2@1s"], "argument --fault: leak fault magnitude 2.0 outside"),
+        (["--fault", "valve:0.5@1"], "argument --fault: unknown fault family 'valve'"),
+        (["--fault", "leak-7@1"], "argument --fault: unknown engine state 'leak-7'"),
+        (["--fault", "leak:0.1@soon"], "argument --fault: bad fault onset time 'soon'"),
+        (["--mode", "step:22"], "argument --mode: bad profile 'step:22'"),
+        (["--load", "sine:1"], "argument --load: bad profile 'sine:1'"),
+        (["--noise", "0.9"], "argument --noise: '0.9'"),
+        (["--seed", "x"], "argument --seed: invalid int value: 'x'"),
+        (["--interface", "nonsense"], "argument -i/--interface: invalid choice: 'nonsense'"),
+        (["--scenario", "missing.json"], "argument --scenario: cannot read scenario file"),
+        ([], "no CAN interface: give --interface"),
+    ],
+)
+def test_cli_option_errors_name_the_option(options, message, capsys, no_bus_config):
+    with pytest.raises(SystemExit) as exit_info:
+        engine_sim(["run", *options])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_bad_scenario_file_is_named(tmp_path, capsys, no_bus_config):
+    scenario = tmp_path / "bad.json"
+    scenario.write_text('{"mode": {"throttle": {"kind": "constant", "value": 30}}, "x": 1}')
+    with pytest.raises(SystemExit):
+        engine_sim(["run", "-i", "virtual", "--scenario", str(scenario)])
+    err = capsys.readouterr().err
+    assert f"argument --scenario: bad scenario file {scenario}" in err
+    assert "x" in err
+
+
+def test_cli_run_on_a_virtual_bus_ends_by_duration(tmp_path, database, caplog, no_bus_config):
+    scenario = tmp_path / "scenario.json"
+    scenario.write_text(
+        '{"mode": {"throttle": {"kind": "constant", "value": 25}},'
+        ' "faults": ["pressure-over-20@0.5"]}'
+    )
+    channel = "test-broadcast-cli"
+    receiver = can.Bus(interface="virtual", channel=channel)
+    try:
+        code = engine_sim(
+            ["run", "-i", "virtual", "-c", channel, "--bus-kwargs", "preserve_timestamps=True"]
+            + ["--scenario", str(scenario), "--fault", "temp-sensor:0.9@0.7s"]
+            + ["--duration", "1", "--speed", "max"]
+        )
+        messages = drain(receiver)
+    finally:
+        receiver.shutdown()
+    assert code == 0
+    frames = decoded_by_name(database, messages)
+    assert len(frames["EngineSpeedThrottle"]) == 101
+    assert len(frames["IntakeManifold"]) == 51
+    assert all(v["ThrottleAngle"] == pytest.approx(25) for _, v in frames["EngineSpeedThrottle"])
+    pressure = {round(t, 3): v["ManifoldPressure"] for t, v in frames["IntakeManifold"]}
+    temperature = {round(t, 3): v["ManifoldTemperature"] for t, v in frames["IntakeManifold"]}
+    assert pressure[0.5] == pytest.approx(1.2 * pressure[0.48], abs=3e-4)
+    assert temperature[0.7] == pytest.approx(0.9 * temperature[0.68], abs=0.02)
+    assert "t=0.500 s: fault active: pressure-sensor 1.2" in caplog.text
+    assert "t=0.700 s: fault active: temp-sensor 0.9" in caplog.text
+    assert "stopped at t=1.000 s: 152 frames sent, 0 send errors" in caplog.text
+
+
+@pytest.fixture
+def processes(tmp_path):
+    group = ProcessGroup(tmp_path)
+    try:
+        yield group
+    finally:
+        group.stop_all()
+        group.dump_logs()  # shown by pytest for a failed test only
+
+
+def test_engine_sim_run_process_on_a_remote_hub(processes, database):
+    hub = start_hub(processes)
+    receiver = can.Bus(interface="remote", channel=hub.channel)
+    try:
+        sim = processes.start(
+            "engine-sim",
+            [sys.executable, "-m", "simulator.cli", "run", *hub.args()]
+            + ["--duration", "2", "--speed", "20", "--fault", "leak-20@1s"],
+        )
+        assert sim.popen.wait(timeout=60) == 0
+        counts = {0x120: 0, 0x121: 0}
+
+        def all_frames():
+            while (msg := receiver.recv(timeout=0.05)) is not None:
+                database.decode_message(msg.arbitration_id, msg.data)
+                counts[msg.arbitration_id] += 1
+            return True if sum(counts.values()) >= 302 else None
+
+        wait_for("the 302 frames of 2 simulated seconds", all_frames, timeout_s=20, every_s=0)
+    finally:
+        receiver.shutdown()
+    assert counts == {0x120: 201, 0x121: 101}
+    log_text = sim.log()
+    assert "t=1.000 s: fault active: leak 0.2" in log_text
+    assert "stopped at t=2.000 s: 302 frames sent" in log_text
+
+
+def test_engine_sim_run_process_stops_cleanly_on_sigterm(processes):
+    hub = start_hub(processes)
+    sim = processes.start("engine-sim", [sys.executable, "-m", "simulator.cli", "run", *hub.args()])
+    wait_for("the broadcast to start", lambda: True if "broadcasting" in sim.log() else None, 60)
+    assert sim.stop() == 0
+    assert "SIGTERM: stopping" in sim.log()
+    assert "stopped at t=" in sim.log()
