@@ -104,8 +104,8 @@ def run(args: argparse.Namespace) -> int:
                 print(json.dumps({"t_s": round(elapsed, 3), **sample.as_dict()}), flush=True)
             elif table is not None:
                 table.show(table_lines(sample, elapsed))
-            else:
-                print("\n".join(plain_lines(sample, elapsed)), flush=True)
+            elif lines := plain_lines(sample, elapsed):
+                print("\n".join(lines), flush=True)
             last = sample
             refresh += 1
             time.sleep(max(0.0, start + refresh / args.rate - time.monotonic()))

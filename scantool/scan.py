@@ -43,8 +43,8 @@ __all__ = [
 
 DTC_MODES = {"confirmed": 0x03, "pending": 0x07, "permanent": 0x0A}
 
-# Monitors whose result measures the fault behind a DTC, where J1979 names one; a test that
-# fails its limits is related to the ECU's DTCs in any case (see related_tests).
+# Monitors whose result measures the fault behind a DTC, where J1979 names one. For other
+# codes the monitor is manufacturer-defined, and the tests outside their limits are shown.
 MONITORS_FOR_DTC: dict[str, tuple[int, ...]] = {
     "P0400": (0x31,),
     "P0401": (0x31,),
@@ -53,7 +53,6 @@ MONITORS_FOR_DTC: dict[str, tuple[int, ...]] = {
     "P0172": (0x81,),
     "P0174": (0x82,),
     "P0175": (0x82,),
-    "P2279": (0x81,),
     "P0420": (0x21,),
     "P0430": (0x22,),
 }
@@ -91,9 +90,11 @@ class EcuReport:
 
     def related_tests(self, code: str) -> list[TestResult]:
         """Mode 06 results that size the fault behind ``code``: those of its standard
-        monitor, and any test outside its limits."""
-        mids = MONITORS_FOR_DTC.get(code, ())
-        return [t for t in self.tests if t.mid in mids or not t.passed]
+        monitor where J1979 names one, else every test outside its limits."""
+        mids = MONITORS_FOR_DTC.get(code)
+        if mids is not None and any(t.mid in mids for t in self.tests):
+            return [t for t in self.tests if t.mid in mids]
+        return [t for t in self.tests if not t.passed]
 
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"ecu_id": f"0x{self.ecu_id:03X}"}
