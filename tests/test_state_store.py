@@ -20,7 +20,6 @@ from service.state_store import DTC_MEMORY_FILE, StateFileError, StateStore
 from simulator.faults import FaultFamily
 
 P0401 = FAMILY_DTC[FaultFamily.EGR]
-P0106 = FAMILY_DTC[FaultFamily.PRESSURE_SENSOR]
 LIVE = LiveValues(0.61, 331.2, 3.42, 30.0, True, True)
 REPO = Path(__file__).resolve().parents[1]
 
