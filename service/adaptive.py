@@ -105,6 +105,7 @@ class OnlineClassifier:
         threshold: float = 0.5,
         adapt: bool = True,
         novelty_factor: float = 1.5,
+        confident_learning: bool = True,
         states: tuple[EngineState, ...] = STATES,
     ) -> None:
         network.check_is_fitted()
@@ -127,6 +128,7 @@ class OnlineClassifier:
         self.threshold = float(threshold)
         self.adapt = bool(adapt)
         self.novelty_factor = float(novelty_factor)
+        self.confident_learning = bool(confident_learning)
         self.states = states
         self.provenance: dict[str, object] = {}  # where the model came from (model_io)
         self._no_fault_target = np.zeros(len(states))
@@ -176,7 +178,10 @@ class OnlineClassifier:
         distance = math.sqrt(float(np.min(np.sum((network.centres_ - z) ** 2, axis=1))))
         unknown = distance > self.novelty_radius
 
-        if self.adapt and not unknown:
+        learn = self.adapt and not unknown
+        if learn and self.confident_learning:
+            learn = bool(outputs[state] >= self.threshold)
+        if learn:
             target = np.zeros(len(self.states))
             target[state] = 1.0  # target modification (Fig. 4)
             network.adapt_one(z, target)

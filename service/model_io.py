@@ -77,6 +77,7 @@ def save_model(
             "threshold": classifier.threshold,
             "adapt": classifier.adapt,
             "novelty_factor": classifier.novelty_factor,
+            "confident_learning": classifier.confident_learning,
             "samples_seen": classifier.samples_seen,
         },
         "states": state_table(),
@@ -100,6 +101,8 @@ def save_model(
             )
             fh.flush()
             os.fsync(fh.fileno())
+        # mkstemp makes the file private (0600); a model is not a secret.
+        os.chmod(tmp_name, target.stat().st_mode & 0o777 if target.exists() else 0o644)
         os.replace(tmp_name, target)
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
@@ -183,6 +186,7 @@ def load_model(path: str | os.PathLike[str]) -> OnlineClassifier:
             threshold=float(online["threshold"]),
             adapt=bool(online["adapt"]),
             novelty_factor=float(online["novelty_factor"]),
+            confident_learning=bool(online["confident_learning"]),
         )
     except ModelFileError:
         raise

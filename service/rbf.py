@@ -9,6 +9,7 @@ hyper-parameters, ``fit`` returns ``self``, learned state ends in ``_``, ``predi
 
 from __future__ import annotations
 
+import inspect
 import warnings
 from dataclasses import dataclass
 
@@ -145,14 +146,14 @@ class RBFClassifier:
         p_nearest: int = 2,
         random_state: int = 0,
         kmeans_iter: int = 50,
-        learning_rate: float = 1e-4,
+        learning_rate: float = 1e-5,
         max_width_iterations: int = 10,
         gradient_tolerance: float = 1e-5,
         forgetting_factor: float = 0.99,
         width_floor_ratio: float = 0.1,
         width_ceiling_ratio: float = 10.0,
-        covariance_trace_max: float = 1e3,
-        initial_covariance: float = 1.0,
+        covariance_trace_max: float = 10.0,
+        initial_covariance: float = 1e-2,
     ) -> None:
         self.n_hidden = n_hidden
         self.p_nearest = p_nearest
@@ -169,20 +170,6 @@ class RBFClassifier:
 
     # ---- scikit-learn plumbing -------------------------------------------------------------
 
-    _PARAMS = (
-        "n_hidden",
-        "p_nearest",
-        "random_state",
-        "kmeans_iter",
-        "learning_rate",
-        "max_width_iterations",
-        "gradient_tolerance",
-        "forgetting_factor",
-        "width_floor_ratio",
-        "width_ceiling_ratio",
-        "covariance_trace_max",
-        "initial_covariance",
-    )
     LEARNED = (
         "classes_",
         "centres_",
@@ -193,12 +180,17 @@ class RBFClassifier:
         "training_radius_",
     )
 
+    @classmethod
+    def _param_names(cls) -> tuple[str, ...]:
+        # As scikit-learn: the hyper-parameters are exactly the arguments of __init__.
+        return tuple(p for p in inspect.signature(cls.__init__).parameters if p != "self")
+
     def get_params(self, deep: bool = True) -> dict[str, float | int]:
-        return {name: getattr(self, name) for name in self._PARAMS}
+        return {name: getattr(self, name) for name in self._param_names()}
 
     def set_params(self, **params: float | int) -> RBFClassifier:
         for name, value in params.items():
-            if name not in self._PARAMS:
+            if name not in self._param_names():
                 raise ValueError(f"unknown RBFClassifier parameter {name!r}")
             setattr(self, name, value)
         return self

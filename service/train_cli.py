@@ -1,0 +1,157 @@
+"""``fdi-service train``: off-line training of the RBF classifier on a simulator data set.
+
+    engine-sim dataset sec5 --out sec5.npz
+    fdi-service train --data sec5.npz --out service/data/default_model.npz
+
+regenerates the shipped default model (docs/classifier.md). By default the paper's two test
+sets of ``sec5`` (26 -> 34 and 34 -> 26 deg, Sec. 5.2) are held out of training and the
+fixed and adaptive classifiers are scored on them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import hashlib
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from service.adaptive import OnlineClassifier
+from service.model_io import save_model
+from service.normalisation import SteadyStateNormaliser
+from service.rbf import RBFClassifier
+from simulator.datasets import TABLE2_STEPS, Dataset, load_dataset
+
+PAPER_TEST_STEPS = ((26.0, 34.0), (34.0, 26.0))
+"""Sec. 5.2: the acceleration and deceleration sets kept for testing."""
+
+
+def paper_test_sets(dataset: Dataset) -> list[int]:
+    """The set ids of Sec. 5.2's two test sets in a ``sec5`` data set, else none."""
+    if dataset.name != "sec5":
+        return []
+    return [TABLE2_STEPS.index(step) for step in PAPER_TEST_STEPS]
+
+
+def train_classifier(
+    dataset: Dataset,
+    test_sets: Sequence[int] = (),
+    *,
+    n_hidden: int = 60,
+    p_nearest: int = 2,
+    seed: int = 0,
+    residual_window: int = 1,
+    threshold: float = 0.5,
+) -> OnlineClassifier:
+    """Fit the network on the sets of ``dataset`` not in ``test_sets`` (pure: no I/O)."""
+    present = set(np.unique(dataset.set_id).tolist())
+    unknown = sorted(set(test_sets) - present)
+    if unknown:
+        raise ValueError(f"test sets {unknown} are not in the data set (sets {sorted(present)})")
+    train = dataset.subset(sorted(present - set(test_sets)))
+    if len(train) == 0:
+        raise ValueError("no training rows left after holding out the test sets")
+    normaliser = SteadyStateNormaliser.from_values(dataset.reference)
+    network = RBFClassifier(n_hidden=n_hidden, p_nearest=p_nearest, random_state=seed)
+    network.fit(normaliser.normalise(train.X), train.state)
+    classifier = OnlineClassifier(
+        network, normaliser, residual_window=residual_window, threshold=threshold
+    )
+    classifier.provenance = {
+        "dataset": dataset.name,
+        "dataset_seed": dataset.meta.get("seed"),
+        "dataset_noise_fraction": dataset.meta.get("noise_fraction"),
+        "training_sets": sorted(present - set(test_sets)),
+        "test_sets": sorted(test_sets),
+        "training_rows": len(train),
+        "training_sha256": hashlib.sha256(
+            np.ascontiguousarray(train.X).tobytes() + train.state.astype("<i8").tobytes()
+        ).hexdigest(),
+    }
+    return classifier
+
+
+def misclassified(classifier: OnlineClassifier, dataset: Dataset, adapt: bool) -> int:
+    """Samples of ``dataset`` whose on-line decision (Fig. 4) is not their state, on a copy."""
+    online = copy.deepcopy(classifier)
+    online.adapt = adapt
+    online.reset()
+    return sum(online.step(x).state != s for x, s in zip(dataset.X, dataset.state, strict=True))
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    parser: argparse.ArgumentParser = sub.add_parser(
+        "train",
+        help="train the RBF classifier on a data set and save the model",
+        description="Off-line training of Sec. 3.2/5.2: k-means centres, P-nearest widths, "
+        "batch least-squares weights; then the fixed and adaptive classifiers are scored "
+        "on the held-out sets.",
+        epilog="example: engine-sim dataset sec5 --out sec5.npz && "
+        "fdi-service train --data sec5.npz --out model.npz",
+    )
+    parser.add_argument("--data", required=True, metavar="DATASET", help="data set (.npz/.csv)")
+    parser.add_argument("--out", required=True, metavar="MODEL", help="model file to write")
+    parser.add_argument("--hidden", type=int, default=60, help="hidden nodes n_h (default 60)")
+    parser.add_argument("--p-nearest", type=int, default=2, help="P of the width rule (2)")
+    parser.add_argument("--seed", type=int, default=0, help="k-means seed (default 0)")
+    parser.add_argument(
+        "--test-sets",
+        metavar="IDS",
+        default="paper",
+        help="set ids held out of training, comma-separated, or 'none'; default 'paper': "
+        "the two test sets of Sec. 5.2 for sec5, none otherwise",
+    )
+    parser.add_argument("--residual-window", type=int, default=1, help="M of eq. 10 (1)")
+    parser.add_argument("--threshold", type=float, default=0.5, help="r_t of eq. 11 (0.5)")
+    parser.add_argument("--no-score", action="store_true", help="skip scoring the test sets")
+    parser.set_defaults(func=run, parser=parser)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    parser: argparse.ArgumentParser = args.parser
+    try:
+        dataset = load_dataset(args.data)
+    except ValueError as exc:
+        parser.error(f"--data: {exc}")
+    if args.test_sets == "paper":
+        test_sets = paper_test_sets(dataset)
+    elif args.test_sets == "none":
+        test_sets = []
+    else:
+        try:
+            test_sets = [int(v) for v in args.test_sets.split(",")]
+        except ValueError:
+            parser.error(f"--test-sets {args.test_sets!r}: expected comma-separated set ids")
+    try:
+        classifier = train_classifier(
+            dataset,
+            test_sets,
+            n_hidden=args.hidden,
+            p_nearest=args.p_nearest,
+            seed=args.seed,
+            residual_window=args.residual_window,
+            threshold=args.threshold,
+        )
+    except ValueError as exc:
+        parser.error(str(exc))
+    try:
+        save_model(classifier, args.out)
+    except OSError as exc:
+        print(f"fdi-service train: error: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    prov = classifier.provenance
+    print(f"trained 4:{args.hidden}:17 on {prov['training_rows']} rows; wrote {args.out}")
+    if not args.no_score:
+        for set_id in test_sets:
+            part = dataset.subset([set_id])
+            fixed = misclassified(classifier, part, adapt=False)
+            adaptive = misclassified(classifier, part, adapt=True)
+            print(
+                f"test set {set_id}: misclassified {fixed}/{len(part)} fixed, "
+                f"{adaptive}/{len(part)} adaptive"
+            )
+    return 0
