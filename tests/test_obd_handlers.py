@@ -21,14 +21,8 @@ from simulator.faults import FaultFamily
 
 P0401 = FAMILY_DTC[FaultFamily.EGR]
 
-LIVE = LiveValues(
-    manifold_pressure_bar=0.61,
-    manifold_temperature_k=331.2,
-    engine_speed_krpm=3.42,
-    throttle_deg=30.0,
-    intake_manifold_valid=True,
-    engine_speed_throttle_valid=True,
-)
+# 0.61 bar, 331.2 K, 3420 rpm, 30 deg; both frames fresh.
+LIVE = LiveValues(0.61, 331.2, 3.42, 30.0, True, True)
 CONFIG = DebounceConfig(pending_after_samples=2, confirmed_after_samples=4, passed_after_samples=5)
 
 
