@@ -374,6 +374,14 @@ class SensorBroadcaster:
             self.bus.send(message)
         except can.CanError as exc:
             self.send_errors += 1
-            log.warning("t=%.3f s: 0x%03X not sent: %s", self.t_s, message.arbitration_id, exc)
+            # A full transmit queue fails many frames in a row: log the first of each 1000.
+            if self.send_errors % 1000 == 1:
+                log.warning(
+                    "t=%.3f s: 0x%03X not sent (%d send errors so far): %s",
+                    self.t_s,
+                    message.arbitration_id,
+                    self.send_errors,
+                    exc,
+                )
         else:
             self.frames_sent += 1

@@ -255,6 +255,17 @@ def test_a_fault_injected_while_running_in_a_thread(virtual_bus, database, caplo
     assert f"t={leak.onset_s:.3f} s: fault active: leak 0.2" in caplog.text
 
 
+def test_a_bus_that_refuses_frames_is_counted_not_raised(virtual_bus, caplog):
+    sender, _ = virtual_bus
+    broadcaster = SensorBroadcaster(sender, EngineSimulation())
+    sender.shutdown()  # a closed bus raises CanOperationError on send
+    assert broadcaster.run_until(0.1) == 0
+    assert broadcaster.send_errors == 11 + 6
+    assert broadcaster.t_s == pytest.approx(0.1)  # the engine ran on
+    assert "0x120 not sent (1 send errors so far)" in caplog.text
+    assert len(caplog.records) == 1  # one warning, not one per frame
+
+
 # -- engine-sim run --------------------------------------------------------------------------
 
 
