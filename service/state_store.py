@@ -123,10 +123,14 @@ class StateStore:
         try:
             return parse(json.loads(raw.decode("utf-8")))
         except (UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError is a ValueError
-            self._set_aside(name, exc)
+            self.quarantine(name, exc)
             return None
 
-    def _set_aside(self, name: str, reason: Exception) -> None:
+    def quarantine(self, name: str, reason: Exception | str) -> Path:
+        """Set a corrupt state file aside: renamed, logged by name, listed in ``set_aside``.
+
+        For files this store does not parse itself (the adapted model) as for its own.
+        """
         source = self.path(name)
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
         target = source.with_name(f"{name}.corrupt-{stamp}")
@@ -143,6 +147,9 @@ class StateStore:
             reason,
             target.name,
         )
+        return target
+
+    _set_aside = quarantine  # the name service/runtime.py first used
 
     # --- the DTC memory ------------------------------------------------------------------
 

@@ -103,6 +103,16 @@ def confirmed_memory_bytes(tmp_path: Path) -> bytes:
     return other.save_dtc_memory(confirmed_memory()).read_bytes()
 
 
+def test_files_parsed_elsewhere_can_be_set_aside_by_name(tmp_path, caplog):
+    store = StateStore(tmp_path)
+    store.write_bytes("adapted-model.npz", b"not a model")
+    with caplog.at_level(logging.ERROR, logger="service.state_store"):
+        aside = store.quarantine("adapted-model.npz", "bad zip file")
+    assert not (tmp_path / "adapted-model.npz").exists()
+    assert aside.read_bytes() == b"not a model" and store.set_aside == [aside]
+    assert "adapted-model.npz" in caplog.text and "bad zip file" in caplog.text
+
+
 def test_bad_state_file_names_are_refused(tmp_path):
     store = StateStore(tmp_path)
     for name in ("", "../x", ".hidden"):
