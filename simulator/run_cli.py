@@ -11,6 +11,7 @@ import argparse
 import logging
 import math
 import signal
+import threading
 from types import FrameType
 from typing import Any
 
@@ -241,10 +242,21 @@ def _describe(profile: Profile | None, unit: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     parser: argparse.ArgumentParser = args.run_parser
+    # What is injected and when is this command's output: shown without -v (and the loggers
+    # put back afterwards, for callers in the same process).
+    loggers = [logging.getLogger(name) for name in ("simulator.broadcast", __name__)]
+    levels = [logger.level for logger in loggers]
     if args.verbose == 0:
-        # What is injected and when is this command's output, shown without -v.
-        for name in ("simulator.broadcast", __name__):
-            logging.getLogger(name).setLevel(logging.INFO)
+        for logger in loggers:
+            logger.setLevel(logging.INFO)
+    try:
+        return _broadcast(args, parser)
+    finally:
+        for logger, level in zip(loggers, levels, strict=True):
+            logger.setLevel(level)
+
+
+def _broadcast(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     simulation = simulation_from_args(args, parser)
     bus = _open_bus(args, parser)
     broadcaster = SensorBroadcaster(bus, simulation, speed=args.speed)
@@ -253,7 +265,10 @@ def run(args: argparse.Namespace) -> int:
         log.info("%s: stopping", signal.Signals(signum).name)
         broadcaster.stop(timeout_s=0)
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # Signal handlers can only be set from the main thread (a caller may run us in another).
+    in_main = threading.current_thread() is threading.main_thread()
+    signals = (signal.SIGINT, signal.SIGTERM) if in_main else ()
+    previous = {sig: signal.signal(sig, on_signal) for sig in signals}
     try:
         broadcaster.run(args.duration)
     finally:
