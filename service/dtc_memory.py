@@ -336,6 +336,11 @@ class DtcMemory:
         """Readiness: the monitor has passed a run or detected its fault since the last clear."""
         return self._records[FAMILY_DTC[family]].completed_since_clear
 
+    def monitor_complete_this_cycle(self, family: FaultFamily) -> bool:
+        """PID 0x41: the monitor has passed a run or detected its fault in this cycle."""
+        record = self._records[FAMILY_DTC[family]]
+        return record.failed_this_cycle or record.passed_this_cycle
+
     def _select(self, keep: Any) -> list[Dtc]:
         # Oldest detection first, as a scan tool lists them.
         chosen = [r for r in self._records.values() if keep(r)]

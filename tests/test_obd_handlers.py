@@ -105,7 +105,7 @@ def test_supported_pid_bitmaps():
     ecu = view()
     assert hexes(ask("0100", ecu)) == "41 00 80 32 80 11"
     assert hexes(ask("0120", ecu)) == "41 20 00 00 00 01"
-    assert hexes(ask("0140", ecu)) == "41 40 00 0C 00 00"
+    assert hexes(ask("0140", ecu)) == "41 40 80 0C 00 00"
     listed = set()
     for base, command in ((0x00, obd.commands.PIDS_A), (0x20, obd.commands.PIDS_B),
                           (0x40, obd.commands.PIDS_C)):  # fmt: skip
@@ -201,6 +201,22 @@ def test_monitor_status_fresh_after_fault_and_decoded():
     status = decode(obd.commands.STATUS, answer)
     assert status.MIL and status.DTC_count == 2
     assert status.COMPONENT_MONITORING.complete and status.EGR_VVT_SYSTEM_MONITORING.complete
+
+
+def test_monitor_status_this_cycle():
+    memory = egr_confirmed()
+    ecu = view(memory)
+    # EGR detected in this cycle; MAP/IAT/leak have not yet passed a 5-sample run in it.
+    answer = ask("0141", ecu)
+    assert hexes(answer) == "41 41 00 44 80 00"
+    status = decode(obd.commands.STATUS_DRIVE_CYCLE, answer)
+    assert status.EGR_VVT_SYSTEM_MONITORING.complete
+    assert not status.COMPONENT_MONITORING.complete
+    fault(memory, FaultFamily.NONE, 0.0, 5)
+    assert hexes(ask("0141", ecu)) == "41 41 00 04 80 00"
+    memory.end_operation_cycle()  # a new cycle: nothing complete in it yet
+    assert hexes(ask("0141", ecu)) == "41 41 00 44 80 80"
+    assert hexes(ask("0101", ecu)) == "41 01 81 04 80 00"  # since clear: all complete
 
 
 def test_obd_standard_is_configurable_and_decoded():

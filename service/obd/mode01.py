@@ -13,6 +13,7 @@ PID   meaning                                data (J1979 scaling)
 0x0F  intake air temperature                 A - 40 degC (manifold temperature; -40..215 degC)
 0x11  throttle position                      100 A / 255 % of 90 deg full travel
 0x1C  OBD standard this vehicle conforms to  A (configurable; 5 = not OBD compliant)
+0x41  monitor status this drive cycle     A: 0; B-D: monitors enabled / not complete this cycle
 0x4D  time run with MIL on                   256 A + B minutes
 0x4E  time since trouble codes cleared       256 A + B minutes
 ====  =====================================  ====================================================
@@ -47,6 +48,7 @@ __all__ = [
     "encode_live_pid",
     "is_supported",
     "monitor_status",
+    "monitor_status_this_cycle",
     "handle",
 ]
 
@@ -59,6 +61,7 @@ PID_ENGINE_SPEED = 0x0C
 PID_INTAKE_AIR_TEMPERATURE = 0x0F
 PID_THROTTLE_POSITION = 0x11
 PID_OBD_STANDARD = 0x1C
+PID_MONITOR_STATUS_THIS_CYCLE = 0x41
 PID_TIME_WITH_MIL_ON = 0x4D
 PID_TIME_SINCE_CLEAR = 0x4E
 
@@ -110,7 +113,13 @@ LIVE_PIDS: dict[int, Callable[[LiveValues], bytes | None]] = {
 """The PIDs read from live values; service 02 reads the same from the freeze frame."""
 
 SUPPORTED_PIDS = frozenset(
-    {PID_MONITOR_STATUS, PID_OBD_STANDARD, PID_TIME_WITH_MIL_ON, PID_TIME_SINCE_CLEAR}
+    {
+        PID_MONITOR_STATUS,
+        PID_OBD_STANDARD,
+        PID_MONITOR_STATUS_THIS_CYCLE,
+        PID_TIME_WITH_MIL_ON,
+        PID_TIME_SINCE_CLEAR,
+    }
     | set(LIVE_PIDS)
 )
 
@@ -120,21 +129,33 @@ def encode_live_pid(pid: int, live: LiveValues) -> bytes | None:
     return LIVE_PIDS[pid](live)
 
 
-def monitor_status(memory: DtcMemory) -> bytes:
-    """PID 0x01: MIL, DTC count and readiness (spark ignition).
+_COMPONENT_MONITORS = (FaultFamily.LEAK, FaultFamily.PRESSURE_SENSOR, FaultFamily.TEMP_SENSOR)
+
+
+def _readiness(complete: Callable[[FaultFamily], bool]) -> bytes:
+    """Bytes B-D of PIDs 0x01/0x41 (spark ignition: B bit 3 = 0).
 
     B bit 2: comprehensive components monitored (the leak, MAP and IAT monitors), bit 6 set
-    while any of them has not completed since the clear; misfire and fuel system are not
-    monitored. C bit 7: EGR system monitored, D bit 7 set while it has not completed.
+    while any of them is not complete; misfire and fuel system are not monitored. C bit 7:
+    EGR system monitored, D bit 7 set while it is not complete.
     """
+    components_done = all(complete(f) for f in _COMPONENT_MONITORS)
+    b = 0x04 | (0 if components_done else 0x40)
+    d = 0 if complete(FaultFamily.EGR) else 0x80
+    return bytes((b, 0x80, d))
+
+
+def monitor_status(memory: DtcMemory) -> bytes:
+    """PID 0x01: MIL and confirmed DTC count, readiness since the DTCs were cleared."""
     count = min(len(memory.confirmed_dtcs()), 0x7F)
     a = (0x80 if memory.mil_on else 0) | count
-    components = (FaultFamily.LEAK, FaultFamily.PRESSURE_SENSOR, FaultFamily.TEMP_SENSOR)
-    components_done = all(memory.monitor_complete(f) for f in components)
-    b = 0x04 | (0 if components_done else 0x40)  # bit 3 = 0: spark ignition
-    c = 0x80
-    d = 0 if memory.monitor_complete(FaultFamily.EGR) else 0x80
-    return bytes((a, b, c, d))
+    return bytes((a,)) + _readiness(memory.monitor_complete)
+
+
+def monitor_status_this_cycle(memory: DtcMemory) -> bytes:
+    """PID 0x41: byte A reserved (0); every monitor is enabled in every cycle, so B-D are
+    those of PID 0x01 with completion counted within the current operation cycle."""
+    return b"\0" + _readiness(memory.monitor_complete_this_cycle)
 
 
 def _minutes(seconds: float) -> bytes:
@@ -155,6 +176,8 @@ def _answer(pid: int, ecu: EcuView) -> bytes | None:
         return encode_live_pid(pid, ecu.live)
     if pid == PID_MONITOR_STATUS:
         return monitor_status(ecu.memory)
+    if pid == PID_MONITOR_STATUS_THIS_CYCLE:
+        return monitor_status_this_cycle(ecu.memory)
     if pid == PID_OBD_STANDARD:
         return bytes((ecu.identity.obd_standard,))
     if pid == PID_TIME_WITH_MIL_ON:
