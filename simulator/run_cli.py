@@ -12,17 +12,18 @@ import logging
 import math
 import signal
 import threading
+from collections.abc import Callable
 from types import FrameType
-from typing import Any
+from typing import Any, TypeVar
 
 import can
 import can.cli
 import can.util
 
 from simulator.broadcast import SensorBroadcaster, describe_fault
-from simulator.faults import Fault, parse_fault
+from simulator.datasets import DEFAULT_NOISE
+from simulator.faults import parse_fault
 from simulator.modes import (
-    OperatingMode,
     Profile,
     Scenario,
     load_scenario,
@@ -34,29 +35,19 @@ from simulator.simulation import EngineSimulation
 
 log = logging.getLogger(__name__)
 
-DEFAULT_NOISE_FRACTION = 0.02
-"""Sec. 5.1: zero-mean normal noise of about 2 % of each signal's mean amplitude."""
+T = TypeVar("T")
 
 
-def _fault(text: str) -> Fault:
-    try:
-        return parse_fault(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+def _argument_type(parse: Callable[[str], T]) -> Callable[[str], T]:
+    """An argparse ``type`` from a parser that raises ValueError naming what is wrong."""
 
+    def convert(text: str) -> T:
+        try:
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
 
-def _mode(text: str) -> OperatingMode:
-    try:
-        return parse_mode(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _load(text: str) -> Profile:
-    try:
-        return parse_load(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    return convert
 
 
 def _number(text: str, what: str, *, allow_zero: bool = False) -> float:
@@ -117,7 +108,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     scenario.add_argument(
         "--mode",
-        type=_mode,
+        type=_argument_type(parse_mode),
         metavar="PROFILE|pid:PROFILE",
         help=(
             "open-loop throttle profile in deg (30, step:22:38@5, sine:25:35:20, saw:25:35:20, "
@@ -127,7 +118,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     scenario.add_argument(
         "--load",
-        type=_load,
+        type=_argument_type(parse_load),
         metavar="PROFILE",
         help="load-power factor profile on k_b n^3 (1.0, sine:0.8:1.2:30, saw:0.8:1.2:30)",
     )
@@ -140,7 +131,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     scenario.add_argument(
         "--fault",
         action="append",
-        type=_fault,
+        type=_argument_type(parse_fault),
         default=[],
         metavar="FAMILY:SIZE@TIME|PRESET@TIME",
         help=(
@@ -153,11 +144,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         "--noise",
         nargs="?",
         type=_noise,
-        const=DEFAULT_NOISE_FRACTION,
+        const=DEFAULT_NOISE,
         metavar="FRACTION",
         help=(
             "measurement noise as a fraction of each signal's mean amplitude "
-            f"(Sec. 5.1; {DEFAULT_NOISE_FRACTION} when given without a value; default none)"
+            f"(Sec. 5.1; {DEFAULT_NOISE} when given without a value; default none)"
         ),
     )
     scenario.add_argument("--seed", type=int, help="seed of the measurement noise")
