@@ -418,3 +418,18 @@ def test_bad_state_is_a_clear_value_error(mutate, message):
     mutate(data)
     with pytest.raises(ValueError, match=message):
         DtcMemory.from_dict(data, CONFIG)
+
+
+def test_live_values_validity_and_their_json():
+    with pytest.raises(ValueError, match="intake manifold"):
+        LiveValues(intake_manifold_valid=True)
+    with pytest.raises(ValueError, match="engine speed"):
+        LiveValues(0.6, 330.0, math.inf, 30.0, True, True)
+    half = LiveValues(0.6, 330.0, intake_manifold_valid=True)
+    data = json.loads(json.dumps(half.to_dict(), allow_nan=False))
+    assert data["engine_speed_krpm"] is None
+    assert LiveValues.from_dict(data).to_dict() == half.to_dict()
+    with pytest.raises(ValueError, match="throttle_deg"):
+        LiveValues.from_dict({**data, "throttle_deg": "30"})
+    with pytest.raises(ValueError, match="intake_manifold_valid"):
+        LiveValues.from_dict({**data, "intake_manifold_valid": 1})
