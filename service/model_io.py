@@ -118,6 +118,9 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
             missing = [name for name in ("metadata", *_ARRAYS) if name not in npz.files]
             if missing:
                 raise ModelFileError(path, f"not a classifier model: missing {', '.join(missing)}")
+            damaged = npz.zip.testzip()  # checks every member's CRC
+            if damaged is not None:
+                raise ModelFileError(path, f"corrupt: member {damaged!r} fails its CRC check")
             arrays = {name: np.array(npz[name]) for name in _ARRAYS}
             raw = bytes(np.asarray(npz["metadata"], dtype=np.uint8))
     except ModelFileError:
