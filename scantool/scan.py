@@ -281,7 +281,13 @@ def read_freeze_frames(client: ObdClient, result: ScanResult, ecu_id: int) -> No
     from its own support bitmap (``02 00 FRAME``)."""
     report = result.ecu(ecu_id)
     for frame in range(MAX_FREEZE_FRAMES):
-        stored = _ask(client, result, bytes([0x02, 0x02, frame]), ecu_id)
+        request = bytes([0x02, 0x02, frame])
+        if frame == 0:
+            stored = _ask(client, result, request, ecu_id)
+        else:
+            # Most ECUs keep frame 0 only and refuse the others: the end of the list.
+            stored = [a for a in client.request(request, ecu_id) if a.negative is None]
+            stored = _positive(result, stored, request)
         if not stored:
             break
         try:
