@@ -141,29 +141,24 @@ class EngineSimulation:
         self._noise_std[0] = 0.0
 
         start = FaultMagnitudes.at(self._faults, 0.0)
-        load = self.mode.load.start_value
+        conditions = {
+            "leak_fraction": start.leak_fraction,
+            "egr_closed_fraction": start.egr_closed_fraction,
+            "load_factor": self.mode.load.start_value,
+        }
+        self._controller: SpeedController | None = None
         if self.mode.speed_reference is not None:
+            pid = self.mode.pid
             ss = model.steady_throttle_for_speed(
                 self.params,
                 self.mode.speed_reference.start_value,
-                leak_fraction=start.leak_fraction,
-                egr_closed_fraction=start.egr_closed_fraction,
-                load_factor=load,
-                throttle_range_deg=(self.mode.pid.throttle_min_deg, self.mode.pid.throttle_max_deg),
+                throttle_range_deg=(pid.throttle_min_deg, pid.throttle_max_deg),
+                **conditions,
             )
-            self._controller: SpeedController | None = SpeedController(
-                self.mode.pid, ss.throttle_deg
-            )
+            self._controller = SpeedController(pid, ss.throttle_deg)
         else:
             assert self.mode.throttle is not None
-            ss = model.steady_state(
-                self.params,
-                self.mode.throttle.start_value,
-                leak_fraction=start.leak_fraction,
-                egr_closed_fraction=start.egr_closed_fraction,
-                load_factor=load,
-            )
-            self._controller = None
+            ss = model.steady_state(self.params, self.mode.throttle.start_value, **conditions)
         self._state = ss.state
         self._throttle_deg = ss.throttle_deg
         fuel = model.fuel_flow_kg_s(self.params, ss.flows)
