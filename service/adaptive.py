@@ -16,6 +16,7 @@ nearest-centre distance met in training) is flagged ``unknown`` and not learned 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -64,6 +65,24 @@ class Diagnosis:
     unknown: bool  # input unlike any trained state (far from the training region)
 
 
+@functools.lru_cache(maxsize=8)
+def _size_tables(
+    states: tuple[EngineState, ...],
+) -> tuple[tuple[tuple[int, ...], ...], NDArray[np.float64]]:
+    """Per state, the indices of the states of its family and direction; and every size."""
+    sizes = np.array([s.size_percent for s in states])
+    members = tuple(
+        tuple(
+            o.index
+            for o in states
+            if o.family is s.family
+            and math.copysign(1.0, sizes[o.index]) == math.copysign(1.0, sizes[s.index])
+        )
+        for s in states
+    )
+    return members, sizes
+
+
 def size_estimate_percent(
     state: int, outputs: NDArray[np.float64], states: tuple[EngineState, ...] = STATES
 ) -> float:
@@ -71,21 +90,24 @@ def size_estimate_percent(
     weighted by their outputs clipped at zero. For sensors only the sizes of the same sign
     (over- or under-reading) take part. The estimate thus lies between the family's trained
     sizes and never beyond them; no fault gives 0."""
-    decided = states[state]
-    if decided.family is FaultFamily.NONE:
+    members, sizes = _size_tables(states)
+    return _estimate(state, outputs, members, sizes)
+
+
+def _estimate(
+    state: int,
+    outputs: NDArray[np.float64],
+    members: tuple[tuple[int, ...], ...],
+    sizes: NDArray[np.float64],
+) -> float:
+    if state == 0:  # no fault
         return 0.0
-    sign = math.copysign(1.0, decided.size_percent)
-    members = [
-        s.index
-        for s in states
-        if s.family is decided.family and math.copysign(1.0, s.size_percent) == sign
-    ]
-    weights = np.clip(outputs[members], 0.0, None)
+    index = list(members[state])
+    weights = np.clip(outputs[index], 0.0, None)
     total = float(weights.sum())
     if total <= 0.0:
-        return decided.size_percent
-    sizes = np.array([states[i].size_percent for i in members])
-    return float(weights @ sizes / total)
+        return float(sizes[state])
+    return float(weights @ sizes[index] / total)
 
 
 class OnlineClassifier:
@@ -131,6 +153,9 @@ class OnlineClassifier:
         self.confident_learning = bool(confident_learning)
         self.states = states
         self.provenance: dict[str, object] = {}  # where the model came from (model_io)
+        if states[0].family is not FaultFamily.NONE:
+            raise ValueError("state 0 must be the no-fault state")
+        self._members, self._sizes = _size_tables(states)
         self._no_fault_target = np.zeros(len(states))
         self._no_fault_target[0] = 1.0
         self.reset()
@@ -190,8 +215,8 @@ class OnlineClassifier:
         return Diagnosis(
             state=state,
             family=decided.family,
-            size_percent=decided.size_percent,
-            size_estimate_percent=size_estimate_percent(state, outputs, self.states),
+            size_percent=float(self._sizes[state]),
+            size_estimate_percent=_estimate(state, outputs, self._members, self._sizes),
             outputs=outputs,
             residuals=residuals,
             fired=fired,

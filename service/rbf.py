@@ -56,7 +56,11 @@ def width_gradient(
     (from eq. 6): dJ/d rho_i = -4 phi_i z_i^2 / rho_i^3 * sum_j e_j w_ji. The update of eq. 9,
     rho_i + 4 alpha phi_i z_i^2 / rho_i^3 sum_j e_j w_ji, is exactly rho_i - alpha dJ/d rho_i.
     """
-    z2 = np.sum((centres - x) ** 2, axis=1)
+    return _width_gradient(np.sum((centres - x) ** 2, axis=1), target, widths, weights)
+
+
+def _width_gradient(z2: Array, target: Array, widths: Array, weights: Array) -> tuple[Array, float]:
+    # z_i^2 does not depend on the widths: the epochs of one sample share it.
     phi = np.exp(-z2 / widths**2)
     error = target - weights @ phi
     grad = -4.0 * phi * z2 / widths**3 * (error @ weights)
@@ -306,14 +310,15 @@ class RBFClassifier:
         low = self.initial_widths_ * float(self.width_floor_ratio)
         high = self.initial_widths_ * float(self.width_ceiling_ratio)
         widths = self.widths_.copy()
-        grad, cost = width_gradient(x, target, self.centres_, widths, self.weights_)
+        z2 = np.sum((self.centres_ - x) ** 2, axis=1)
+        grad, cost = _width_gradient(z2, target, widths, self.weights_)
         cost_before = cost
         iterations = 0
         converged = False
         max_grad = float(np.max(np.abs(grad)))
         for _ in range(int(self.max_width_iterations)):
             trial = np.clip(widths - alpha * grad, low, high)  # eq. 9
-            trial_grad, trial_cost = width_gradient(x, target, self.centres_, trial, self.weights_)
+            trial_grad, trial_cost = _width_gradient(z2, target, trial, self.weights_)
             if trial_cost > cost:
                 break
             widths, grad, cost = trial, trial_grad, trial_cost
