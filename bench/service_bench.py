@@ -1,0 +1,394 @@
+"""Benchmark of the diagnostic service on python-can's virtual bus.
+
+``python -m bench.service_bench`` measures, on this machine, the whole service (listener,
+sampler, classifier adapting on every sample, DTC memory, OBD server) in one process:
+
+1. **decoding throughput**: pre-encoded valid sensor frames (0x120/0x121 alternately, with
+   their alive counters and simulated time stamps, so the classifier runs on a sample every
+   0.5 s of frame time) are pushed onto the bus as fast as one sender goes; the rate is the
+   frames the service decoded over the wall time until the last one was, and "none lost"
+   means every frame sent was counted as a valid frame. Then the same at the rate of a
+   saturated 1 Mbit/s CAN bus (about 9,000 eight-byte frames/s), paced, to see it keep up;
+2. **OBD latency**: from the tester's ``send`` of a single-frame request on 0x7E0 to the
+   arrival of the first response frame on 0x7E8 (what P2CAN = 50 ms bounds), for ``01 0C``
+   (engine speed), ``03`` (DTCs) and ``09 02`` (VIN, first frame of a multi-frame answer),
+   on an idle bus and while the sensor frames flood it at the saturated-bus rate;
+3. **detection latency**: simulated time from the fault's onset to the pending and the
+   confirmed DTC, per fault family, with the shipped model and the default debouncing.
+
+It prints the figures and writes them to ``docs/service-bench.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import statistics
+import tempfile
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from dbc import load_engine_database
+from dbc.codec import FrameCodec
+from service.dtc_memory import DtcEventKind
+from service.runtime import SampleReport, Service
+from service.settings import ServiceSettings, load_settings
+from simulator.broadcast import SensorBroadcaster
+from simulator.faults import parse_fault
+from simulator.simulation import EngineSimulation
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "service-bench.md"
+SATURATED_BUS_FPS = 9000
+P2CAN_MS = 50.0
+CODEC = FrameCodec(load_engine_database())
+OBD_REQUESTS = (b"\x01\x0c", b"\x03", b"\x09\x02")
+DETECTION_CASES = (
+    "leak:0.20@10",
+    "egr:1.0@10",
+    "temp-sensor:0.8@10",
+    "pressure-sensor:1.2@10",
+)
+
+
+def sensor_frames(count: int) -> list[can.Message]:
+    """Valid frames as the engine sends them: 0x120 every 10 ms, 0x121 every 20 ms."""
+    frames: list[can.Message] = []
+    counters = {0x120: 0, 0x121: 0}
+    tick = 0
+    while len(frames) < count:
+        t = tick / 100
+        due = [0x120] if tick % 2 else [0x120, 0x121]
+        for frame_id in due:
+            values = (
+                {"EngineSpeed": 3300.0, "ThrottleAngle": 30.0}
+                if frame_id == 0x120
+                else {"ManifoldPressure": 0.615, "ManifoldTemperature": 331.0}
+            )
+            payload = CODEC.encode(frame_id, values, counters[frame_id])
+            counters[frame_id] = (counters[frame_id] + 1) % 16
+            frames.append(
+                can.Message(
+                    arbitration_id=frame_id, data=payload, is_extended_id=False, timestamp=t
+                )
+            )
+        tick += 1
+    return frames[:count]
+
+
+class Rig:
+    def __init__(self, state_dir: Path, **settings: Any) -> None:
+        self.channel = f"service-bench-{uuid.uuid4().hex[:8]}"
+        self.sender = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
+        self.service_bus = can.Bus(interface="virtual", channel=self.channel)
+        self.tester = can.Bus(interface="virtual", channel=self.channel)
+        self.settings: ServiceSettings = load_settings(
+            state_dir=state_dir, watchdog_timeout_s=0.0, **settings
+        )
+        self.service = Service(self.service_bus, self.settings)
+        self.service.start()
+        self._response = threading.Event()
+        self._complete = threading.Event()
+        self._remaining = 0
+        self.response_at = 0.0
+        self.tester_notifier = can.Notifier(self.tester, [self._on_tester_frame], timeout=0.05)
+
+    def _on_tester_frame(self, msg: can.Message) -> None:
+        # The tester's half of ISO-TP, just enough to time answers: the first frame of an
+        # answer (single or first frame) stamps the latency, every first frame gets its flow
+        # control, and the answer is complete when its announced length has arrived.
+        if msg.arbitration_id != 0x7E8 or not msg.data:
+            return
+        kind = msg.data[0] >> 4
+        if kind == 0 and not self._response.is_set():
+            self.response_at = time.perf_counter()
+            self._response.set()
+            self._complete.set()
+        elif kind == 1:
+            if not self._response.is_set():
+                self.response_at = time.perf_counter()
+                self._response.set()
+            self._remaining = ((msg.data[0] & 0x0F) << 8 | msg.data[1]) - 6
+            self.tester.send(
+                can.Message(
+                    arbitration_id=0x7E0, data=bytes([0x30]) + bytes(7), is_extended_id=False
+                )
+            )
+        elif kind == 2:
+            self._remaining -= 7
+            if self._remaining <= 0:
+                self._complete.set()
+
+    def obd_latency_ms(self, request: bytes) -> float:
+        self._response.clear()
+        self._complete.clear()
+        frame = bytes([len(request)]) + request
+        start = time.perf_counter()
+        self.tester.send(
+            can.Message(arbitration_id=0x7E0, data=frame.ljust(8, b"\xaa"), is_extended_id=False)
+        )
+        if not self._response.wait(1.0):
+            return math.inf
+        latency = (self.response_at - start) * 1000
+        self._complete.wait(1.0)  # the whole answer before the next request
+        return latency
+
+    def wait_decoded(self, total: int, timeout_s: float = 120.0) -> float:
+        deadline = time.perf_counter() + timeout_s
+        listener = self.service.listener
+        while listener.frames + listener.bad_frames < total and time.perf_counter() < deadline:
+            time.sleep(0.001)
+        return time.perf_counter()
+
+    def close(self) -> None:
+        self.tester_notifier.stop()
+        self.service.stop()
+        for bus in (self.sender, self.service_bus, self.tester):
+            bus.shutdown()
+
+
+@dataclass(frozen=True)
+class Throughput:
+    label: str
+    frames: int
+    decoded: int
+    bad: int
+    wall_s: float
+    sent_fps: float
+    samples: int
+
+    @property
+    def decoded_fps(self) -> float:
+        return self.decoded / self.wall_s
+
+
+def flood(rig: Rig, frames: list[can.Message], fps: float | None, label: str) -> Throughput:
+    """Send ``frames`` unpaced (fps None) or paced at ``fps``; wait until all are decoded."""
+    listener = rig.service.listener
+    before_frames, before_bad = listener.frames, listener.bad_frames
+    before_samples = rig.service.counters.samples
+    start = time.perf_counter()
+    for i, msg in enumerate(frames):
+        if fps is not None:
+            due = start + i / fps
+            while (now := time.perf_counter()) < due:
+                time.sleep(min(0.001, due - now))
+        rig.sender.send(msg)
+    sent_at = time.perf_counter()
+    end = rig.wait_decoded(before_frames + before_bad + len(frames))
+    rig.service.wait_for_sample(math.floor(frames[-1].timestamp / 0.5) * 0.5, timeout_s=30)
+    return Throughput(
+        label=label,
+        frames=len(frames),
+        decoded=listener.frames - before_frames,
+        bad=listener.bad_frames - before_bad,
+        wall_s=end - start,
+        sent_fps=len(frames) / (sent_at - start),
+        samples=rig.service.counters.samples - before_samples,
+    )
+
+
+@dataclass(frozen=True)
+class Latency:
+    condition: str
+    request: bytes
+    values_ms: list[float]
+
+    def quantile(self, q: float) -> float:
+        ordered = sorted(self.values_ms)
+        return ordered[min(len(ordered) - 1, math.ceil(q * len(ordered)) - 1)]
+
+
+def latencies(rig: Rig, condition: str, count: int) -> list[Latency]:
+    return [
+        Latency(condition, request, [rig.obd_latency_ms(request) for _ in range(count)])
+        for request in OBD_REQUESTS
+    ]
+
+
+def under_load(rig: Rig, count: int, fps: float) -> tuple[list[Latency], Throughput]:
+    frames = sensor_frames(int(fps * (count * len(OBD_REQUESTS) * 0.012 + 2)))
+    # Continue the time stamps after what the service has seen.
+    offset = math.ceil(rig.service.last_sample_end_s + 1)
+    for msg in frames:
+        msg.timestamp += offset
+    result: dict[str, object] = {}
+    thread = threading.Thread(
+        target=lambda: result.setdefault("t", flood(rig, frames, fps, f"paced {fps:,.0f}/s + OBD"))
+    )
+    thread.start()
+    time.sleep(0.5)
+    measured = latencies(rig, f"sensor flood {fps:,.0f} frames/s", count)
+    thread.join()
+    throughput = result["t"]
+    assert isinstance(throughput, Throughput)
+    return measured, throughput
+
+
+@dataclass(frozen=True)
+class Detection:
+    fault: str
+    onset_s: float
+    pending_s: float | None
+    confirmed_s: float | None
+    dtc: str | None
+    size_percent: float | None
+
+
+def detection(fault_text: str, state_dir: Path, run_s: float = 40.0) -> Detection:
+    fault = parse_fault(fault_text)
+    channel = f"service-bench-det-{uuid.uuid4().hex[:8]}"
+    engine_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    service_bus = can.Bus(interface="virtual", channel=channel)
+    service = Service(service_bus, load_settings(state_dir=state_dir, watchdog_timeout_s=0.0))
+    reports: list[SampleReport] = []
+    service.add_observer(reports.append)
+    service.start()
+    try:
+        simulation = EngineSimulation(faults=[fault], noise_fraction=0.02, seed=1)
+        SensorBroadcaster(engine_bus, simulation, speed=math.inf).run_until(run_s)
+        service.wait_for_sample(run_s, timeout_s=60)
+    finally:
+        service.stop()
+        engine_bus.shutdown()
+        service_bus.shutdown()
+
+    def first(kind: DtcEventKind) -> tuple[float, str] | tuple[None, None]:
+        for report in reports:
+            for event in report.events:
+                if event.kind is kind:
+                    return report.end_s, str(event.dtc)
+        return None, None
+
+    pending_at, _ = first(DtcEventKind.PENDING)
+    confirmed_at, dtc = first(DtcEventKind.CONFIRMED)
+    size = None
+    if dtc is not None:
+        size = service.memory.monitor_result(fault.family).test_value_percent
+    return Detection(fault_text, fault.onset_s, pending_at, confirmed_at, dtc, size)
+
+
+def _ms(value: float) -> str:
+    return "timeout" if math.isinf(value) else f"{value:.2f}"
+
+
+def report(
+    throughputs: list[Throughput],
+    lat: list[Latency],
+    detections: list[Detection],
+    settings: ServiceSettings,
+    command: str,
+) -> str:
+    lines = [
+        "# Diagnostic service benchmark",
+        "",
+        f"Written by `{command}` (do not edit by hand). The whole service runs: the",
+        "sensor listener (CRC-8, alive counter, cantools decode), the sampler, the classifier",
+        "adapting on every 0.5 s sample, the DTC memory and the OBD server, on python-can's",
+        "`virtual` bus with one `can.Notifier`, all in one Python process.",
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores (shared with other work while",
+        f"measured), Python {platform.python_version()}, python-can {can.__version__}.",
+        "",
+        "## Sensor frames decoded",
+        "",
+        "| run | frames | decoded | bad | lost | sender rate /s | decoded /s | samples |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for t in throughputs:
+        lost = t.frames - t.decoded - t.bad
+        lines.append(
+            f"| {t.label} | {t.frames:,} | {t.decoded:,} | {t.bad} | {lost} | "
+            f"{t.sent_fps:,.0f} | {t.decoded_fps:,.0f} | {t.samples} |"
+        )
+    lines += [
+        "",
+        "A saturated 1 Mbit/s CAN bus carries about 7,400-9,000 eight-byte frames/s; "
+        f"'paced {SATURATED_BUS_FPS:,}/s' sends at that rate. 'decoded /s' counts until the "
+        "last frame was decoded, so a service that falls behind shows a rate below the "
+        "sender's; 'lost' is frames sent minus frames counted.",
+        "",
+        "## OBD request to first response frame",
+        "",
+        f"| condition | request | n | median (ms) | p99 (ms) | max (ms) | <= {P2CAN_MS:g} ms |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for entry in lat:
+        within = sum(v <= P2CAN_MS for v in entry.values_ms)
+        lines.append(
+            f"| {entry.condition} | `{entry.request.hex(' ')}` | {len(entry.values_ms)} | "
+            f"{_ms(statistics.median(entry.values_ms))} | {_ms(entry.quantile(0.99))} | "
+            f"{_ms(max(entry.values_ms))} | {within}/{len(entry.values_ms)} |"
+        )
+    lines += [
+        "",
+        "Measured from the tester's `bus.send` of the single-frame request on 0x7E0 to the",
+        "tester's Notifier receiving the first frame on 0x7E8 (for `09 02` the first frame of",
+        "the multi-frame VIN; the tester then sends its flow control).",
+        "",
+        "## Detection latency (simulated time)",
+        "",
+        f"Fault at t = 10 s, engine at constant 30 deg, 2 % noise; debouncing: pending after "
+        f"{settings.pending_after_samples} faulty samples, confirmed after "
+        f"{settings.confirmed_after_samples}, at {settings.sample_period_s:g} s a sample.",
+        "",
+        "| fault | DTC | onset -> pending (s) | onset -> confirmed (s) | size read (mode 06) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for d in detections:
+        pending = "-" if d.pending_s is None else f"{d.pending_s - d.onset_s:.1f}"
+        confirmed = "not confirmed" if d.confirmed_s is None else f"{d.confirmed_s - d.onset_s:.1f}"
+        size = "-" if d.size_percent is None else f"{d.size_percent:+.1f} %"
+        lines.append(f"| `{d.fault}` | {d.dtc or '-'} | {pending} | {confirmed} | {size} |")
+    lines += [
+        "",
+        "Confirmation cannot come sooner than the debouncing allows: "
+        f"{settings.confirmed_after_samples} x {settings.sample_period_s:g} s = "
+        f"{settings.confirmed_after_samples * settings.sample_period_s:g} s after the first "
+        "faulty sample; the rest is the classifier's own reaction time. A fault that is not "
+        "confirmed is one the shipped model does not recognise at this operating point "
+        "(docs/classifier-bench.md).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=60_000, help="frames of the unpaced flood")
+    parser.add_argument("--requests", type=int, default=200, help="OBD requests per kind")
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    args = parser.parse_args(argv)
+    command = "python -m bench.service_bench"
+    with tempfile.TemporaryDirectory() as scratch:
+        rig = Rig(Path(scratch) / "flood")
+        try:
+            throughputs = [flood(rig, sensor_frames(args.frames), None, "unpaced")]
+            print(throughputs[-1])
+            idle = latencies(rig, "idle bus", args.requests)
+            loaded, paced = under_load(rig, args.requests, SATURATED_BUS_FPS)
+            throughputs.append(paced)
+            print(paced)
+        finally:
+            rig.close()
+        detections = []
+        for i, fault in enumerate(DETECTION_CASES):
+            detections.append(detection(fault, Path(scratch) / f"det{i}"))
+            print(detections[-1])
+        text = report(throughputs, idle + loaded, detections, rig.settings, command)
+    print(text)
+    if not args.no_write:
+        OUT.write_text(text, encoding="utf-8")
+        print(f"written to {OUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
