@@ -28,11 +28,14 @@ import numpy as np
 import scipy
 
 from service.adaptive import OnlineClassifier
+from service.adaptive import misclassified as count_misclassified
 from service.train_cli import paper_test_sets, train_classifier
 from simulator.datasets import Dataset, build_dataset, load_dataset
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "classifier-bench.md"
 SIZES = (60, 150)
+SEC6_SETS = ("ref-3.0", "ref-sine", "load-sine", "aged")
+"""Sec. 6 data sets (speed-controlled, loads, ageing) also scored with the 4:60:17 network."""
 
 
 def parameter_bytes(classifier: OnlineClassifier, itemsize: int) -> tuple[int, int]:
@@ -43,12 +46,19 @@ def parameter_bytes(classifier: OnlineClassifier, itemsize: int) -> tuple[int, i
     return fixed * itemsize, extra * itemsize
 
 
-def time_steps(classifier: OnlineClassifier, X: np.ndarray, adapt: bool, repeats: int) -> float:
+def time_steps(
+    classifier: OnlineClassifier,
+    X: np.ndarray,
+    adapt: bool,
+    repeats: int,
+    confident_learning: bool = True,
+) -> float:
     """Median over ``repeats`` passes of the mean wall time of one step, in microseconds."""
     per_sample = []
     for _ in range(repeats):
         online = copy.deepcopy(classifier)
         online.adapt = adapt
+        online.confident_learning = confident_learning
         start = time.perf_counter_ns()
         for x in X:
             online.step(x)
@@ -60,14 +70,12 @@ def misclassified(
     classifier: OnlineClassifier, data: Dataset, adapt: bool, confident_learning: bool = True
 ) -> int:
     """Misclassified samples, each set run from the trained network."""
-    total = 0
-    for set_id in np.unique(data.set_id):
-        part = data.subset([int(set_id)])
-        online = copy.deepcopy(classifier)
-        online.adapt = adapt
-        online.confident_learning = confident_learning
-        total += sum(online.step(x).state != s for x, s in zip(part.X, part.state, strict=True))
-    return total
+    return sum(
+        count_misclassified(
+            classifier, part.X, part.state, adapt=adapt, confident_learning=confident_learning
+        )
+        for part in (data.subset([int(k)]) for k in np.unique(data.set_id))
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,16 +83,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", help="a sec5 data set (.npz); simulated if not given")
     parser.add_argument("--repeats", type=int, default=5, help="timing passes (median)")
     parser.add_argument("--out", type=Path, default=OUT, help="markdown file to write")
+    parser.add_argument(
+        "--no-sec6", action="store_true", help="do not simulate and score the Sec. 6 sets"
+    )
     args = parser.parse_args(argv)
 
     data = load_dataset(args.data) if args.data else build_dataset("sec5")
     test_sets = paper_test_sets(data)
     test = data.subset(test_sets)
     rows = []
+    sec6_rows = []
     for n_hidden in SIZES:
         classifier = train_classifier(data, test_sets, n_hidden=n_hidden)
         fixed_us = time_steps(classifier, test.X, adapt=False, repeats=args.repeats)
         adaptive_us = time_steps(classifier, test.X, adapt=True, repeats=args.repeats)
+        learning_us = time_steps(
+            classifier, test.X, adapt=True, repeats=args.repeats, confident_learning=False
+        )
         f32 = parameter_bytes(classifier, 4)
         f64 = parameter_bytes(classifier, 8)
         errors = (
@@ -92,9 +107,25 @@ def main(argv: list[str] | None = None) -> int:
             misclassified(classifier, test, True),
             misclassified(classifier, test, True, confident_learning=False),
         )
-        rows.append((n_hidden, fixed_us, adaptive_us, f32, f64, errors))
+        rows.append((n_hidden, fixed_us, adaptive_us, learning_us, f32, f64, errors))
+        if n_hidden == SIZES[0] and not args.no_sec6:
+            for name in SEC6_SETS:
+                other = build_dataset(name)
+                sec6_rows.append(
+                    (
+                        name,
+                        len(other),
+                        misclassified(classifier, other, False),
+                        misclassified(classifier, other, True),
+                        misclassified(classifier, other, True, confident_learning=False),
+                    )
+                )
+                print(
+                    f"n_h={n_hidden} on {name}: misclassified {sec6_rows[-1][2:]} of {len(other)}"
+                )
         print(
-            f"n_h={n_hidden}: step {fixed_us:.0f} us fixed, {adaptive_us:.0f} us adaptive; "
+            f"n_h={n_hidden}: step {fixed_us:.0f} us fixed, {adaptive_us:.0f} us adaptive, "
+            f"{learning_us:.0f} us learning every sample; "
             f"size fixed {f32[0]} B (f32) / {f64[0]} B (f64), +{f32[1]} / +{f64[1]} B to adapt; "
             f"misclassified {errors[0]}/{len(test)} fixed, {errors[1]}/{len(test)} adaptive, "
             f"{errors[2]}/{len(test)} adaptive learning every sample"
@@ -108,21 +139,27 @@ def main(argv: list[str] | None = None) -> int:
         "docs/classifier.md; timed and scored on the paper's two held-out sets (26 -> 34 and",
         f"34 -> 26 deg, {len(test)} samples). Step time: median of {args.repeats} passes of the",
         "mean wall time of `OnlineClassifier.step` per sample (raw input, normalisation,",
-        "outputs, residuals, decision, and for the adaptive one eq. 9 + RLS).",
+        "outputs, residuals, decision, and for the adaptive one eq. 9 + RLS). The default",
+        "adaptive classifier learns only from samples whose decided output reaches r_t, so",
+        "its mean is below the cost of a learning step; 'learning every sample' is that cost",
+        "(10 width epochs, eq. 12 is not met at sigma = 1e-5, plus one RLS update), the",
+        "budget to reserve per sample.",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU(s), Python "
         f"{platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}; "
         f"load average {os.getloadavg()[0]:.1f} when run (the machine is shared: figures are "
         "upper bounds).",
         "",
-        "| n_h | step fixed [us] | step adaptive [us] | fixed network f32 / f64 [B] "
+        "| n_h | step fixed [us] | step adaptive [us] | step learning every sample [us] "
+        "| fixed network f32 / f64 [B] "
         "| + adaptation state f32 / f64 [B] | misclassified: fixed | adaptive "
         "| adaptive, every sample learned |",
-        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
-    for n_hidden, fixed_us, adaptive_us, f32, f64, errors in rows:
+    for n_hidden, fixed_us, adaptive_us, learning_us, f32, f64, errors in rows:
         lines.append(
-            f"| {n_hidden} | {fixed_us:.0f} | {adaptive_us:.0f} | {f32[0]} / {f64[0]} "
+            f"| {n_hidden} | {fixed_us:.0f} | {adaptive_us:.0f} | {learning_us:.0f} "
+            f"| {f32[0]} / {f64[0]} "
             f"| {f32[1]} / {f64[1]} | {errors[0]}/{len(test)} | {errors[1]}/{len(test)} "
             f"| {errors[2]}/{len(test)} |"
         )
@@ -139,6 +176,18 @@ def main(argv: list[str] | None = None) -> int:
         "'no fault' (docs/classifier.md, departures).",
         "",
     ]
+    if sec6_rows:
+        lines += [
+            "The 4:60:17 network (trained on sec5 as above) on the Sec. 6 data sets (PID speed",
+            "control, 0.5 s samples, 60 per state; `ref-sine` a sinusoidal speed reference,",
+            "`load-sine` a sinusoidal load, `aged` displacement +1 %), misclassified samples:",
+            "",
+            "| data set | samples | fixed | adaptive | adaptive, every sample learned |",
+            "| --- | ---: | ---: | ---: | ---: |",
+        ]
+        for name, n, fixed, adaptive, paper in sec6_rows:
+            lines.append(f"| {name} | {n} | {fixed} | {adaptive} | {paper} |")
+        lines.append("")
     args.out.write_text("\n".join(lines))
     print(f"wrote {args.out}")
     return 0

@@ -16,6 +16,7 @@ nearest-centre distance met in training) is flagged ``unknown`` and not learned 
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from dataclasses import dataclass
@@ -34,6 +35,7 @@ __all__ = [
     "NonFiniteInputError",
     "OnlineClassifier",
     "default_model_path",
+    "misclassified",
     "load_model",
     "save_model",
     "size_estimate_percent",
@@ -222,6 +224,27 @@ class OnlineClassifier:
             fired=fired,
             unknown=unknown,
         )
+
+
+def misclassified(
+    classifier: OnlineClassifier,
+    X_raw: ArrayLike,
+    states: ArrayLike,
+    *,
+    adapt: bool,
+    confident_learning: bool | None = None,
+) -> int:
+    """How many of the samples ``X_raw`` (in time order) a copy of ``classifier``, started
+    afresh, decides as another state than ``states``; the classifier itself is untouched."""
+    online = copy.deepcopy(classifier)
+    online.adapt = adapt
+    if confident_learning is not None:
+        online.confident_learning = confident_learning
+    online.reset()
+    truth = np.asarray(states)
+    return sum(
+        online.step(x).state != int(s) for x, s in zip(np.asarray(X_raw), truth, strict=True)
+    )
 
 
 # Re-exported here so the service needs one import; model_io imports this module lazily.

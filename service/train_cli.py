@@ -11,7 +11,6 @@ fixed and adaptive classifiers are scored on them.
 from __future__ import annotations
 
 import argparse
-import copy
 import hashlib
 import sys
 from collections.abc import Sequence
@@ -19,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from service.adaptive import OnlineClassifier
+from service.adaptive import OnlineClassifier, misclassified
 from service.model_io import save_model
 from service.normalisation import SteadyStateNormaliser
 from service.rbf import RBFClassifier
@@ -72,14 +71,6 @@ def train_classifier(
         ).hexdigest(),
     }
     return classifier
-
-
-def misclassified(classifier: OnlineClassifier, dataset: Dataset, adapt: bool) -> int:
-    """Samples of ``dataset`` whose on-line decision (Fig. 4) is not their state, on a copy."""
-    online = copy.deepcopy(classifier)
-    online.adapt = adapt
-    online.reset()
-    return sum(online.step(x).state != s for x, s in zip(dataset.X, dataset.state, strict=True))
 
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
@@ -148,8 +139,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_score:
         for set_id in test_sets:
             part = dataset.subset([set_id])
-            fixed = misclassified(classifier, part, adapt=False)
-            adaptive = misclassified(classifier, part, adapt=True)
+            fixed = misclassified(classifier, part.X, part.state, adapt=False)
+            adaptive = misclassified(classifier, part.X, part.state, adapt=True)
             print(
                 f"test set {set_id}: misclassified {fixed}/{len(part)} fixed, "
                 f"{adaptive}/{len(part)} adaptive"
