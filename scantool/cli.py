@@ -16,6 +16,7 @@ from scantool import (
     monitors_cli,
     sniff_cli,
 )
+from scantool.client import BusWriteError
 from scantool.command import BusUnavailable, ExitCode
 
 
@@ -41,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     try:
         return int(args.func(args) or 0)
-    except BusUnavailable as exc:
+    except (BusUnavailable, BusWriteError) as exc:
         print(f"obd-scan: {exc}", file=sys.stderr)
         return int(ExitCode.BUS_ERROR)
     except KeyboardInterrupt:

@@ -28,6 +28,7 @@ __all__ = [
     "P2_CAN_S",
     "P2_STAR_CAN_S",
     "DEFAULT_TIMEOUT_S",
+    "BusWriteError",
     "EcuAnswer",
     "ObdClient",
     "request_id_of",
@@ -48,6 +49,11 @@ MULTI_FRAME_GRACE_S = 1.0
 """How long an answer already being received (first frame seen) may take to complete; the
 ISO-TP N_Cr timeout of the stacks is the same 1000 ms."""
 POLL_INTERVAL_S = 0.001
+SEND_TIMEOUT_S = 1.0
+
+
+class BusWriteError(RuntimeError):
+    """A request that could not be put on the bus."""
 
 
 def request_id_of(response_id: int) -> int:
@@ -78,6 +84,9 @@ def _stack_params(padding: int) -> dict[str, object]:
         "stmin": 0,
         "blocksize": 0,  # let the ECU send all consecutive frames after one flow control
         "rx_consecutive_frame_timeout": int(MULTI_FRAME_GRACE_S * 1000),
+        # send() returns once the request is on the bus, so the answer window starts there
+        # (on a loaded tester the stack's thread may take a while to transmit it).
+        "blocking_send": True,
     }
 
 
@@ -199,10 +208,15 @@ class ObdClient:
             raise ValueError(f"no ECU answers on 0x{ecu:03X}: response IDs are 0x7E8-0x7EF")
         with self._lock:
             self._drain()
+            stack = self._functional if ecu is None else self._stacks[ecu]
+            try:
+                stack.send(bytes(payload), send_timeout=SEND_TIMEOUT_S)
+            except isotp.BlockingSendFailure as exc:
+                raise BusWriteError(
+                    f"request {bytes(payload).hex(' ')} not sent on {self.bus_name}: {exc}"
+                ) from exc
             if ecu is None:
-                self._functional.send(bytes(payload))
                 return self._collect(self._stacks, single=False)
-            self._stacks[ecu].send(bytes(payload))
             return self._collect({ecu: self._stacks[ecu]}, single=True)
 
     def _drain(self) -> None:

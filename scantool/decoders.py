@@ -151,7 +151,7 @@ class MonitorStatus:
     mil_on: bool
     dtc_count: int
     ignition: str
-    monitors: dict[str, dict[str, bool]] = field(default_factory=dict)
+    monitors: dict[str, dict[str, bool | None]] = field(default_factory=dict)
 
     def __str__(self) -> str:
         incomplete = [n for n, m in self.monitors.items() if m["supported"] and not m["complete"]]
@@ -166,6 +166,11 @@ class MonitorStatus:
         )
 
 
+def _readiness(supported: bool, complete: bool) -> dict[str, bool | None]:
+    # The not-complete bit of an unsupported monitor is 0 and means nothing: None.
+    return {"supported": supported, "complete": complete if supported else None}
+
+
 def decode_monitor_status(data: bytes) -> MonitorStatus:
     """The four bytes A-D of PID 0x01 (A bit 7 MIL, A & 0x7F DTCs, B bit 3 ignition type,
     B bits 0-2 / 4-6 continuous monitors supported / not complete, C / D the others)."""
@@ -173,14 +178,14 @@ def decode_monitor_status(data: bytes) -> MonitorStatus:
         raise DecodeError(f"monitor status needs 4 bytes, got {data.hex(' ')}")
     a, b, c, d = data[:4]
     compression = bool(b & 0x08)
-    monitors: dict[str, dict[str, bool]] = {}
+    monitors: dict[str, dict[str, bool | None]] = {}
     for bit, name in enumerate(_CONTINUOUS):
         supported = bool(b & (1 << bit))
-        monitors[name] = {"supported": supported, "complete": not b & (1 << (bit + 4))}
+        monitors[name] = _readiness(supported, not b & (1 << (bit + 4)))
     for bit, name in enumerate(_COMPRESSION if compression else _SPARK):
         if name == "reserved":
             continue
-        monitors[name] = {"supported": bool(c & (1 << bit)), "complete": not d & (1 << bit)}
+        monitors[name] = _readiness(bool(c & (1 << bit)), not d & (1 << bit))
     return MonitorStatus(
         mil_on=bool(a & 0x80),
         dtc_count=a & 0x7F,

@@ -23,7 +23,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _dtc_lines(report: EcuReport, kind: str) -> list[str]:
+def _dtc_lines(report: EcuReport, kind: str, detailed: set[str]) -> list[str]:
+    """Lines of one DTC list; a code's size and freeze frame only where it is first listed."""
     entries = report.dtcs.get(kind)
     if entries is None:
         return [f"  {kind:<10} (no answer)"]
@@ -33,6 +34,9 @@ def _dtc_lines(report: EcuReport, kind: str) -> list[str]:
     for dtc in entries:
         text = dtc["description"] or "(no standard description known)"
         lines.append(f"  {kind:<10} {dtc['code']}  {text}")
+        if dtc["code"] in detailed:
+            continue
+        detailed.add(dtc["code"])
         for test in report.related_tests(dtc["code"]):
             lines.append(f"  {'':<10}   size: {render.test_line(test)}")
         frame = report.freeze_frame_of(dtc["code"])
@@ -49,8 +53,9 @@ def format_dtcs(result: ScanResult) -> list[str]:
         lines.append(render.ecu_heading(report))
         if report.status is not None:
             lines.append(f"  status     {render.status_line(report.status)}")
+        detailed: set[str] = set()
         for kind in DTC_MODES:
-            lines.extend(_dtc_lines(report, kind))
+            lines.extend(_dtc_lines(report, kind, detailed))
         lines.extend(f"  {line}" for line in render.refusal_lines(report))
     return lines
 

@@ -28,7 +28,7 @@ HYBRID = {
 }
 
 
-def scan(channel: str, *argv: str, timeout: str = "0.08") -> int:
+def scan(channel: str, *argv: str, timeout: str = "0.2") -> int:
     return main([*argv, "-i", "virtual", "-c", channel, "--timeout", timeout])
 
 

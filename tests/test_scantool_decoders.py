@@ -70,10 +70,11 @@ def test_monitor_status_agrees_with_python_obd(data: str) -> None:
             name, name.upper().replace(" ", "_").replace("/", "_") + "_MONITORING"
         )
         test = getattr(theirs, key)
-        assert (monitor["supported"], monitor["complete"] or not monitor["supported"]) == (
-            test.available,
-            test.complete or not test.available,
-        ), name
+        assert monitor["supported"] == test.available, name
+        if test.available:
+            assert monitor["complete"] == test.complete, name
+        else:
+            assert monitor["complete"] is None, name
 
 
 def test_monitor_status_reference_example() -> None:

@@ -58,6 +58,7 @@ class ReplayEcu:
         self.flow_controls: list[can.Message] = []
         self.errors: list[str] = []
         self._deferred: list[can.Message] = []
+        self._unused_fc: list[can.Message] = []
         self._inbox: queue.Queue[can.Message] = queue.Queue()
         self._stop = threading.Event()
         self._notifier = can.Notifier(self.bus, [self._inbox.put], timeout=0.02)
@@ -99,6 +100,7 @@ class ReplayEcu:
             self._replay(frames)
 
     def _replay(self, frames: list[can.Message]) -> None:
+        self._unused_fc.clear()
         waiting_fc: set[int] = set()
         for msg in frames:
             ecu = msg.arbitration_id
@@ -112,20 +114,26 @@ class ReplayEcu:
                 waiting_fc.add(ecu)
 
     def _await_flow_control(self, ecu: int, timeout: float = 1.0) -> bool:
-        """Wait for a flow control on the ECU's physical request ID or on 0x7DF."""
+        """Wait for a flow control on the ECU's physical request ID or on 0x7DF (one that
+        arrived while the replay waited for another ECU's counts too)."""
         deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
+        while True:
+            for i, fc in enumerate(self._unused_fc):
+                if fc.arbitration_id in (ecu - 8, FUNCTIONAL_ID):
+                    del self._unused_fc[i]
+                    return True
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
             try:
                 msg = self._inbox.get(timeout=left)
             except queue.Empty:
-                break
+                return False
             if msg.data[:1] and msg.data[0] >> 4 == 0x3:
                 self.flow_controls.append(msg)
-                if msg.arbitration_id in (ecu - 8, FUNCTIONAL_ID):
-                    return True
+                self._unused_fc.append(msg)
             else:
                 self._deferred.append(msg)
-        return False
 
 
 VW = {
@@ -209,7 +217,7 @@ def replay(channel: str) -> Iterator[type[ReplayEcu]]:
 @pytest.fixture
 def client(channel: str) -> Iterator[ObdClient]:
     bus = can.Bus(interface="virtual", channel=channel)
-    with ObdClient(bus, timeout=0.08) as obd:
+    with ObdClient(bus, timeout=0.2) as obd:
         yield obd
     bus.shutdown()
 
