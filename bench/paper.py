@@ -1,0 +1,244 @@
+"""Reproduce the paper's experiments (Sec. 5.3 and 6): ``python -m bench.paper``.
+
+Builds the data sets with the engine simulation, trains the fixed and adaptive RBF networks,
+runs them on-line over the test sequences with M = 1 and 3, r_t = 0.5, prints the tables and
+writes ``docs/results.md`` and the output plots ``docs/img/paper-*.png``. ``--quick`` is a
+reduced run (few sets, small networks, no Sec. 6) that prints its tables and writes files
+only where ``--out`` / ``--img-dir`` say.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from tqdm import tqdm
+
+from bench.experiments import (
+    ExperimentConfig,
+    Learning,
+    Result,
+    paper_config,
+    quick_config,
+    run_experiments,
+    total_work,
+)
+from bench.report import check_claims, claims_table, scenario_tables
+from service.rbf import RBFClassifier
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results.md"
+IMAGES = ROOT / "docs" / "img"
+
+
+def plotted(results: Sequence[Result]) -> list[Result]:
+    """The runs drawn as figures: M = 1 (as the paper's figures), the fixed networks and the
+    paper's adaptive one; in Sec. 5.3 all noise-free tests and the noisy 26 -> 34 test."""
+    keep = []
+    for r in results:
+        if r.window != 1 or r.network.learning not in (Learning.FIXED, Learning.ADAPTIVE):
+            continue
+        key = r.scenario.key
+        if key.startswith("sec5") and key.endswith("noise2") and "26-34" not in key:
+            continue
+        keep.append(r)
+    return keep
+
+
+SETUP = """\
+## How it was run
+
+- **Data** (`simulator.datasets`, the engine model of docs/engine-model.md). Sec. 5.3: the
+  `sec5` data set, Table 2's 20 throttle-step sets, each 17 states x 20 samples at 0.3 s
+  across the transient after the step; training on the 18 sets other than 26 -> 34 and
+  34 -> 26 deg. The third test set, throttle constant at 30 deg, is not in Table 2; this
+  benchmark makes it in the same layout (17 states x 20 samples at 0.3 s, each state's run
+  started at its own steady state). "Noise 2 %" is Sec. 5.1's normal noise of 2 % of each
+  sensor signal at the 30 deg reference, in training and test data alike. Sec. 6: the
+  speed-controlled sets (PID, 0.5 s samples, 17 states x 60 samples = 30 s per state, one
+  period of the 30 s saw-tooth or sine profiles) all with 2 % noise: the paper does not say
+  which noise Sec. 6 used, and with a fixed reference the noise-free data of a state is one
+  repeated point, too few distinct points for the k-means of 60-100 centres.
+- **Networks** (`service.rbf.RBFClassifier`): k-means++ centres (seed below), P-nearest
+  widths, least-squares weights, 4 inputs normalised by the 30 deg steady state (Sec. 5.1).
+  Node counts: Sec. 5.3 4:60:17 fixed and adaptive, 4:150:17 fixed (Sec. 5.2). Sec. 6: the
+  fixed networks as the figure captions state (100 in Fig. 12, 90 in Fig. 14, 60 in
+  Fig. 17; not stated for Fig. 16 and 18, where 60 is used); the adaptive network 4:60:17
+  throughout (the size of Sec. 5, and Sec. 7's 'much smaller network'); where the fixed one
+  is larger, a fixed 4:60:17 is run too. On-line parameters: the classifier's defaults,
+  `{params}`.
+- **Decision** (`service.adaptive.OnlineClassifier`, Fig. 4): residuals of eq. 10 over the
+  last M samples against the no-fault target, a fault fires when its residual reaches
+  r_t = 0.5 (eq. 11), the decided state is the fired fault with the largest residual, else
+  no fault. Fixed networks are decided by the same rule.
+- **Ways of running a network**: *fixed* (no adaptation); *adaptive* (the paper's Fig. 4:
+  adapt after every sample toward the target of the state the classifier decided);
+  *adaptive, service gates* (the service's defaults: learn only from samples whose decided
+  output reaches r_t and that lie within 1.5x the training radius of a centre -- a
+  departure from the paper); *adaptive, true-state target (diagnostic)* -- not the
+  paper's method: decide without adapting, then adapt toward the true state. It shows what
+  adaptation could reach if the target were always right.
+- **Test order**: each test set is run as stored: the 17 states of Table 1 in order, one
+  block per state (20 samples in Sec. 5.3, 60 in Sec. 6), as the paper's test sets and
+  X_o of Fig. 5. The on-line classifier carries its adapted network and its residual window
+  from block to block, so every state change (16 per set) is an abrupt jump between two
+  steady-state runs, and what the adaptive network learnt in one block is where it starts
+  the next. The order matters for the adaptive runs: they do not see the faults in random
+  order or with no-fault stretches between them.
+- **Metrics** (`bench.metrics.score`): misclassification = samples whose decided state is
+  not the true one; false alarm = no-fault samples decided as a fault; missed detection =
+  fault samples decided as no fault; isolation = fault samples decided as a fault whose
+  fault family (leak, EGR, temperature or pressure sensor) is right; size error = mean
+  |estimated - true| fault size (percentage points of Table 1's sizes) over the fault
+  samples with the right family, the estimate being `Diagnosis.size_estimate_percent`;
+  delay = samples from a state change until the first sample decided as the new state,
+  averaged over the changes caught within their block ("changes caught"). "unknown" counts
+  samples the classifier flagged as far from the trained region.
+"""
+
+
+def render(
+    config: ExperimentConfig,
+    results: Sequence[Result],
+    command: str,
+    wall_s: float,
+    images: Sequence[Path],
+    image_dir: Path | None,
+    out: Path | None,
+) -> str:
+    claims = check_claims(config, results)
+    params = ", ".join(
+        f"{k}={v}" for k, v in RBFClassifier().get_params().items() if k != "n_hidden"
+    )
+    parts = [
+        "# The paper's experiments, reproduced\n\n"
+        "Generated by `bench/paper.py`; do not edit by hand.\n\n"
+        f"- Command: `{command}`\n"
+        f"- Run: {config.name}; seed {config.seed} (noise of every data set, k-means++ "
+        f"seeding); M = {', '.join(map(str, config.windows))}; r_t = {config.threshold:g}\n"
+        f"- Wall time: {wall_s:.0f} s on {os.cpu_count()} cores shared with other work "
+        f"({platform.python_implementation()} {platform.python_version()}, "
+        f"{platform.machine()})\n",
+        SETUP.format(params=params),
+        "## The paper's claims and ours\n\n" + claims_table(claims, config.windows),
+        ANALYSIS,
+        "## Every scenario\n\n" + scenario_tables(results),
+    ]
+    if images:
+        base = out.parent if out is not None else Path.cwd()
+        links = "\n".join(f"- [{p.name}]({os.path.relpath(p, base)})" for p in images)
+        parts.append(
+            "## Plots\n\nThe 17 outputs over the test sequence, one panel per output (Table 1 "
+            "order, 1 = no fault), M = 1, in the manner of Fig. 7-9 and 12-18: shading marks "
+            f"the true state, red ticks the decided one.\n\n{links}"
+        )
+    return "\n\n".join(parts) + "\n"
+
+
+ANALYSIS = """\
+## Why the adaptive claims do not reproduce here
+
+See the verdicts above; the figures below each claim are ours. What the runs show:
+
+1. **The paper's adaptation learns its own decisions.** In Fig. 4 the on-line target is the
+   state the classifier has just decided. A sample decided wrongly is learnt under the
+   wrong label, which makes the same decision more likely for the next sample of that
+   state: adaptation can sharpen what the fixed network already gets right, never correct
+   what it gets wrong. Our fixed networks miss most faults at the first samples of a block
+   (residual below r_t, decided "no fault"), so the adaptive network is taught that the
+   faulty engine is healthy and ends up deciding "no fault" nearly everywhere: its false
+   alarm rate is low, its missed detection rate high, and its misclassification not lower
+   than the fixed network's. The paper's near-perfect adaptive results (Fig. 7, 9, 13-18,
+   with errors only as "peaks" at the changes) look like those of a classifier adapted
+   toward the *true* state; the text's "the target vector corresponding to the occurred
+   fault" allows that reading, and in a simulation the occurred fault is known. On an
+   engine it is not.
+2. **Even toward the true state, adaptation is slow with these settings.** The diagnostic
+   runs (true-state target) do better than the paper's scheme, but with the classifier's
+   default RLS settings (small initial covariance, capped trace, lambda = 0.99) and
+   learning rate the outputs take many samples of a block to cross r_t, so 20-sample
+   blocks end before most states are learnt. We did not tune these to match the paper.
+3. **The fixed network's claims hold.** The small fixed network misclassifies most samples
+   and the large one fewer, as the paper reports; both are still far from usable.
+4. **The residual rule costs the fixed networks too.** The decision of eq. 10-11 needs a
+   fault output at or above 0.5 against the no-fault target; least-squares outputs on
+   one-hot targets rarely reach it between trained points, so samples whose largest output
+   is the right fault are still reported as no fault. M = 3 smooths peaks (fewer false
+   alarms) and delays every decision by up to M - 1 samples.
+5. **Sec. 6** (speed control) is harder than the paper suggests for a fixed network trained
+   on one reference or one profile: the test data lie in other regions of the input space,
+   and the same self-confirming adaptation applies. The paper's 8 % and 5 % figures for
+   the adaptive network are not reached.
+"""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m bench.paper",
+        description="Reproduce the paper's Sec. 5.3 and Sec. 6 experiments: fixed vs "
+        "adaptive RBF classifiers, tables and plots.",
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="reduced run (4 training sets, one test set, 30/60-node networks, no Sec. 6); "
+        "prints only, unless --out/--img-dir are given",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="data noise and k-means seed (0)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help=f"markdown file to write (full run: {RESULTS})"
+    )
+    parser.add_argument(
+        "--img-dir", type=Path, default=None, help=f"directory of the plots (full run: {IMAGES})"
+    )
+    parser.add_argument("--no-plots", action="store_true", help="write no plots")
+    args = parser.parse_args(argv)
+    if args.seed < 0:
+        parser.error(f"--seed: {args.seed} must be >= 0")
+    config = quick_config(args.seed) if args.quick else paper_config(args.seed)
+    out = args.out if args.out is not None or args.quick else RESULTS
+    image_dir = None if args.no_plots else args.img_dir
+    if image_dir is None and not args.quick and not args.no_plots:
+        image_dir = IMAGES
+    command = " ".join(["python -m bench.paper", *(sys.argv[1:] if argv is None else argv)])
+
+    started = time.perf_counter()
+    with tqdm(total=total_work(config), desc="paper", unit="run", file=sys.stderr) as bar:
+        results = run_experiments(config, progress=bar.update)
+    wall_s = time.perf_counter() - started
+
+    images = []
+    if image_dir is not None:
+        from bench.plots import plot_name, plot_outputs  # matplotlib only when plotting
+
+        for result in plotted(results):
+            images.append(plot_outputs(result, image_dir / plot_name(result), config.threshold))
+    text = render(config, results, command, wall_s, images, image_dir, out)
+    print(text)
+    if out is not None:
+        _write_atomically(out, text)
+        print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; the results are not
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
