@@ -39,7 +39,7 @@ from simulator.simulation import EngineSimulation
 
 __all__ = ["add_parser", "run"]
 
-DEFAULT_FAULT = "leak:0.10"
+DEFAULT_FAULT = "egr:1.0"
 DEFAULT_ONSET_S = 15.0
 DEFAULT_DURATION_S = 40.0
 DEFAULT_SPEED = 10.0
