@@ -183,14 +183,17 @@ class Completed:
             ) from None
 
 
-def run_command(argv: Sequence[str], timeout_s: float = 60.0, **env: str) -> Completed:
+def run_command(
+    argv: Sequence[str], timeout_s: float = 60.0, input_text: str | None = None, **env: str
+) -> Completed:
     done = subprocess.run(
         list(argv),
         capture_output=True,
         text=True,
         timeout=timeout_s,
         env=child_env(**env),
-        stdin=subprocess.DEVNULL,
+        input=input_text,
+        stdin=None if input_text is not None else subprocess.DEVNULL,
         check=False,
     )
     return Completed(list(argv), done.returncode, done.stdout, done.stderr)

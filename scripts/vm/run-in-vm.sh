@@ -33,6 +33,11 @@ fail() {
 }
 
 [ -r "$script" ] || fail "no such script: $1"
+# The guest sees the host's root file system, except these, which it mounts empty.
+case "$(pwd)/" in
+/var/cache/* | /var/tmp/* | /var/log/* | /var/lib/apt/* | /run/*)
+    fail "the working directory $(pwd) is not visible in the guest; run from elsewhere" ;;
+esac
 [ -x "$VNG_VENV/bin/vng" ] || fail "virtme-ng missing at $VNG_VENV (run scripts/vm/provision.sh)"
 kernel=$(readlink -f "$VM_KERNEL_DIR/vmlinuz" || true)
 [ -r "$kernel" ] || fail "no kernel at $VM_KERNEL_DIR/vmlinuz (run scripts/vm/provision.sh)"

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# CI step: the end-to-end tests on real SocketCAN (vcan0), in a virtme-ng VM booting Debian's
+# kernel, because the kernel of the CI machines has no CAN. Provisions the host first (root).
+# Never skips: if the VM cannot be had, it says so and fails.
+#
+# Time budget: VM_TIMEOUT seconds for the VM (default 900); provisioning a fresh machine
+# (apt packages, virtme-ng, the 70 MB kernel package) comes on top, about a minute here.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+
+start=$(date +%s)
+bash scripts/vm/provision.sh
+
+# Matplotlib (imported by cantools' CLI) builds a font cache on first use, which takes minutes
+# under emulation: build it here on the host, in the directory the guest writes its log to.
+VM_OUT=$(mktemp -d /tmp/airpath-vm.XXXXXX)
+export VM_OUT
+MPLCONFIGDIR="$VM_OUT/matplotlib" .venv/bin/python -c "import matplotlib.font_manager"
+
+VM_TIMEOUT=${VM_TIMEOUT:-900} bash scripts/vm/run-in-vm.sh scripts/vm/guest-e2e.sh
+echo "ci-e2e: real-SocketCAN end-to-end step passed in $(($(date +%s) - start)) s"

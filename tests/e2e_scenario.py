@@ -1,0 +1,217 @@
+"""The end-to-end scenario shared by the hub test and the real-SocketCAN test.
+
+Each step starts or stops the real console scripts as OS processes and checks what a user
+would see: the service's log, the fault frame on the bus (decoded with cantools from
+dbc/engine.dbc), and what ``obd-scan ... --json`` reports. ``time_scale`` stretches every
+wait: inside the emulated VM a Python process takes tens of seconds to start.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+import pytest
+from e2e_support import (
+    REPO,
+    BusConfig,
+    Process,
+    ProcessGroup,
+    console_script,
+    run_command,
+    wait_for,
+)
+
+FAULT = "pressure-sensor:1.2@3s"  # manifold pressure sensor 20 % over reading from t = 3 s
+CODE = "P0106"
+SIZE_PERCENT = 20.0
+SIZE_TOLERANCE = 5.0  # half the step between the Table 1 sizes of the family
+FAULT_FRAME_ID = 0x3D0
+SENSOR_FRAME_ID = 0x120
+HEALTHCHECK = REPO / "docker" / "healthcheck.py"
+_STARTING = re.compile(r"starting: model=(?P<origin>\S+) state_dir=\S+ dtcs=(?P<dtcs>\S+)")
+
+
+def load_dbc() -> cantools.database.can.Database:
+    db = cantools.database.load_file(str(REPO / "dbc" / "engine.dbc"))
+    assert isinstance(db, cantools.database.can.Database)
+    return db
+
+
+class FaultFrameWatch:
+    """The test's own view of the bus: the service's FdiFaultStatus frames, decoded."""
+
+    def __init__(self, bus: BusConfig) -> None:
+        self.db = load_dbc()
+        self.bus = can.Bus(
+            interface=bus.interface,
+            channel=bus.channel,
+            can_filters=[{"can_id": FAULT_FRAME_ID, "can_mask": 0x7FF, "extended": False}],
+        )
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+    def wait(self, what: str, accept: Callable[[dict[str, Any]], bool], timeout_s: float) -> dict:
+        deadline = time.monotonic() + timeout_s
+        last: dict[str, Any] | None = None
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.bus.recv(timeout=min(left, 1.0))
+            if msg is None or msg.arbitration_id != FAULT_FRAME_ID:
+                continue
+            decoded = self.db.decode_message(FAULT_FRAME_ID, bytes(msg.data))
+            assert isinstance(decoded, dict)
+            last = dict(decoded)
+            if accept(last):
+                return last
+        raise AssertionError(f"no fault frame with {what} within {timeout_s} s; last: {last}")
+
+
+@dataclass
+class Scenario:
+    processes: ProcessGroup
+    bus: BusConfig
+    state_dir: Path
+    time_scale: float = 1.0
+    service: Process | None = None
+    simulator: Process | None = None
+
+    # --- the parts ------------------------------------------------------------------------
+
+    def start_service(self) -> tuple[str, list[str]]:
+        """``fdi-service run``; returns the model origin and the DTCs it starts with."""
+        self.service = self.processes.start(
+            "fdi-service",
+            [console_script("fdi-service"), "run", *self.bus.args()]
+            + ["--state-dir", str(self.state_dir), "--status-interval-s", "2"],
+        )
+        service = self.service
+
+        def started() -> re.Match[str] | None:
+            service.assert_alive()
+            return _STARTING.search(service.log())
+
+        match = wait_for("the service to start", started, timeout_s=30 * self.time_scale)
+        dtcs = match["dtcs"]
+        return match["origin"], [] if dtcs == "none" else dtcs.split(",")
+
+    def start_simulator(self, *, fault: bool) -> Process:
+        argv = [console_script("engine-sim"), "run", *self.bus.args()]
+        self.simulator = self.processes.start("engine-sim", argv + (["--fault", FAULT] * fault))
+        simulator = self.simulator
+
+        def broadcasting() -> bool | None:
+            simulator.assert_alive()
+            return True if "broadcasting from" in simulator.log() else None
+
+        wait_for("the simulator to broadcast", broadcasting, timeout_s=30 * self.time_scale)
+        return simulator
+
+    def scan(self, *argv: str) -> Any:
+        """``obd-scan ARGV --json`` on the bus; its JSON answer (exit status 0 required)."""
+        done = run_command(
+            [console_script("obd-scan"), *argv, "--json", *self.bus.args()]
+            + ["--timeout", f"{0.5 * self.time_scale:g}"],
+            timeout_s=60 * self.time_scale,
+        )
+        assert done.returncode == 0, f"obd-scan {' '.join(argv)}: exit {done.returncode}\n{done}"
+        return done.json()
+
+    def dtcs(self, details: bool = False) -> dict[str, Any]:
+        (ecu,) = self.scan("dtc", *([] if details else ["--no-details"]))["ecus"]
+        assert ecu["ecu_id"] == "0x7E8"
+        return dict(ecu)
+
+    def watch(self) -> FaultFrameWatch:
+        return FaultFrameWatch(self.bus)
+
+    # --- the steps ------------------------------------------------------------------------
+
+    def check_confirmed_dtc_and_size(self) -> dict[str, Any]:
+        """The fault becomes a confirmed DTC; ``obd-scan dtc`` tells its code and size."""
+        watch = self.watch()
+        try:
+            frame = watch.wait(
+                f"{CODE} confirmed",
+                lambda f: str(f["DtcStatus"]) == "Confirmed" and f["ActiveDtc"] == 0x0106,
+                timeout_s=60 * self.time_scale,
+            )
+        finally:
+            watch.close()
+        assert str(frame["MilStatus"]) == "On"
+        assert str(frame["FaultType"]) == "ManifoldPressureSensor"
+        assert frame["FaultSize"] == pytest.approx(SIZE_PERCENT, abs=SIZE_TOLERANCE)
+
+        ecu = self.dtcs(details=True)
+        (dtc,) = ecu["dtcs"]["confirmed"]
+        assert dtc["code"] == CODE
+        assert dtc["description"].startswith("Manifold Absolute Pressure")
+        (size,) = dtc["tests"]
+        assert size["unit"] == "%" and not size["passed"]
+        assert size["value"] == pytest.approx(SIZE_PERCENT, abs=SIZE_TOLERANCE)
+        assert ecu["status"]["mil_on"]
+        frame_0 = {v["name"]: v["value"] for v in ecu["freeze_frames"]["0"]}
+        assert frame_0["FREEZE_DTC"] == CODE
+        return ecu
+
+    def check_health_checks(self) -> None:
+        """The containers' HEALTHCHECK command sees both parts on the bus."""
+        for frame_id in (FAULT_FRAME_ID, SENSOR_FRAME_ID):
+            check = run_command(
+                [sys.executable, str(HEALTHCHECK), "--frame-id", hex(frame_id)]
+                + ["--timeout", f"{5 * self.time_scale:g}"],
+                timeout_s=60 * self.time_scale,
+                **self.bus.env(),
+            )
+            assert check.returncode == 0, check
+
+    def restart_service_without_sensor_frames(self) -> None:
+        """What must survive a restart: the confirmed DTC and the adapted model.
+
+        The simulator is stopped first, so the restarted service cannot detect the fault
+        anew: what it reports comes from its state directory.
+        """
+        assert self.simulator is not None and self.service is not None
+        assert self.simulator.stop() == 0
+        assert self.service.stop() == 0, self.service.log()[-3000:]
+        assert "stopped: " in self.service.log()
+        assert (self.state_dir / "dtc-memory.json").is_file()
+        assert (self.state_dir / "adapted-model.npz").is_file()
+
+        origin, dtcs = self.start_service()
+        assert origin == "adapted"
+        assert CODE in dtcs
+        ecu = self.dtcs()
+        assert CODE in [d["code"] for d in ecu["dtcs"]["confirmed"]]
+        assert ecu["status"]["mil_on"]
+
+    def clear_with_the_engine_healthy(self) -> None:
+        """Mode 04 through ``obd-scan clear``: confirmed gone, MIL off, permanent stays."""
+        watch = self.watch()
+        try:
+            self.start_simulator(fault=False)
+            watch.wait(
+                "fresh sensor frames",
+                lambda f: f["SensorCommLost"] == 0,
+                timeout_s=30 * self.time_scale,
+            )
+        finally:
+            watch.close()
+        done = run_command(
+            [console_script("obd-scan"), "clear", "--yes", *self.bus.args()]
+            + ["--timeout", f"{0.5 * self.time_scale:g}"],
+            timeout_s=60 * self.time_scale,
+        )
+        assert done.returncode == 0, done
+        assert "cleared" in done.stdout
+        ecu = self.dtcs()
+        assert ecu["dtcs"]["confirmed"] == []
+        assert [d["code"] for d in ecu["dtcs"]["permanent"]] == [CODE]
+        assert not ecu["status"]["mil_on"]
