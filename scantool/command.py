@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import enum
 import json
+import logging
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -27,6 +28,9 @@ __all__ = [
     "print_json",
     "outcome",
 ]
+
+
+log = logging.getLogger(__name__)
 
 
 class ExitCode(enum.IntEnum):
@@ -107,7 +111,10 @@ def open_bus(args: argparse.Namespace) -> Iterator[can.BusABC]:
     try:
         yield bus
     finally:
-        bus.shutdown()
+        try:
+            bus.shutdown()
+        except (can.CanError, OSError) as exc:  # e.g. a remote hub that went away first
+            log.warning("closing the bus: %s", exc)
 
 
 @contextmanager
