@@ -29,10 +29,12 @@ PAPER_TEST_STEPS = ((26.0, 34.0), (34.0, 26.0))
 
 
 def paper_test_sets(dataset: Dataset) -> list[int]:
-    """The set ids of Sec. 5.2's two test sets in a ``sec5`` data set, else none."""
+    """The set ids of Sec. 5.2's two test sets present in a ``sec5`` data set (none for
+    other data sets)."""
     if dataset.name != "sec5":
         return []
-    return [TABLE2_STEPS.index(step) for step in PAPER_TEST_STEPS]
+    present = set(np.unique(dataset.set_id).tolist())
+    return [k for k in (TABLE2_STEPS.index(step) for step in PAPER_TEST_STEPS) if k in present]
 
 
 def train_classifier(
@@ -93,7 +95,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         metavar="IDS",
         default="paper",
         help="set ids held out of training, comma-separated, or 'none'; default 'paper': "
-        "the two test sets of Sec. 5.2 for sec5, none otherwise",
+        "those of the two test sets of Sec. 5.2 in a sec5 data set, none otherwise",
     )
     parser.add_argument("--residual-window", type=int, default=1, help="M of eq. 10 (1)")
     parser.add_argument("--threshold", type=float, default=0.5, help="r_t of eq. 11 (0.5)")
@@ -117,6 +119,18 @@ def run(args: argparse.Namespace) -> int:
             test_sets = [int(v) for v in args.test_sets.split(",")]
         except ValueError:
             parser.error(f"--test-sets {args.test_sets!r}: expected comma-separated set ids")
+    present = set(np.unique(dataset.set_id).tolist())
+    if not set(test_sets) <= present:
+        missing = sorted(set(test_sets) - present)
+        parser.error(f"--test-sets: sets {missing} are not in {args.data} (sets {sorted(present)})")
+    if args.hidden < 2:
+        parser.error(f"--hidden {args.hidden}: need at least 2 hidden nodes")
+    if not 1 <= args.p_nearest < args.hidden:
+        parser.error(f"--p-nearest {args.p_nearest}: must be between 1 and --hidden - 1")
+    if args.residual_window < 1:
+        parser.error(f"--residual-window {args.residual_window}: must be >= 1")
+    if not args.threshold > 0:
+        parser.error(f"--threshold {args.threshold}: must be > 0")
     try:
         classifier = train_classifier(
             dataset,
@@ -128,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
             threshold=args.threshold,
         )
     except ValueError as exc:
-        parser.error(str(exc))
+        parser.error(f"cannot train on {args.data}: {exc}")
     try:
         save_model(classifier, args.out)
     except OSError as exc:

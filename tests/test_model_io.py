@@ -151,8 +151,8 @@ def test_failed_save_leaves_the_old_file_intact(shipped, tmp_path):
 def test_regenerating_the_default_model_reproduces_it(shipped, tmp_path):
     """The documented command, `fdi-service train --data sec5.npz --out ...`, on sec5 built
     afresh (only its 18 training sets: the 2 held-out ones do not enter the model)."""
-    held_out = train_cli.paper_test_sets(build_dataset("sec5", set_ids=[], states=[]))
-    assert held_out == [TABLE2_STEPS.index((26, 34)), TABLE2_STEPS.index((34, 26))]
+    held_out = [TABLE2_STEPS.index((26, 34)), TABLE2_STEPS.index((34, 26))]
+    assert held_out == shipped.provenance["test_sets"]
     training = [k for k in range(len(TABLE2_STEPS)) if k not in held_out]
     data = build_dataset("sec5", set_ids=training)
     data_path = tmp_path / "sec5.npz"
@@ -161,9 +161,7 @@ def test_regenerating_the_default_model_reproduces_it(shipped, tmp_path):
 
     parser = argparse.ArgumentParser()
     train_cli.add_parser(parser.add_subparsers())
-    args = parser.parse_args(
-        ["train", "--data", str(data_path), "--out", str(out), "--test-sets", "none"]
-    )
+    args = parser.parse_args(["train", "--data", str(data_path), "--out", str(out)])
     assert args.func(args) == 0
     regenerated = load_model(out)
     for name in ARRAYS:
@@ -178,7 +176,26 @@ def test_regenerating_the_default_model_reproduces_it(shipped, tmp_path):
 def test_train_cli_rejects_bad_options(tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="fdi-service")
     train_cli.add_parser(parser.add_subparsers())
-    args = parser.parse_args(["train", "--data", str(tmp_path / "nope.npz"), "--out", "m.npz"])
-    with pytest.raises(SystemExit):
-        args.func(args)
-    assert "--data" in capsys.readouterr().err
+
+    def run(*argv: str) -> tuple[int | str, str]:
+        args = parser.parse_args(["train", *argv])
+        try:
+            code: int | str = args.func(args)
+        except SystemExit as exc:
+            code = f"exit {exc.code}"
+        return code, capsys.readouterr().err
+
+    code, err = run("--data", str(tmp_path / "nope.npz"), "--out", "m.npz")
+    assert code == "exit 2" and "--data" in err and "nope.npz" in err
+
+    data = tmp_path / "one-set.npz"
+    build_dataset("sec5", set_ids=[0], noise=0.0).save_npz(data)
+    out = str(tmp_path / "m.npz")
+    code, err = run("--data", str(data), "--out", out, "--test-sets", "0,7")
+    assert code == "exit 2" and "--test-sets: sets [7] are not in" in err
+    code, err = run("--data", str(data), "--out", out, "--hidden", "1")
+    assert code == "exit 2" and "--hidden 1" in err
+    code, err = run("--data", str(data), "--out", str(tmp_path / "no" / "m.npz"))
+    assert code == 1 and "--out" in err
+    code, _ = run("--data", str(data), "--out", out, "--hidden", "20")
+    assert code == 0 and load_model(out).network.n_hidden == 20
