@@ -114,10 +114,9 @@ class ObdClient:
         self._own_notifier = notifier is None
         self._notifier = notifier
         self._lock = threading.Lock()
-        params = _stack_params(padding)
-        self._stacks: dict[int, isotp.NotifierBasedCanStack] = {}
+        self._params = _stack_params(padding)
         self._response_ids = response_ids
-        self._params = params
+        self._stacks: dict[int, isotp.NotifierBasedCanStack] = {}
         self._functional: isotp.NotifierBasedCanStack | None = None
         self.isotp_errors = 0
 

@@ -9,7 +9,13 @@ import threading
 
 import can
 import pytest
-from test_scantool_replay import CAR, JAGUAR, VW, ReplayEcu
+from test_scantool_replay import (  # noqa: F401 (the fixtures channel and replay)
+    CAR,
+    JAGUAR,
+    VW,
+    channel_fixture,
+    replay_fixture,
+)
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
@@ -32,37 +38,16 @@ def scan(channel: str, *argv: str, timeout: str = "0.2") -> int:
     return main([*argv, "-i", "virtual", "-c", channel, "--timeout", timeout])
 
 
-@pytest.fixture
-def channel() -> str:
-    import uuid
-
-    return f"scan-cli-{uuid.uuid4().hex[:8]}"
-
-
-@pytest.fixture
-def ecus(channel: str):
-    started: list[ReplayEcu] = []
-
-    def make(script) -> ReplayEcu:
-        ecu = ReplayEcu(channel, script)
-        started.append(ecu)
-        return ecu
-
-    yield make
-    for ecu in started:
-        ecu.close()
-
-
-def test_info_shows_both_ecus_with_their_names(channel, ecus, capsys) -> None:
-    ecus(JAGUAR)
+def test_info_shows_both_ecus_with_their_names(channel, replay, capsys) -> None:
+    replay(JAGUAR)
     assert scan(channel, "info") == ExitCode.OK
     out = capsys.readouterr().out
     assert "ECU 0x7E8 (requests on 0x7E0)  ECM-EngineControl" in out
     assert "ECU 0x7E9 (requests on 0x7E1)  TCM-TransmisCtrl" in out
 
 
-def test_info_json_two_ecus_answer_the_same_functional_request(channel, ecus, capsys) -> None:
-    ecus(HYBRID)
+def test_info_json_two_ecus_answer_the_same_functional_request(channel, replay, capsys) -> None:
+    replay(HYBRID)
     assert scan(channel, "info", "--json") == ExitCode.OK
     found = {e["ecu_id"]: e["supported_pids"] for e in json.loads(capsys.readouterr().out)["ecus"]}
     assert sorted(found) == ["0x7E8", "0x7EA"]
@@ -72,16 +57,16 @@ def test_info_json_two_ecus_answer_the_same_functional_request(channel, ecus, ca
     assert found["0x7E8"][:3] == ["01", "03", "04"] and "21" in found["0x7E8"]
 
 
-def test_info_vin_and_status_of_recorded_car(channel, ecus, capsys) -> None:
-    ecus(VW)
+def test_info_vin_and_status_of_recorded_car(channel, replay, capsys) -> None:
+    replay(VW)
     assert scan(channel, "info") == ExitCode.OK
     out = capsys.readouterr().out
     assert "VIN             WVWAA7AJ1CW290753" in out
     assert "supported PIDs  01 03 04 05 06 07 0B 0C" in out
 
 
-def test_dtc_recorded_p0128(channel, ecus, capsys) -> None:
-    ecus(VW)
+def test_dtc_recorded_p0128(channel, replay, capsys) -> None:
+    replay(VW)
     assert scan(channel, "dtc", "--json") == ExitCode.OK
     (ecu,) = json.loads(capsys.readouterr().out)["ecus"]
     assert ecu["dtcs"]["confirmed"] == [
@@ -94,8 +79,8 @@ def test_dtc_recorded_p0128(channel, ecus, capsys) -> None:
     assert "pending" not in ecu["dtcs"]  # this car stays silent to 07 and 0A
 
 
-def test_dtc_text_of_a_car_without_dtcs(channel, ecus, capsys) -> None:
-    ecus(CAR)
+def test_dtc_text_of_a_car_without_dtcs(channel, replay, capsys) -> None:
+    replay(CAR)
     assert scan(channel, "dtc") == ExitCode.OK
     out = capsys.readouterr().out
     assert "status     MIL off, 0 confirmed DTC(s), spark ignition" in out
@@ -103,8 +88,8 @@ def test_dtc_text_of_a_car_without_dtcs(channel, ecus, capsys) -> None:
     assert "permanent  (no answer)" in out
 
 
-def test_monitors_of_recorded_car(channel, ecus, capsys) -> None:
-    ecus(CAR)
+def test_monitors_of_recorded_car(channel, replay, capsys) -> None:
+    replay(CAR)
     assert scan(channel, "monitors", "--json") == ExitCode.OK
     (ecu,) = json.loads(capsys.readouterr().out)["ecus"]
     tests = {(t["mid"], t["tid"]): t for t in ecu["tests"]}
@@ -120,16 +105,16 @@ def test_monitors_of_recorded_car(channel, ecus, capsys) -> None:
     assert len(tests) == 6
 
 
-def test_freeze_refused_is_shown_by_meaning_and_exit_code(channel, ecus, capsys) -> None:
-    ecus(CAR)
+def test_freeze_refused_is_shown_by_meaning_and_exit_code(channel, replay, capsys) -> None:
+    replay(CAR)
     assert scan(channel, "freeze", "--ecu", "7E0") == ExitCode.NEGATIVE_RESPONSE
     out = capsys.readouterr().out
     assert "refused: freeze frame data (02 02 00): sub-function not supported" in out
     assert "7F" not in out
 
 
-def test_live_lines_when_not_a_terminal(channel, ecus, capsys) -> None:
-    ecus(CAR)
+def test_live_lines_when_not_a_terminal(channel, replay, capsys) -> None:
+    replay(CAR)
     assert scan(channel, "live", "--count", "2", "--rate", "20") == ExitCode.OK
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 8
@@ -142,16 +127,16 @@ def test_live_lines_when_not_a_terminal(channel, ecus, capsys) -> None:
     ]
 
 
-def test_live_json_lines_of_named_and_numbered_pids(channel, ecus, capsys) -> None:
-    ecus(CAR)
+def test_live_json_lines_of_named_and_numbered_pids(channel, replay, capsys) -> None:
+    replay(CAR)
     assert scan(channel, "live", "rpm", "0B", "--count", "1", "--json") == ExitCode.OK
     (sample,) = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     values = {v["name"]: v["value"] for v in sample["ecus"][0]["values"]}
     assert values == {"RPM": 1303.75, "INTAKE_PRESSURE": 38}
 
 
-def test_live_unsupported_pid_said_as_such(channel, ecus, capsys) -> None:
-    ecus(CAR)
+def test_live_unsupported_pid_said_as_such(channel, replay, capsys) -> None:
+    replay(CAR)
     # 41 00 BE 3F A8 13: PID 0x0A (fuel pressure) is not supported.
     assert scan(channel, "live", "FUEL_PRESSURE", "--count", "1") == ExitCode.NO_ANSWER
     assert "no ECU supports FUEL_PRESSURE (0x0A)" in capsys.readouterr().err
@@ -171,8 +156,8 @@ def test_no_answer_names_the_bus(channel, capsys) -> None:
     assert f"no answer to modes 03/07/0A from any ECU on Virtual bus channel {channel}" in err
 
 
-def test_clear_needs_confirmation(channel, ecus, capsys, monkeypatch) -> None:
-    ecu = ecus({b"\x04": ["7E8 01 44"]})
+def test_clear_needs_confirmation(channel, replay, capsys, monkeypatch) -> None:
+    ecu = replay({b"\x04": ["7E8 01 44"]})
     monkeypatch.setattr("sys.stdin", io.StringIO("y\n"))  # not a terminal
     assert scan(channel, "clear") == ExitCode.ABORTED
     assert "clear needs --yes" in capsys.readouterr().err

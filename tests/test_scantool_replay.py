@@ -195,13 +195,13 @@ CAR = {
 }
 
 
-@pytest.fixture
-def channel() -> str:
+@pytest.fixture(name="channel")
+def channel_fixture() -> str:
     return f"scantool-{uuid.uuid4().hex[:8]}"
 
 
-@pytest.fixture
-def replay(channel: str) -> Iterator[type[ReplayEcu]]:
+@pytest.fixture(name="replay")
+def replay_fixture(channel: str) -> Iterator[type[ReplayEcu]]:
     started: list[ReplayEcu] = []
 
     def make(script: Mapping[bytes, Sequence[str]]) -> ReplayEcu:
