@@ -8,7 +8,9 @@ Each ``OnlineClassifier.step(x_raw)``:
    healthy until a fault fires); output j fires when r_j >= r_t (eq. 11);
 3. decides the state: the fault output with the largest fired residual, else no fault;
 4. if adapting, modifies the target to the decided state's one-hot (Fig. 4) and adapts the
-   widths by eq. 9 until eq. 12 or the iteration cap, then the weights by RLS.
+   widths by eq. 9 until eq. 12 or the iteration cap, then the weights by RLS. By default
+   (``confident_learning``) only a sample whose decided output reaches r_t is learned, so
+   that undecided samples are not learned as 'no fault' (docs/classifier.md, departures).
 
 An input far from every centre (farther than ``novelty_factor`` times the largest
 nearest-centre distance met in training) is flagged ``unknown`` and not learned from.
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import logging
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -42,6 +45,7 @@ __all__ = [
 ]
 
 DEFAULT_MODEL_NAME = "default_model.npz"
+_log = logging.getLogger(__name__)
 
 
 def default_model_path() -> Path:
@@ -140,15 +144,13 @@ class OnlineClassifier:
             )
         if network.centres_.shape[1] != len(normaliser.steady_state):
             raise ValueError("the network's inputs and the normaliser's measurements differ")
-        if int(residual_window) < 1:
-            raise ValueError(f"residual_window M={residual_window} must be >= 1")
         if not (math.isfinite(threshold) and threshold > 0):
             raise ValueError(f"threshold r_t={threshold} must be a positive number")
         if not (math.isfinite(novelty_factor) and novelty_factor > 0):
             raise ValueError(f"novelty_factor={novelty_factor} must be a positive number")
         self.network = network
         self.normaliser = normaliser
-        self.residual_window = int(residual_window)
+        self._residual_window = int(residual_window)
         self.threshold = float(threshold)
         self.adapt = bool(adapt)
         self.novelty_factor = float(novelty_factor)
@@ -160,6 +162,18 @@ class OnlineClassifier:
         self._members, self._sizes = _size_tables(states)
         self._no_fault_target = np.zeros(len(states))
         self._no_fault_target[0] = 1.0
+        self.residual_window = int(residual_window)  # validates, then reset()
+
+    @property
+    def residual_window(self) -> int:
+        """M of eq. 10; setting it restarts the residual history."""
+        return self._residual_window
+
+    @residual_window.setter
+    def residual_window(self, value: int) -> None:
+        if int(value) < 1:
+            raise ValueError(f"residual_window M={value} must be >= 1")
+        self._residual_window = int(value)
         self.reset()
 
     def reset(self) -> None:
@@ -211,7 +225,10 @@ class OnlineClassifier:
         if learn:
             target = np.zeros(len(self.states))
             target[state] = 1.0  # target modification (Fig. 4)
-            network.adapt_one(z, target)
+            try:
+                network.adapt_one(z, target)
+            except FloatingPointError as exc:  # not applied: the network is as before
+                _log.warning("adaptation skipped at sample %d: %s", self.samples_seen, exc)
 
         decided = self.states[state]
         return Diagnosis(
