@@ -27,7 +27,7 @@ import copy
 import enum
 import zlib
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -123,6 +123,8 @@ class Scenario:
     networks: tuple[NetworkSpec, ...]
     paper: str  # what the paper reports for it
     figure: str = ""
+    # The order of the state blocks in the test sequence; None: as stored (Table 1 order).
+    order: tuple[int, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -300,10 +302,44 @@ def _sec6_scenarios() -> list[Scenario]:
 
 def paper_config(seed: int = 0) -> ExperimentConfig:
     """The full reproduction: Sec. 5.3 (3 test sets x 2 noise levels) and Sec. 6 (6 tests)."""
-    sec5 = _sec5_scenarios(
-        (0.0, NOISE), SEC5_TRAIN_SETS, ("26->34", "34->26", CONSTANT_30), small=60, large=150
+    tests = ("26->34", "34->26", CONSTANT_30)
+    sec5 = _sec5_scenarios((0.0, NOISE), SEC5_TRAIN_SETS, tests, small=60, large=150)
+    return ExperimentConfig(
+        tuple(sec5 + _sec6_scenarios() + _order_checks(sec5[: len(tests)])),
+        seed=seed,
+        name="full",
     )
-    return ExperimentConfig(tuple(sec5 + _sec6_scenarios()), seed=seed, name="full")
+
+
+REVERSED = tuple(range(len(STATES) - 1, -1, -1))
+
+
+def _order_checks(scenarios: Sequence[Scenario]) -> list[Scenario]:
+    """The given scenarios with the state blocks in reverse order (16 ... 0), fixed and
+    adaptive small networks only: how much the adaptive result owes to the order."""
+    return [
+        replace(
+            s,
+            key=f"{s.key}-reversed",
+            section="5.3 order check",
+            title=f"{s.title}, state blocks in reverse order",
+            networks=tuple(
+                n for n in s.networks if n.learning is not Learning.FIXED or n is s.networks[0]
+            ),
+            paper="not in the paper (the test sets are in Table 1 order).",
+            order=REVERSED,
+        )
+        for s in scenarios
+    ]
+
+
+def in_order(data: Dataset, order: Sequence[int] | None) -> Dataset:
+    """The rows of ``data`` with its state blocks in ``order`` (each block's rows keep their
+    order); ``None`` leaves it as stored."""
+    if order is None:
+        return data
+    rows = np.concatenate([np.flatnonzero(data.state == state) for state in order])
+    return Dataset(data.X[rows], data.state[rows], data.set_id[rows], data.t_s[rows], data.meta)
 
 
 QUICK_TRAIN_STEPS = ((22.0, 30.0), (30.0, 38.0), (38.0, 30.0), (30.0, 22.0))
@@ -462,7 +498,7 @@ def run_experiments(
     results = []
     for scenario in config.scenarios:
         train = store.get(scenario.train, progress)
-        test = store.get(scenario.test, progress)
+        test = in_order(store.get(scenario.test, progress), scenario.order)
         sample_s = float(test.meta["sample_s"])
         for spec in scenario.networks:
             key = (scenario.train, spec.n_hidden)

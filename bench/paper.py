@@ -29,7 +29,7 @@ from bench.experiments import (
     run_experiments,
     total_work,
 )
-from bench.report import check_claims, claims_table, scenario_tables
+from bench.report import analysis, check_claims, claims_table, scenario_tables
 from service.rbf import RBFClassifier
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,6 +43,8 @@ def plotted(results: Sequence[Result]) -> list[Result]:
     keep = []
     for r in results:
         if r.window != 1 or r.network.learning not in (Learning.FIXED, Learning.ADAPTIVE):
+            continue
+        if r.scenario.order is not None:
             continue
         key = r.scenario.key
         if key.startswith("sec5") and key.endswith("noise2") and "26-34" not in key:
@@ -127,7 +129,7 @@ def render(
         f"{platform.machine()})\n",
         SETUP.format(params=params),
         "## The paper's claims and ours\n\n" + claims_table(claims, config.windows),
-        ANALYSIS,
+        analysis(config, results),
         "## Every scenario\n\n" + scenario_tables(results),
     ]
     if images:
@@ -139,43 +141,6 @@ def render(
             f"the true state, red ticks the decided one.\n\n{links}"
         )
     return "\n\n".join(parts) + "\n"
-
-
-ANALYSIS = """\
-## Why the adaptive claims do not reproduce here
-
-See the verdicts above; the figures below each claim are ours. What the runs show:
-
-1. **The paper's adaptation learns its own decisions.** In Fig. 4 the on-line target is the
-   state the classifier has just decided. A sample decided wrongly is learnt under the
-   wrong label, which makes the same decision more likely for the next sample of that
-   state: adaptation can sharpen what the fixed network already gets right, never correct
-   what it gets wrong. Our fixed networks miss most faults at the first samples of a block
-   (residual below r_t, decided "no fault"), so the adaptive network is taught that the
-   faulty engine is healthy and ends up deciding "no fault" nearly everywhere: its false
-   alarm rate is low, its missed detection rate high, and its misclassification not lower
-   than the fixed network's. The paper's near-perfect adaptive results (Fig. 7, 9, 13-18,
-   with errors only as "peaks" at the changes) look like those of a classifier adapted
-   toward the *true* state; the text's "the target vector corresponding to the occurred
-   fault" allows that reading, and in a simulation the occurred fault is known. On an
-   engine it is not.
-2. **Even toward the true state, adaptation is slow with these settings.** The diagnostic
-   runs (true-state target) do better than the paper's scheme, but with the classifier's
-   default RLS settings (small initial covariance, capped trace, lambda = 0.99) and
-   learning rate the outputs take many samples of a block to cross r_t, so 20-sample
-   blocks end before most states are learnt. We did not tune these to match the paper.
-3. **The fixed network's claims hold.** The small fixed network misclassifies most samples
-   and the large one fewer, as the paper reports; both are still far from usable.
-4. **The residual rule costs the fixed networks too.** The decision of eq. 10-11 needs a
-   fault output at or above 0.5 against the no-fault target; least-squares outputs on
-   one-hot targets rarely reach it between trained points, so samples whose largest output
-   is the right fault are still reported as no fault. M = 3 smooths peaks (fewer false
-   alarms) and delays every decision by up to M - 1 samples.
-5. **Sec. 6** (speed control) is harder than the paper suggests for a fixed network trained
-   on one reference or one profile: the test data lie in other regions of the input space,
-   and the same self-confirming adaptation applies. The paper's 8 % and 5 % figures for
-   the adaptive network are not reached.
-"""
 
 
 def main(argv: Sequence[str] | None = None) -> int:

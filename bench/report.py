@@ -7,8 +7,11 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from bench.experiments import ExperimentConfig, Learning, Result, Scenario
 from bench.metrics import METRIC_COLUMNS, Metrics
+from simulator.faults import STATES
 
 __all__ = ["Claim", "check_claims", "results_table", "scenario_tables", "claims_table"]
 
@@ -112,7 +115,7 @@ def check_claims(config: ExperimentConfig, results: Sequence[Result]) -> list[Cl
     get = _lookup(results)
     windows = config.windows
     sec5 = [s for s in config.scenarios if s.section == "5.3"]
-    sec6 = [s for s in config.scenarios if s.section != "5.3"]
+    sec6 = [s for s in config.scenarios if s.section[0] == "6"]
     claims: list[Claim] = []
 
     def sizes(s: Scenario) -> tuple[int, int]:
@@ -234,3 +237,160 @@ def claims_table(claims: Sequence[Claim], windows: Sequence[int]) -> str:
     for c in claims:
         lines.append(f"| {c.claim} | {c.paper} | {c.ours} | **{c.verdict}** |")
     return "\n".join(lines)
+
+
+# ---- the analysis: figures drawn from the results ---------------------------------------------
+
+
+def _result(
+    results: Sequence[Result], scenario: Scenario, learning: Learning, m: int
+) -> Result | None:
+    """The run of ``learning`` with M = ``m`` on ``scenario`` (for fixed: the smallest)."""
+    picked = [
+        r
+        for r in results
+        if r.scenario is scenario and r.network.learning is learning and r.window == m
+    ]
+    return min(picked, key=lambda r: r.network.n_hidden) if picked else None
+
+
+def self_confirmation_example(results: Sequence[Result]) -> str | None:
+    """A state block of a Sec. 5.3 test where the fixed network reached the true state and
+    the adaptive one (same size, M = 1) never did: the adaptation's self-confirmation."""
+    for scenario in _scenarios(results):
+        if scenario.section != "5.3":
+            continue
+        fixed = _result(results, scenario, Learning.FIXED, 1)
+        adaptive = _result(results, scenario, Learning.ADAPTIVE, 1)
+        if fixed is None or adaptive is None:
+            continue
+        for state in range(1, len(STATES)):
+            rows = np.flatnonzero(fixed.true_states == state)
+            right = np.flatnonzero(fixed.decided[rows] == state)
+            if right.size and not np.any(adaptive.decided[rows] == state):
+                return (
+                    f"In the test '{scenario.title}', block '{STATES[state].name}': the "
+                    f"fixed network's output {state + 1} reaches r_t at the block's sample "
+                    f"{int(right[0]) + 1} and peaks at {fixed.outputs[rows, state].max():.2f}; "
+                    f"the adaptive network, taught 'no fault' by the block's first samples, "
+                    f"peaks at {adaptive.outputs[rows, state].max():.2f} and never decides it."
+                )
+    return None
+
+
+def _mean(values: Sequence[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return float(np.mean(finite)) if finite else math.nan
+
+
+def analysis(config: ExperimentConfig, results: Sequence[Result]) -> str:
+    """Why the claims do (not) reproduce, with the figures of this run."""
+
+    def avg(section: Callable[[Scenario], bool], learning: Learning, attr: str, m: int = 1) -> str:
+        values = []
+        for s in config.scenarios:
+            if section(s):
+                r = _result(results, s, learning, m)
+                if r is not None:
+                    values.append(getattr(r.metrics, attr))
+        value = _mean(values)
+        return "n/a" if math.isnan(value) else f"{100 * value:.0f} %"
+
+    def sec5(s: Scenario) -> bool:
+        return s.section == "5.3"
+
+    def sec6(s: Scenario) -> bool:
+        return s.section[0] == "6"
+
+    items = [
+        "## Analysis: why the adaptive claims do not reproduce here\n\n"
+        "The verdicts above are computed from the tables below. Averages quoted here are over "
+        "the Sec. 5.3 tests in Table 1 order (3 test sets x 2 noise levels) at M = 1.",
+        "1. **The paper's adaptation learns its own decisions.** In Fig. 4 the on-line target "
+        "is the state the classifier has just decided. A sample decided wrongly is learnt "
+        "under the wrong label, which makes the same decision likelier for the next sample "
+        "of that state: the adaptation can sharpen what the network already decides, it "
+        "cannot correct it. Our fixed networks report most fault samples as 'no fault' "
+        f"(missed detection: fixed small {avg(sec5, Learning.FIXED, 'missed_detection')}), "
+        "so the adaptive network is taught, sample after sample, that the faulty engine is "
+        "healthy (its missed detection: "
+        f"{avg(sec5, Learning.ADAPTIVE, 'missed_detection')}; misclassification "
+        f"{avg(sec5, Learning.ADAPTIVE, 'misclassification')} against the fixed network's "
+        f"{avg(sec5, Learning.FIXED, 'misclassification')}). "
+        + (self_confirmation_example(results) or ""),
+        "2. **The paper's figures look like adaptation toward the true state.** Fig. 7, 9 and "
+        "13-18 show the adaptive network right nearly everywhere, with errors only as peaks "
+        "at the state changes. That is what a network adapted toward the *true* state "
+        "would show; the text's 'changed to the target vector corresponding to the occurred "
+        "fault' allows that reading, and in a simulation the occurred fault is known (on an "
+        "engine it is not). Our diagnostic run with the true target does better than the "
+        "fixed network (Sec. 5.3 misclassification "
+        f"{avg(sec5, Learning.ORACLE, 'misclassification')}, Sec. 6 "
+        f"{avg(sec6, Learning.ORACLE, 'misclassification')} against fixed "
+        f"{avg(sec6, Learning.FIXED, 'misclassification')}), but still not as well as the "
+        "paper's figures: with the classifier's default on-line settings (listed above) the "
+        "outputs need many samples of a block to cross r_t (see its delays), and a "
+        "20-sample block of Sec. 5.3 often ends first. We did not tune them to match.",
+        "3. **The fixed networks' claims hold.** The small fixed network misclassifies most "
+        "samples; the large one fewer; neither is usable. The residual rule of eq. 10-11 "
+        "costs them too: a fault is reported only when its output reaches 0.5, which "
+        "least-squares outputs on one-hot targets seldom do between trained points, so many "
+        "samples whose largest output is the right fault are still reported as 'no fault'. "
+        "With 2 % noise the fixed small network misclassifies "
+        f"{avg(lambda s: sec5(s) and s.test.noise > 0, Learning.FIXED, 'misclassification')}"
+        " of the samples against "
+        f"{avg(lambda s: sec5(s) and s.test.noise == 0, Learning.FIXED, 'misclassification')}"
+        " without (the paper: 'similar classification results'). M = 3 removes "
+        "isolated peaks (the few false alarms at M = 1 go) but delays each decision by up "
+        "to two samples and, for the paper's adaptive scheme, prolongs the self-teaching.",
+        "4. **An RBF network cannot adapt where no node is excited.** Ref1 -> Ref3 moves the "
+        "engine speed (and throttle) by a third of the normalisation value, far outside the "
+        "trained region: every Gaussian output is close to 0, every state is reported as "
+        "'no fault', and neither width descent nor RLS has a regressor to work with (both "
+        "scale with the hidden outputs), so not even the true-state target helps. The "
+        "service's novelty gate flags "
+        + _unknown_share(results, "sec6-ref1-ref3")
+        + " of those test samples as unknown. The paper's success there implies test data "
+        "that overlapped its training data far more than ours do.",
+        "5. **The order of the test sequence matters for the adaptive network.** With the "
+        "state blocks reversed (faults first, 'no fault' last) the adaptive network's "
+        "misclassification changes: " + _order_effect(results) + ". The fixed network "
+        "is affected only through the residual window at the block boundaries.",
+        "6. **The service's gates** (learn only from confident decisions near the trained "
+        "region) keep the adaptive network from teaching itself 'no fault': it stays close "
+        "to the fixed network, sometimes slightly better "
+        f"(Sec. 5.3 {avg(sec5, Learning.GATED, 'misclassification')}, Sec. 6 "
+        f"{avg(sec6, Learning.GATED, 'misclassification')}), but it does not deliver the "
+        "paper's gains either.",
+    ]
+    return "\n\n".join(items)
+
+
+def _unknown_share(results: Sequence[Result], key: str) -> str:
+    for r in results:
+        if r.scenario.key == key and r.network.learning is Learning.GATED:
+            return f"{r.unknown} of {r.metrics.samples}"
+    return "n/a"
+
+
+def _order_effect(results: Sequence[Result]) -> str:
+    parts = []
+    for r in results:
+        if r.scenario.order is None or r.network.learning is not Learning.ADAPTIVE:
+            continue
+        if r.window != 1:
+            continue
+        base_key = r.scenario.key.removesuffix("-reversed")
+        base = [
+            b
+            for b in results
+            if b.scenario.key == base_key
+            and b.network.learning is Learning.ADAPTIVE
+            and b.window == 1
+        ]
+        if base:
+            parts.append(
+                f"{base[0].scenario.title}: {100 * base[0].metrics.misclassification:.0f} % "
+                f"in Table 1 order, {100 * r.metrics.misclassification:.0f} % reversed"
+            )
+    return "; ".join(parts) if parts else "not run"
