@@ -7,7 +7,7 @@ import enum
 import json
 import logging
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -27,6 +27,7 @@ __all__ = [
     "open_client",
     "print_json",
     "outcome",
+    "finish",
 ]
 
 
@@ -125,6 +126,20 @@ def open_client(args: argparse.Namespace) -> Iterator[ObdClient]:
 
 def print_json(data: Any) -> None:
     print(json.dumps(data, indent=2, default=str))
+
+
+def finish(
+    args: argparse.Namespace,
+    result: ScanResult,
+    text: Callable[[ScanResult], list[str]],
+    what: str,
+) -> int:
+    """Print ``result`` (JSON with ``--json``, else ``text`` lines) and return the exit code."""
+    if args.json:
+        print_json(result.as_dict())
+    elif result.answered:
+        print("\n".join(text(result)))
+    return int(outcome(result, what, args.timeout))
 
 
 def outcome(result: ScanResult, what: str, timeout: float) -> ExitCode:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from scantool import render
-from scantool.command import add_obd_options, open_client, outcome, print_json
+from scantool.command import add_obd_options, finish, open_client
 from scantool.scan import DTC_MODES, EcuReport, ScanResult, read_dtcs
 
 
@@ -27,44 +27,40 @@ def _dtc_lines(report: EcuReport, kind: str, detailed: set[str]) -> list[str]:
     """Lines of one DTC list; a code's size and freeze frame only where it is first listed."""
     entries = report.dtcs.get(kind)
     if entries is None:
-        return [f"  {kind:<10} (no answer)"]
+        return [f"{kind:<10} (no answer)"]
     if not entries:
-        return [f"  {kind:<10} none"]
+        return [f"{kind:<10} none"]
     lines = []
     for dtc in entries:
         text = dtc["description"] or "(no standard description known)"
-        lines.append(f"  {kind:<10} {dtc['code']}  {text}")
+        lines.append(f"{kind:<10} {dtc['code']}  {text}")
         if dtc["code"] in detailed:
             continue
         detailed.add(dtc["code"])
         for test in report.related_tests(dtc["code"]):
-            lines.append(f"  {'':<10}   size: {render.test_line(test)}")
+            lines.append(f"{'':<10}   size: {render.test_line(test)}")
         frame = report.freeze_frame_of(dtc["code"])
         if frame is not None:
             shown = ", ".join(f"{v.name} {v.text}" for v in frame[1] if v.pid != 0x02)
-            lines.append(f"  {'':<10}   freeze frame {frame[0]}: {shown}")
+            lines.append(f"{'':<10}   freeze frame {frame[0]}: {shown}")
+    return lines
+
+
+def _dtcs(report: EcuReport) -> list[str]:
+    lines = []
+    if report.status is not None:
+        lines.append(f"status     {render.status_line(report.status)}")
+    detailed: set[str] = set()
+    for kind in DTC_MODES:
+        lines.extend(_dtc_lines(report, kind, detailed))
     return lines
 
 
 def format_dtcs(result: ScanResult) -> list[str]:
-    lines = [f"bus: {result.bus}"]
-    for ecu_id in sorted(result.ecus):
-        report = result.ecus[ecu_id]
-        lines.append(render.ecu_heading(report))
-        if report.status is not None:
-            lines.append(f"  status     {render.status_line(report.status)}")
-        detailed: set[str] = set()
-        for kind in DTC_MODES:
-            lines.extend(_dtc_lines(report, kind, detailed))
-        lines.extend(f"  {line}" for line in render.refusal_lines(report))
-    return lines
+    return render.report_lines(result, _dtcs)
 
 
 def run(args: argparse.Namespace) -> int:
     with open_client(args) as client:
         result = read_dtcs(client, details=not args.no_details)
-    if args.json:
-        print_json(result.as_dict())
-    elif result.answered:
-        print("\n".join(format_dtcs(result)))
-    return int(outcome(result, "modes 03/07/0A", args.timeout))
+    return finish(args, result, format_dtcs, "modes 03/07/0A")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 
 from scantool import render
-from scantool.command import add_obd_options, open_client, outcome, print_json
-from scantool.scan import ScanResult, read_freeze_frames
+from scantool.command import add_obd_options, finish, open_client
+from scantool.scan import EcuReport, ScanResult, read_freeze_frames
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -19,18 +19,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def format_frames(result: ScanResult) -> list[str]:
-    lines = [f"bus: {result.bus}"]
-    for ecu_id in sorted(result.ecus):
-        report = result.ecus[ecu_id]
-        lines.append(render.ecu_heading(report))
-        if not report.freeze_frames:
-            lines.append("  no freeze frame stored")
-        for frame, values in report.freeze_frames.items():
-            lines.append(f"  frame {frame}")
-            lines.extend(f"    {render.value_line(v)}" for v in values)
-        lines.extend(f"  {line}" for line in render.refusal_lines(report))
+def _frames(report: EcuReport) -> list[str]:
+    if not report.freeze_frames:
+        return ["no freeze frame stored"]
+    lines = []
+    for frame, values in report.freeze_frames.items():
+        lines.append(f"frame {frame}")
+        lines.extend(f"  {render.value_line(v)}" for v in values)
     return lines
+
+
+def format_frames(result: ScanResult) -> list[str]:
+    return render.report_lines(result, _frames)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,8 +42,4 @@ def run(args: argparse.Namespace) -> int:
             ecus = [a.ecu_id for a in client.request(b"\x02\x00\x00")]
         for ecu_id in ecus:
             read_freeze_frames(client, result, ecu_id)
-    if args.json:
-        print_json(result.as_dict())
-    elif result.answered:
-        print("\n".join(format_frames(result)))
-    return int(outcome(result, "mode 02", args.timeout))
+    return finish(args, result, format_frames, "mode 02")

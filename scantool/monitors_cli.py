@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 
 from scantool import render
-from scantool.command import add_obd_options, open_client, outcome, print_json
-from scantool.scan import ScanResult, read_monitor_results
+from scantool.command import add_obd_options, finish, open_client
+from scantool.scan import EcuReport, ScanResult, read_monitor_results
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -19,24 +19,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def _tests(report: EcuReport) -> list[str]:
+    return [render.test_line(t) for t in report.tests] or ["no test results"]
+
+
 def format_tests(result: ScanResult) -> list[str]:
-    lines = [f"bus: {result.bus}"]
-    for ecu_id in sorted(result.ecus):
-        report = result.ecus[ecu_id]
-        lines.append(render.ecu_heading(report))
-        if not report.tests:
-            lines.append("  no test results")
-        lines.extend(f"  {render.test_line(t)}" for t in report.tests)
-        lines.extend(f"  {line}" for line in render.refusal_lines(report))
-    return lines
+    return render.report_lines(result, _tests)
 
 
 def run(args: argparse.Namespace) -> int:
     with open_client(args) as client:
         result = ScanResult(client.bus_name)
         read_monitor_results(client, result, args.ecu)
-    if args.json:
-        print_json(result.as_dict())
-    elif result.answered:
-        print("\n".join(format_tests(result)))
-    return int(outcome(result, "mode 06", args.timeout))
+    return finish(args, result, format_tests, "mode 06")

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from scantool.decoders import MonitorStatus, PidValue
 from scantool.monitors import TestResult
-from scantool.scan import EcuReport
+from scantool.scan import EcuReport, ScanResult
 
 __all__ = [
     "ecu_heading",
@@ -13,6 +15,7 @@ __all__ = [
     "value_line",
     "test_line",
     "refusal_lines",
+    "report_lines",
 ]
 
 
@@ -56,3 +59,13 @@ def test_line(test: TestResult) -> str:
 
 def refusal_lines(report: EcuReport) -> list[str]:
     return [f"refused: {r}" for r in report.refusals] + [f"error: {e}" for e in report.errors]
+
+
+def report_lines(result: ScanResult, body: Callable[[EcuReport], list[str]]) -> list[str]:
+    """The bus, then for each ECU its heading, ``body`` (indented) and its refusals."""
+    lines = [f"bus: {result.bus}"]
+    for ecu_id in sorted(result.ecus):
+        report = result.ecus[ecu_id]
+        lines.append(ecu_heading(report))
+        lines.extend(f"  {line}" for line in body(report) + refusal_lines(report))
+    return lines
