@@ -48,12 +48,16 @@ class ReplayEcu:
     """Answer recorded requests (single-frame payloads) with recorded frames on a bus.
 
     ``script`` maps a request payload (``bytes.fromhex("0902")``) to the recorded answer
-    lines. A physical request to 0x7E0 + k replays only the lines of 0x7E8 + k.
+    lines. A physical request to 0x7E0 + k replays only the lines of 0x7E8 + k. A line
+    ``+0.3`` is a pause of 0.3 s (for timing tests, not from a recording).
     """
 
     def __init__(self, channel: str, script: Mapping[bytes, Sequence[str]]) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
-        self.script = {k: [frame(line) for line in v] for k, v in script.items()}
+        self.script = {
+            k: [float(line) if line.startswith("+") else frame(line) for line in v]
+            for k, v in script.items()
+        }
         self.requests: list[can.Message] = []
         self.flow_controls: list[can.Message] = []
         self.errors: list[str] = []
@@ -96,13 +100,17 @@ class ReplayEcu:
             payload = bytes(msg.data[1 : 1 + (msg.data[0] & 0x0F)])
             frames = self.script.get(payload, [])
             if msg.arbitration_id != FUNCTIONAL_ID:
-                frames = [f for f in frames if f.arbitration_id == msg.arbitration_id + 8]
+                ecu = msg.arbitration_id + 8
+                frames = [f for f in frames if isinstance(f, float) or f.arbitration_id == ecu]
             self._replay(frames)
 
-    def _replay(self, frames: list[can.Message]) -> None:
+    def _replay(self, frames: list[can.Message | float]) -> None:
         self._unused_fc.clear()
         waiting_fc: set[int] = set()
         for msg in frames:
+            if isinstance(msg, float):
+                time.sleep(msg)
+                continue
             ecu = msg.arbitration_id
             if msg.data[0] >> 4 == 0x2 and ecu in waiting_fc:
                 if not self._await_flow_control(ecu):
@@ -263,3 +271,35 @@ def test_no_answer_is_empty_after_the_window(replay, client) -> None:
     start = time.monotonic()
     assert client.request(b"\x01\x0c") == []
     assert time.monotonic() - start >= client.timeout
+
+
+def test_response_pending_extends_the_window(replay, client) -> None:
+    # NRC 0x78, then the answer well after the 0.2 s window (synthetic timing, not recorded).
+    replay({b"\x01\x0c": ["7E8 03 7F 01 78", "+0.5", "7E8 04 41 0C 1A F8"]})
+    start = time.monotonic()
+    answers = client.request(b"\x01\x0c", ecu=0x7E8)
+    assert [a.payload.hex() for a in answers] == ["410c1af8"]
+    assert time.monotonic() - start >= 0.5
+
+
+def test_multi_frame_answer_started_in_the_window_is_completed(replay, client) -> None:
+    # The first frame comes in time, the consecutive frames after the window has closed.
+    replay(
+        {
+            b"\x09\x02": [
+                "7E8 10 14 49 02 01 57 56 57",
+                "+0.4",
+                "7E8 21 41 41 37 41 4A 31 43",
+                "7E8 22 57 32 39 30 37 35 33",
+            ]
+        }
+    )
+    (answer,) = client.request(b"\x09\x02")
+    assert answer.payload[3:].decode() == "WVWAA7AJ1CW290753"
+
+
+def test_late_answer_is_not_taken_for_the_next_request(replay, client) -> None:
+    replay({b"\x01\x0c": ["+0.35", "7E8 04 41 0C 1A F8"], b"\x01\x0b": ["7E8 03 41 0B 26"]})
+    assert client.request(b"\x01\x0c", ecu=0x7E8) == []
+    time.sleep(0.25)  # the late 41 0C arrives now
+    assert [a.payload.hex() for a in client.request(b"\x01\x0b", ecu=0x7E8)] == ["410b26"]
