@@ -12,6 +12,7 @@ import can
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
+from scantool.client import bus_description
 from scantool.command import ExitCode, add_bus_options, open_bus
 from scantool.traffic import FrameDescriber
 
@@ -30,7 +31,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--count", type=int, default=0, metavar="N", help="stop after N frames (0: never)"
     )
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="stop when the bus has been silent for S seconds (0: never)",
+    )
     parser.set_defaults(func=run)
+
+
+def _deadline(start: float, seconds: float) -> float:
+    return start + seconds if seconds > 0 else float("inf")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,21 +50,23 @@ def run(args: argparse.Namespace) -> int:
     inbox: queue.Queue[can.Message] = queue.Queue()
     with open_bus(args) as bus:
         notifier = can.Notifier(bus, [inbox.put], timeout=0.05)
-        start = time.monotonic()
+        start = last = time.monotonic()
         first: float | None = None
         try:
             while args.count <= 0 or describer.frames < args.count:
-                left = None if args.duration <= 0 else start + args.duration - time.monotonic()
-                if left is not None and left <= 0:
+                now = time.monotonic()
+                end = min(_deadline(start, args.duration), _deadline(last, args.timeout))
+                if now >= end:
                     break
                 try:
-                    msg = inbox.get(timeout=0.1 if left is None else min(left, 0.1))
+                    msg = inbox.get(timeout=min(end - now, 0.1))
                 except queue.Empty:
                     continue
-                if msg.is_error_frame:
-                    print(f"{msg.timestamp:.6f}  error frame", flush=True)
-                    continue
+                last = time.monotonic()
                 first = msg.timestamp if first is None else first
+                if msg.is_error_frame:
+                    print(f"{msg.timestamp - first:.6f}  error frame", flush=True)
+                    continue
                 described = describer.describe(
                     msg.arbitration_id, bytes(msg.data), msg.timestamp - first
                 )
@@ -63,4 +77,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             notifier.stop()
     print(f"obd-scan: {describer.frames} frame(s), {describer.bad_frames} bad", file=sys.stderr)
-    return int(ExitCode.OK if describer.frames else ExitCode.NO_ANSWER)
+    if not describer.frames:
+        print(f"obd-scan: no traffic on {bus_description(bus)}", file=sys.stderr)
+        return int(ExitCode.NO_ANSWER)
+    return int(ExitCode.OK)

@@ -236,3 +236,33 @@ def test_sniff_decodes_the_simulator_frames_with_the_dbc(channel, capsys) -> Non
     assert speed and all("EngineSpeed=" in line and " rpm" in line for line in speed)
     assert any("IntakeManifold  ManifoldPressure=" in line for line in lines)
     assert not any("BAD FRAME" in line for line in lines[3:])
+
+
+def test_sniff_json_and_silent_bus(channel, capsys) -> None:
+    assert main(["sniff", "-i", "virtual", "-c", channel, "--timeout", "0.2"]) == 3
+    assert f"no traffic on Virtual bus channel {channel}" in capsys.readouterr().err
+    bus = can.Bus(interface="virtual", channel=channel)
+    timer = threading.Timer(
+        0.3,
+        bus.send,
+        [
+            can.Message(
+                arbitration_id=0x7E8, data=bytes.fromhex("03410B26AAAAAAAA"), is_extended_id=False
+            )
+        ],
+    )
+    timer.start()
+    try:
+        code = main(["sniff", "-i", "virtual", "-c", channel, "--json", "--timeout", "1"])
+    finally:
+        timer.join()
+        bus.shutdown()
+    assert code == ExitCode.OK
+    (frame,) = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert frame == {
+        "t": 0.0,
+        "id": "7E8",
+        "name": "OBD response from 0x7E8",
+        "isotp": "single frame, 3 bytes",
+        "data": "03 41 0B 26 AA AA AA AA",
+    }
