@@ -118,10 +118,20 @@ def open_bus(args: argparse.Namespace) -> Iterator[can.BusABC]:
             log.warning("closing the bus: %s", exc)
 
 
+# Answers come on 0x7E8-0x7EF: 0x7E8 with the low three bits free.
+RESPONSE_FILTER: can.typechecking.CanFilter = {"can_id": 0x7E8, "can_mask": 0x7F8}
+
+
 @contextmanager
 def open_client(args: argparse.Namespace) -> Iterator[ObdClient]:
-    with open_bus(args) as bus, ObdClient(bus, timeout=args.timeout) as client:
-        yield client
+    with open_bus(args) as bus:
+        try:
+            # On a busy bus (sensor frames every 10 ms) the ISO-TP stacks need not see the rest.
+            bus.set_filters([{**RESPONSE_FILTER, "extended": False}])
+        except (can.CanError, NotImplementedError) as exc:
+            log.info("no bus filters (%s): filtering in software", exc)
+        with ObdClient(bus, timeout=args.timeout) as client:
+            yield client
 
 
 def print_json(data: Any) -> None:
