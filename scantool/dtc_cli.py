@@ -32,8 +32,8 @@ def _dtc_lines(report: EcuReport, kind: str, detailed: set[str]) -> list[str]:
         return [f"{kind:<10} none"]
     lines = []
     for dtc in entries:
-        text = dtc["description"] or "(no standard description known)"
-        lines.append(f"{kind:<10} {dtc['code']}  {text}")
+        # A code outside the table is shown alone: a guessed text would mislead.
+        lines.append(f"{kind:<10} {dtc['code']}  {dtc['description'] or ''}".rstrip())
         if dtc["code"] in detailed:
             continue
         detailed.add(dtc["code"])

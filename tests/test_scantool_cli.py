@@ -266,3 +266,12 @@ def test_sniff_json_and_silent_bus(channel, capsys) -> None:
         "isotp": "single frame, 3 bytes",
         "data": "03 41 0B 26 AA AA AA AA",
     }
+
+
+def test_dtc_unknown_code_shown_alone(channel, replay, capsys) -> None:
+    # Two DTCs, one outside the description table (P3FFF is manufacturer-controlled).
+    replay({b"\x03": ["7E8 06 43 02 01 28 3F FF"]})
+    assert scan(channel, "dtc", "--no-details") == ExitCode.OK
+    lines = capsys.readouterr().out.splitlines()
+    assert "  confirmed  P0128  Coolant Thermostat" in lines[2]
+    assert lines[3] == "  confirmed  P3FFF"
