@@ -29,7 +29,7 @@ from bench.experiments import (
     run_experiments,
     total_work,
 )
-from bench.report import analysis, check_claims, claims_table, scenario_tables
+from bench.report import Claim, analysis, check_claims, claims_table, scenario_tables
 from service.rbf import RBFClassifier
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,6 +127,7 @@ def render(
         f"- Wall time: {wall_s:.0f} s on {os.cpu_count()} cores shared with other work "
         f"({platform.python_implementation()} {platform.python_version()}, "
         f"{platform.machine()})\n",
+        _summary(claims),
         SETUP.format(params=params),
         "## The paper's claims and ours\n\n" + claims_table(claims, config.windows),
         analysis(config, results),
@@ -141,6 +142,22 @@ def render(
             f"the true state, red ticks the decided one.\n\n{links}"
         )
     return "\n\n".join(parts) + "\n"
+
+
+def _summary(claims: Sequence[Claim]) -> str:
+    def names(verdict: str) -> str:
+        picked = [c.claim.split(" (")[0] for c in claims if c.verdict.startswith(verdict)]
+        return "; ".join(picked) if picked else "none"
+
+    return (
+        "**In short.** Reproduced: "
+        + names("reproduced")
+        + ". Partly: "
+        + names("partly")
+        + ". Not reproduced: "
+        + names("not reproduced")
+        + ". The tables and the analysis below give the figures and the reasons."
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -176,7 +193,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.perf_counter()
     with tqdm(total=total_work(config), desc="paper", unit="run", file=sys.stderr) as bar:
         results = run_experiments(config, progress=bar.update)
-    wall_s = time.perf_counter() - started
 
     images = []
     if image_dir is not None:
@@ -184,6 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         for result in plotted(results):
             images.append(plot_outputs(result, image_dir / plot_name(result), config.threshold))
+    wall_s = time.perf_counter() - started  # data, training, runs and plots
     text = render(config, results, command, wall_s, images, image_dir, out)
     print(text)
     if out is not None:

@@ -189,7 +189,8 @@ def check_claims(config: ExperimentConfig, results: Sequence[Result]) -> list[Cl
         return None if m < 3 or metrics is None else metrics.false_alarm == 0.0
 
     row(
-        "Adaptive with M >= 3: no false alarms (false alarm rate shown)",
+        "Adaptive with M >= 3: no false alarms (false alarm rate shown; read it with the "
+        "missed detection rate of the tables)",
         "Sec. 5.3 text",
         sec5,
         false_alarm,
