@@ -27,7 +27,7 @@ import copy
 import enum
 import zlib
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -149,7 +149,12 @@ class Result:
     outputs: NDArray[np.float64]  # (samples, 17) network outputs before each step's adaptation
     unknown: int  # samples flagged far from the trained region
     sample_s: float
-    extra: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def largest_output_misclassification(self) -> float:
+        """Misclassification had the state been the largest output (argmax), not eq. 10-11:
+        what the residual rule costs."""
+        return float(np.mean(np.argmax(self.outputs, axis=1) != self.true_states))
 
 
 # ---- the paper's scenarios ------------------------------------------------------------------

@@ -101,7 +101,9 @@ SETUP = """\
   samples with the right family, the estimate being `Diagnosis.size_estimate_percent`;
   delay = samples from a state change until the first sample decided as the new state,
   averaged over the changes caught within their block ("changes caught"). "unknown" counts
-  samples the classifier flagged as far from the trained region.
+  samples the classifier flagged as far from the trained region. "argmax misclass." is the
+  misclassification had the largest output been decided instead of eq. 10-11 (not the
+  paper's rule; it shows what the residual rule costs).
 """
 
 

@@ -32,12 +32,13 @@ def _fmt(name: str, value: float | int, metrics: Metrics) -> str:
 
 def results_table(results: Sequence[Result]) -> str:
     """One markdown table: a row per (network, M) of the given results."""
-    head = ["network", "M", *(title for _, title in METRIC_COLUMNS), "unknown"]
+    head = ["network", "M", *(title for _, title in METRIC_COLUMNS), "unknown", "argmax misclass."]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         cells = [r.network.label, str(r.window)]
         cells += [_fmt(name, getattr(r.metrics, name), r.metrics) for name, _ in METRIC_COLUMNS]
         cells.append(str(r.unknown))
+        cells.append(f"{100 * r.largest_output_misclassification:.1f} %")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -293,7 +294,8 @@ def analysis(config: ExperimentConfig, results: Sequence[Result]) -> str:
             if section(s):
                 r = _result(results, s, learning, m)
                 if r is not None:
-                    values.append(getattr(r.metrics, attr))
+                    source = r.metrics if hasattr(r.metrics, attr) else r
+                    values.append(getattr(source, attr))
         value = _mean(values)
         return "n/a" if math.isnan(value) else f"{100 * value:.0f} %"
 
@@ -336,7 +338,11 @@ def analysis(config: ExperimentConfig, results: Sequence[Result]) -> str:
         "samples; the large one fewer; neither is usable. The residual rule of eq. 10-11 "
         "costs them too: a fault is reported only when its output reaches 0.5, which "
         "least-squares outputs on one-hot targets seldom do between trained points, so many "
-        "samples whose largest output is the right fault are still reported as 'no fault'. "
+        "samples whose largest output is the right fault are still reported as 'no fault' "
+        "(fixed small network: misclassification "
+        f"{avg(sec5, Learning.FIXED, 'misclassification')} by eq. 10-11, "
+        f"{avg(sec5, Learning.FIXED, 'largest_output_misclassification')} had the largest "
+        "output decided, column 'argmax misclass.'). "
         "With 2 % noise the fixed small network misclassifies "
         f"{avg(lambda s: sec5(s) and s.test.noise > 0, Learning.FIXED, 'misclassification')}"
         " of the samples against "
