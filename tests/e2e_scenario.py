@@ -31,6 +31,10 @@ from e2e_support import (
 
 FAULT = "pressure-sensor:1.2@3s"  # manifold pressure sensor 20 % over reading from t = 3 s
 CODE = "P0106"
+# The service's own DTC for stale sensor frames. It may be set besides CODE whenever the
+# sensor frames stopped for longer than its debounce, e.g. while the service is restarted
+# without the simulator; nothing else may be.
+LOST_COMMUNICATION = "U0100"
 SIZE_PERCENT = 20.0
 SIZE_TOLERANCE = 5.0  # half the step between the Table 1 sizes of the family
 FAULT_FRAME_ID = 0x3D0
@@ -43,6 +47,12 @@ def load_dbc() -> cantools.database.can.Database:
     db = cantools.database.load_file(str(REPO / "dbc" / "engine.dbc"))
     assert isinstance(db, cantools.database.can.Database)
     return db
+
+
+def only_lost_communication_besides(code: str, dtcs: list[dict[str, Any]]) -> bool:
+    """``code`` is among ``dtcs`` and any other one is the lost-communication DTC."""
+    codes = {d["code"] for d in dtcs}
+    return code in codes and codes <= {code, LOST_COMMUNICATION}
 
 
 class FaultFrameWatch:
@@ -80,6 +90,7 @@ class Scenario:
     bus: BusConfig
     state_dir: Path
     time_scale: float = 1.0
+    service_args: tuple[str, ...] = ()
     service: Process | None = None
     simulator: Process | None = None
 
@@ -90,7 +101,8 @@ class Scenario:
         self.service = self.processes.start(
             "fdi-service",
             [console_script("fdi-service"), "run", *self.bus.args()]
-            + ["--state-dir", str(self.state_dir), "--status-interval-s", "2"],
+            + ["--state-dir", str(self.state_dir), "--status-interval-s", "2"]
+            + list(self.service_args),
         )
         service = self.service
 
@@ -150,8 +162,8 @@ class Scenario:
         assert frame["FaultSize"] == pytest.approx(SIZE_PERCENT, abs=SIZE_TOLERANCE)
 
         ecu = self.dtcs(details=True)
-        (dtc,) = ecu["dtcs"]["confirmed"]
-        assert dtc["code"] == CODE
+        (dtc,) = [d for d in ecu["dtcs"]["confirmed"] if d["code"] == CODE]
+        assert only_lost_communication_besides(CODE, ecu["dtcs"]["confirmed"])
         assert dtc["description"].startswith("Manifold Absolute Pressure")
         (size,) = dtc["tests"]
         assert size["unit"] == "%" and not size["passed"]
@@ -189,7 +201,7 @@ class Scenario:
         assert origin == "adapted"
         assert CODE in dtcs
         ecu = self.dtcs()
-        assert CODE in [d["code"] for d in ecu["dtcs"]["confirmed"]]
+        assert only_lost_communication_besides(CODE, ecu["dtcs"]["confirmed"])
         assert ecu["status"]["mil_on"]
 
     def clear_with_the_engine_healthy(self) -> None:
@@ -213,5 +225,5 @@ class Scenario:
         assert "cleared" in done.stdout
         ecu = self.dtcs()
         assert ecu["dtcs"]["confirmed"] == []
-        assert [d["code"] for d in ecu["dtcs"]["permanent"]] == [CODE]
+        assert only_lost_communication_besides(CODE, ecu["dtcs"]["permanent"])
         assert not ecu["status"]["mil_on"]

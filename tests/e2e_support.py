@@ -17,7 +17,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, TypeVar
@@ -144,6 +144,17 @@ class ProcessGroup:
         for process in self.processes:
             print(f"----- {process.name}: {' '.join(process.argv)} (exit {process.exit_code})")
             print(process.log()[-6000:])
+
+
+def process_group(tmp_path: Path) -> Iterator[ProcessGroup]:
+    """Body of the tests' ``processes`` fixture: a group stopped, and its logs printed, at
+    the end (pytest shows that output for a failed test only)."""
+    group = ProcessGroup(tmp_path)
+    try:
+        yield group
+    finally:
+        group.stop_all()
+        group.dump_logs()
 
 
 def start_hub(group: ProcessGroup, port: int | None = None) -> BusConfig:

@@ -9,21 +9,11 @@ The same scenario runs on real SocketCAN in tests/test_e2e_socketcan.py (in the 
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 from e2e_scenario import Scenario
-from e2e_support import BusConfig, ProcessGroup, start_hub
+from e2e_support import BusConfig, process_group, start_hub
 
-
-@pytest.fixture
-def processes(tmp_path) -> Iterator[ProcessGroup]:
-    group = ProcessGroup(tmp_path)
-    try:
-        yield group
-    finally:
-        group.stop_all()
-        group.dump_logs()  # shown by pytest for a failed test only
+processes = pytest.fixture(process_group, name="processes")
 
 
 @pytest.fixture
@@ -33,8 +23,8 @@ def bus(processes) -> BusConfig:
 
 def test_fault_dtc_restart_and_clear_across_processes(processes, bus, tmp_path):
     scenario = Scenario(processes, bus, tmp_path / "state", time_scale=1.0)
+    scenario.start_simulator(fault=True)  # the engine first, as in a car
     scenario.start_service()
-    scenario.start_simulator(fault=True)
     scenario.check_confirmed_dtc_and_size()
     scenario.check_health_checks()
     scenario.restart_service_without_sensor_frames()

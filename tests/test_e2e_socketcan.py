@@ -1,30 +1,29 @@
-"""End to end on real SocketCAN: the parts as separate processes on vcan0.
+"""End to end on real SocketCAN: the parts as separate processes on vcan0, checked with tools
+this project did not write (can-utils' candump/isotpsend/isotprecv, iproute2, cantools).
 
-The kernels of the development and CI machines have no CAN, so these tests run inside the
+The kernels of the development and CI machines have no CAN, so this runs inside the
 virtme-ng VM of scripts/vm/ (``bash scripts/vm/ci-e2e.sh``), which sets
 ``AIRPATH_E2E_SOCKETCAN=vcan0``. There a missing interface or tool fails the test; elsewhere
-the module is skipped with that reason.
+the module is skipped with that reason. Waits are stretched by ``AIRPATH_E2E_TIME_SCALE``
+(default 10): in the emulated VM a Python process takes tens of seconds to start.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
+import signal
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from e2e_support import (
-    REPO,
-    BusConfig,
-    ProcessGroup,
-    console_script,
-    run_command,
-    wait_for,
-)
+from e2e_scenario import Scenario
+from e2e_support import REPO, BusConfig, ProcessGroup, process_group, run_command, wait_for
 
 CHANNEL = os.environ.get("AIRPATH_E2E_SOCKETCAN", "")
 if not CHANNEL:
@@ -34,7 +33,11 @@ if not CHANNEL:
     )
 
 BUS = BusConfig("socketcan", CHANNEL)
-DBC = REPO / "dbc" / "engine.dbc"
+TIME_SCALE = float(os.environ.get("AIRPATH_E2E_TIME_SCALE", "10"))
+# Emulated time is uneven: give the freshness checks room so that a slow guest is not taken
+# for lost communication (the defaults are 0.25 s and 1 s).
+SERVICE_ARGS = ("--stale-timeout-s", "2", "--watchdog-timeout-s", "4")
+_SAMPLES = re.compile(r"status .*\bsamples=(\d+)")
 
 
 def _require_socketcan() -> None:
@@ -48,53 +51,117 @@ def _require_socketcan() -> None:
 @pytest.fixture
 def processes(tmp_path) -> Iterator[ProcessGroup]:
     _require_socketcan()
-    group = ProcessGroup(tmp_path)
+    yield from process_group(tmp_path)
+
+
+def isotp_exchange(request_hex: str, request_id: int) -> str:
+    """One OBD request by can-utils over kernel ISO-TP; the answer as isotprecv prints it.
+
+    isotprecv checks the 0xAA padding of every frame (-P a) and drops a badly padded PDU.
+    """
+    receiver = subprocess.Popen(
+        ["isotprecv", "-s", "7E0", "-d", "7E8", "-p", "AA:AA", "-P", "a", CHANNEL],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
-        yield group
-    finally:
-        group.stop_all()
-        group.dump_logs()  # shown by pytest for a failed test only
-
-
-def test_simulator_frames_on_vcan0_seen_by_candump_and_decoded_by_cantools(processes, tmp_path):
-    capture = tmp_path / "candump.log"
-    with capture.open("wb") as out:
-        candump = subprocess.Popen(["candump", "-L", "-n", "20", f"{CHANNEL},120:7FF"], stdout=out)
-        simulator = processes.start(
-            "engine-sim", [console_script("engine-sim"), "run", *BUS.args()]
+        time.sleep(0.5)  # its socket is bound before the request goes out
+        subprocess.run(
+            ["isotpsend", "-s", f"{request_id:X}", "-d", "7E8", "-p", "AA:AA", CHANNEL],
+            input=request_hex,
+            text=True,
+            check=True,
+            timeout=30,
         )
-        try:
-            candump.wait(timeout=60)
-        finally:
-            if candump.poll() is None:
-                candump.kill()
-    simulator.assert_alive()
-    lines = capture.read_text().splitlines()
-    assert len(lines) == 20 and all(f" {CHANNEL} 120#" in line for line in lines), lines[:3]
+        answer, _ = receiver.communicate(timeout=5 * TIME_SCALE)
+    finally:
+        if receiver.poll() is None:
+            receiver.kill()
+            receiver.wait()
+    return answer.strip().upper()
+
+
+def _last_samples(log: str) -> int:
+    counts = _SAMPLES.findall(log)
+    return int(counts[-1]) if counts else -1
+
+
+def test_scenario_on_vcan0_with_can_utils_and_an_interface_fault(processes, tmp_path):
+    capture = tmp_path / "fault-frames.log"
+    with capture.open("wb") as out:
+        candump = subprocess.Popen(["candump", "-L", f"{CHANNEL},3D0:7FF"], stdout=out)
+    scenario = Scenario(
+        processes, BUS, tmp_path / "state", time_scale=TIME_SCALE, service_args=SERVICE_ARGS
+    )
+    scenario.start_simulator(fault=True)  # the engine first, as in a car
+    scenario.start_service()
+    scenario.check_confirmed_dtc_and_size()
+
+    # Mode 01 PID 0x0C (engine speed), functional, as scan tools ask: 41 0C A B, rpm (256A+B)/4.
+    speed = isotp_exchange("01 0C", 0x7DF)
+    assert re.fullmatch(r"41 0C [0-9A-F]{2} [0-9A-F]{2}", speed), speed
+    a, b = (int(x, 16) for x in speed.split()[2:])
+    assert 1000 < (256 * a + b) / 4 < 6000
+    # Mode 03, physical: count byte, then two bytes per confirmed DTC in SAE J2012 coding:
+    # P0106 = 01 06 (and U0100 = C1 00 if emulated time let the sensor frames go stale).
+    stored = isotp_exchange("03", 0x7E0).split()
+    assert stored[0] == "43" and int(stored[1], 16) == (len(stored) - 2) // 2, stored
+    pairs = {" ".join(stored[i : i + 2]) for i in range(2, len(stored), 2)}
+    assert "01 06" in pairs and pairs <= {"01 06", "C1 00"}, stored
+
+    # The fault frames candump captured, decoded by cantools with the project's DBC.
+    candump.send_signal(signal.SIGINT)
+    candump.wait(timeout=10)
     decoded = run_command(
-        [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)],
+        [
+            sys.executable,
+            "-m",
+            "cantools",
+            "decode",
+            "--single-line",
+            str(REPO / "dbc" / "engine.dbc"),
+        ],
         input_text=capture.read_text(),
+        timeout_s=60 * TIME_SCALE,
     )
-    assert decoded.returncode == 0, decoded.stderr
-    assert decoded.stdout.count("EngineSpeedThrottle(") == 20, decoded.stdout[:500]
-    healthy = wait_for(
-        "the health check to see 0x120",
-        lambda: (
-            check
-            if (
-                check := run_command(
-                    [
-                        sys.executable,
-                        str(REPO / "docker" / "healthcheck.py"),
-                        "--frame-id",
-                        "0x120",
-                    ],
-                    **BUS.env(),
-                )
-            ).returncode
-            == 0
-            else None
-        ),
-        timeout_s=60,
+    assert decoded.returncode == 0, decoded
+    frames = [line for line in decoded.stdout.splitlines() if "FdiFaultStatus(" in line]
+    assert frames and all(f" {CHANNEL} 3D0#" in line for line in frames), decoded.stdout[:500]
+    statuses = [re.search(r"DtcStatus: (\w+)", line)[1] for line in frames]  # type: ignore[index]
+    assert statuses[0] == "None" and statuses[-1] == "Confirmed", statuses
+    assert statuses.index("Pending") < statuses.index("Confirmed"), statuses
+    confirmed = frames[statuses.index("Confirmed")]
+    assert "MilStatus: On" in confirmed and "ActiveDtc: 262" in confirmed  # 0x0106
+    assert "FaultType: ManifoldPressureSensor" in confirmed
+    size = float(re.search(r"FaultSize: (-?[\d.]+) %", confirmed)[1])  # type: ignore[index]
+    assert size == pytest.approx(20.0, abs=5.0)
+
+    # Interface fault: vcan0 down, then up, while both parts run.
+    service, simulator = scenario.service, scenario.simulator
+    assert service is not None and simulator is not None
+    before = wait_for(
+        "a status line",
+        lambda: _last_samples(service.log()) if _last_samples(service.log()) >= 0 else None,
+        10 * TIME_SCALE,
     )
-    assert "0x120 seen" in healthy.stdout
+    subprocess.run(["ip", "link", "set", CHANNEL, "down"], check=True)
+    time.sleep(10)
+    down_log = service.log()
+    subprocess.run(["ip", "link", "set", CHANNEL, "up"], check=True)
+    service.assert_alive()
+    simulator.assert_alive()
+    assert "not sent" in down_log and "Network is down" in down_log, down_log[-2000:]
+    assert "lost communication" in down_log, down_log[-2000:]
+    wait_for(
+        "sensor frames back", lambda: "sensor frames back" in service.log() or None, 30 * TIME_SCALE
+    )
+    wait_for(
+        "diagnosis to resume (status samples grow)",
+        lambda: _last_samples(service.log()) > before or None,
+        30 * TIME_SCALE,
+    )
+    ecu = scenario.dtcs()
+    assert [d["code"] for d in ecu["dtcs"]["confirmed"]] == ["P0106"]
+
+    scenario.restart_service_without_sensor_frames()
+    scenario.clear_with_the_engine_healthy()

@@ -3,22 +3,21 @@
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator
 
 import pytest
-from e2e_support import REPO, ProcessGroup, console_script, run_command, start_hub, wait_for
+from e2e_support import (
+    REPO,
+    console_script,
+    process_group,
+    run_command,
+    start_hub,
+    wait_for,
+)
 
 HEALTHCHECK = str(REPO / "docker" / "healthcheck.py")
 
 
-@pytest.fixture
-def processes(tmp_path) -> Iterator[ProcessGroup]:
-    group = ProcessGroup(tmp_path)
-    try:
-        yield group
-    finally:
-        group.stop_all()
-        group.dump_logs()  # shown by pytest for a failed test only
+processes = pytest.fixture(process_group, name="processes")
 
 
 def test_healthy_while_the_simulator_broadcasts_unhealthy_for_a_silent_id(processes):

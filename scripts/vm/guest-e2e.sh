@@ -19,4 +19,6 @@ export PYTHONDONTWRITEBYTECODE=1
 export MPLCONFIGDIR="$VM_OUT/matplotlib"
 # Tells the tests that vcan0 must be there: missing SocketCAN fails, it is never skipped.
 export AIRPATH_E2E_SOCKETCAN=vcan0
-"$python" -m pytest -p no:cacheprovider -v -rs tests/test_e2e_socketcan.py
+# Temporary files (each process's log) in the shared directory: readable from the host.
+"$python" -m pytest -p no:cacheprovider -v -rs --basetemp "$VM_OUT/pytest" \
+    tests/test_e2e_socketcan.py
