@@ -89,10 +89,12 @@ SETUP = """\
 - **Test order**: each test set is run as stored: the 17 states of Table 1 in order, one
   block per state (20 samples in Sec. 5.3, 60 in Sec. 6), as the paper's test sets and
   X_o of Fig. 5. The on-line classifier carries its adapted network and its residual window
-  from block to block, so every state change (16 per set) is an abrupt jump between two
-  steady-state runs, and what the adaptive network learnt in one block is where it starts
-  the next. The order matters for the adaptive runs: they do not see the faults in random
-  order or with no-fault stretches between them.
+  from block to block, so every state change (16 per set) is an abrupt jump from the end of
+  one state's run to the start of the next, and what the adaptive network learnt in one
+  block is where it starts the next. The order matters for the adaptive runs: they do not
+  see the faults in random order or with no-fault stretches between them. As a check, the
+  three noise-free Sec. 5.3 tests are also run with the blocks in reverse order (16 ... 0,
+  "order check" below).
 - **Metrics** (`bench.metrics.score`): misclassification = samples whose decided state is
   not the true one; false alarm = no-fault samples decided as a fault; missed detection =
   fault samples decided as no fault; isolation = fault samples decided as a fault whose
