@@ -420,3 +420,24 @@ def test_obd_transport_over_can_isotp(rigs, tmp_path):
         notifier.stop()
         tester.shutdown()
     assert all(len(m.data) == 8 for m in seen if m.arbitration_id == ECU)
+
+
+def test_bus_send_errors_are_counted_and_the_service_goes_on(rigs, tmp_path):
+    rig = make_rig(rigs, tmp_path, PRESSURE_FAULT, fault_frame_cycle_s=0.05)
+    rig.run_until(20.0)
+    # A node that never reads, with a one-frame queue: from its second frame on, every send
+    # on the channel fails with CanOperationError after the service's send timeout.
+    stuck = can.Bus(interface="virtual", channel=rig.channel, rx_queue_size=1)
+    try:
+        for _ in range(200):
+            if rig.service.status().send_errors >= 3:
+                break
+            rig.service.wait_for_sample(math.inf, timeout_s=0.05)
+    finally:
+        stuck.shutdown()
+    status = rig.service.status()
+    assert status.send_errors >= 3 and status.internal_errors == 0
+    rig.run_until(25.0)  # still diagnosing, still answering
+    assert rig.service.status().diagnoses == 50
+    with scan_client(rig) as client:
+        assert ask(client, b"\x03") == b"\x43\x01\x01\x06"
