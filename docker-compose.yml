@@ -13,7 +13,7 @@
 #       docker compose --env-file hub.env run --rm scan obd-scan dtc
 #
 # Simulator options (fault, noise, speed) through SIM_ARGS, e.g.
-#       SIM_ARGS="--noise --fault egr:0.5@30s" docker compose up -d
+#       SIM_ARGS="--noise --fault pressure-sensor:1.2@30s" docker compose up -d
 name: airpath-fdi
 
 x-image: &image
@@ -47,7 +47,7 @@ services:
   simulator:
     <<: *on-bus
     restart: unless-stopped
-    command: engine-sim run ${SIM_ARGS:---noise --fault leak:0.10@60s}
+    command: engine-sim run ${SIM_ARGS:---noise --fault egr:1.0@60s}
     healthcheck:
       test: ["CMD", "fdi-healthcheck", "--frame-id", "0x120", "--timeout", "5"]
       interval: 30s
