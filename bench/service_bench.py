@@ -14,7 +14,9 @@ sampler, classifier adapting on every sample, DTC memory, OBD server) in one pro
    (engine speed), ``03`` (DTCs) and ``09 02`` (VIN, first frame of a multi-frame answer),
    on an idle bus and while the sensor frames flood it at the saturated-bus rate;
 3. **detection latency**: simulated time from the fault's onset to the pending and the
-   confirmed DTC, per fault family, with the shipped model and the default debouncing.
+   confirmed DTC, per fault family, with the shipped model and the default debouncing;
+4. **sampling**: the spread of the samples and the verdicts with the period mean (the
+   default) and with the latest value (docs/service.md says why the mean).
 
 It prints the figures and writes them to ``docs/service-bench.md``.
 """
@@ -42,7 +44,7 @@ from service.dtc_memory import DtcEventKind
 from service.runtime import SampleReport, Service
 from service.settings import ServiceSettings, load_settings
 from simulator.broadcast import SensorBroadcaster
-from simulator.faults import parse_fault
+from simulator.faults import FaultFamily, parse_fault
 from simulator.simulation import EngineSimulation
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "service-bench.md"
@@ -55,6 +57,11 @@ DETECTION_CASES = (
     "egr:1.0@10",
     "temp-sensor:0.8@10",
     "pressure-sensor:1.2@10",
+)
+SAMPLING_CASES: tuple[tuple[str | None, float], ...] = (
+    (None, 120.0),
+    ("pressure-sensor:1.1@10", 60.0),
+    ("temp-sensor:1.1@10", 60.0),
 )
 
 
@@ -242,23 +249,34 @@ class Detection:
     size_percent: float | None
 
 
-def detection(fault_text: str, state_dir: Path, run_s: float = 40.0) -> Detection:
-    fault = parse_fault(fault_text)
-    channel = f"service-bench-det-{uuid.uuid4().hex[:8]}"
+def simulated_run(
+    fault_text: str | None, state_dir: Path, run_s: float, **settings: Any
+) -> tuple[list[SampleReport], Service]:
+    """The engine (constant 30 deg, 2 % noise, seed 1) and the service, as fast as possible."""
+    channel = f"service-bench-run-{uuid.uuid4().hex[:8]}"
     engine_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     service_bus = can.Bus(interface="virtual", channel=channel)
-    service = Service(service_bus, load_settings(state_dir=state_dir, watchdog_timeout_s=0.0))
+    service = Service(
+        service_bus, load_settings(state_dir=state_dir, watchdog_timeout_s=0.0, **settings)
+    )
     reports: list[SampleReport] = []
     service.add_observer(reports.append)
     service.start()
     try:
-        simulation = EngineSimulation(faults=[fault], noise_fraction=0.02, seed=1)
+        faults = [parse_fault(fault_text)] if fault_text else []
+        simulation = EngineSimulation(faults=faults, noise_fraction=0.02, seed=1)
         SensorBroadcaster(engine_bus, simulation, speed=math.inf).run_until(run_s)
         service.wait_for_sample(run_s, timeout_s=60)
     finally:
         service.stop()
         engine_bus.shutdown()
         service_bus.shutdown()
+    return reports, service
+
+
+def detection(fault_text: str, state_dir: Path, run_s: float = 40.0) -> Detection:
+    fault = parse_fault(fault_text)
+    reports, service = simulated_run(fault_text, state_dir, run_s)
 
     def first(kind: DtcEventKind) -> tuple[float, str] | tuple[None, None]:
         for report in reports:
@@ -275,6 +293,39 @@ def detection(fault_text: str, state_dir: Path, run_s: float = 40.0) -> Detectio
     return Detection(fault_text, fault.onset_s, pending_at, confirmed_at, dtc, size)
 
 
+@dataclass(frozen=True)
+class SamplingRun:
+    mode: str
+    fault: str | None
+    samples: int
+    relative_std_percent: tuple[float, float, float]
+    """Spread of manifold pressure, manifold temperature and engine speed samples."""
+    expected: int
+    """Samples (after the onset) that name the injected fault family, or no fault."""
+    fault_named: int
+    """Samples that name any fault."""
+
+
+def sampling_run(mode: str, fault_text: str | None, state_dir: Path, run_s: float) -> SamplingRun:
+    reports, _ = simulated_run(fault_text, state_dir, run_s, sample_mode=mode)
+    onset = parse_fault(fault_text).onset_s if fault_text else 0.0
+    family = parse_fault(fault_text).family if fault_text else FaultFamily.NONE
+    after = [r for r in reports if r.diagnosis is not None and r.end_s > onset + 1.0]
+    values = [r.sample.x_raw for r in after if r.sample is not None]
+    spread = tuple(
+        100 * statistics.pstdev(column) / statistics.fmean(column)
+        for column in list(zip(*values, strict=True))[1:]
+    )
+    return SamplingRun(
+        mode=mode,
+        fault=fault_text,
+        samples=len(after),
+        relative_std_percent=(spread[0], spread[1], spread[2]),
+        expected=sum(r.diagnosis.family is family for r in after if r.diagnosis),
+        fault_named=sum(r.diagnosis.family is not FaultFamily.NONE for r in after if r.diagnosis),
+    )
+
+
 def _ms(value: float) -> str:
     return "timeout" if math.isinf(value) else f"{value:.2f}"
 
@@ -283,6 +334,7 @@ def report(
     throughputs: list[Throughput],
     lat: list[Latency],
     detections: list[Detection],
+    sampling: list[SamplingRun],
     settings: ServiceSettings,
     command: str,
 ) -> str:
@@ -356,6 +408,28 @@ def report(
         "confirmed is one the shipped model does not recognise at this operating point "
         "(docs/classifier-bench.md).",
         "",
+        "## Sampling: period mean against the latest value",
+        "",
+        "The same engine runs (constant 30 deg, 2 % noise per frame, seed 1) with "
+        "`--sample-mode mean` (the default) and `latest`; spread = standard deviation of the "
+        "samples over their mean, after the fault's onset + 1 s.",
+        "",
+        "| sample mode | fault | samples | spread p_i / T_i / n (%) | samples as expected | "
+        "samples naming a fault |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for run in sampling:
+        spread = " / ".join(f"{v:.2f}" for v in run.relative_std_percent)
+        lines.append(
+            f"| {run.mode} | `{run.fault or 'none'}` | {run.samples} | {spread} | "
+            f"{run.expected} | {run.fault_named} |"
+        )
+    lines += [
+        "",
+        "'as expected' counts samples naming the injected fault's family (no fault for the "
+        "fault-free run); in the fault-free run every sample naming a fault is a false alarm "
+        "the debouncing has to absorb.",
+        "",
     ]
     return "\n".join(lines)
 
@@ -382,7 +456,14 @@ def main(argv: list[str] | None = None) -> int:
         for i, fault in enumerate(DETECTION_CASES):
             detections.append(detection(fault, Path(scratch) / f"det{i}"))
             print(detections[-1])
-        text = report(throughputs, idle + loaded, detections, rig.settings, command)
+        sampling = [
+            sampling_run(mode, fault, Path(scratch) / f"sampling-{mode}-{i}", run_s)
+            for i, (fault, run_s) in enumerate(SAMPLING_CASES)
+            for mode in ("mean", "latest")
+        ]
+        for run in sampling:
+            print(run)
+        text = report(throughputs, idle + loaded, detections, sampling, rig.settings, command)
     print(text)
     if not args.no_write:
         OUT.write_text(text, encoding="utf-8")
