@@ -74,7 +74,9 @@ def add_settings_arguments(parser: argparse.ArgumentParser, *, skip: tuple[str, 
         options: dict[str, Any] = {
             "dest": name,
             "default": None,
-            "help": f"{field.description} (default: {default})",
+            "help": field.description
+            if "default" in (field.description or "")
+            else f"{field.description} (default: {default})",
         }
         if isinstance(kind, type) and issubclass(kind, enum.Enum):
             options["choices"] = [member.value for member in kind]
