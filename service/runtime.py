@@ -159,9 +159,15 @@ def load_classifier(settings: ServiceSettings, store: StateStore) -> tuple[Onlin
             **classifier.provenance,
             "base_model": str(base),
             "base_sha256": base_sha,
+            "base_threshold": classifier.threshold,
         }
+    # The adapted model is saved with whatever threshold it ran with; without an override
+    # the base model's own r_t applies, so a one-off --residual-threshold does not stick.
+    base_threshold = classifier.provenance.get("base_threshold")
     if settings.residual_threshold is not None:
         classifier.threshold = settings.residual_threshold
+    elif isinstance(base_threshold, int | float):
+        classifier.threshold = float(base_threshold)
     return classifier, origin
 
 

@@ -441,3 +441,14 @@ def test_bus_send_errors_are_counted_and_the_service_goes_on(rigs, tmp_path):
     assert rig.service.status().diagnoses == 50
     with scan_client(rig) as client:
         assert ask(client, b"\x03") == b"\x43\x01\x01\x06"
+
+
+def test_a_threshold_override_applies_to_one_run_only(rigs, tmp_path):
+    shipped = load_model(default_model_path()).threshold
+    first = make_rig(rigs, tmp_path, residual_threshold=0.7)
+    assert first.service.classifier.threshold == 0.7
+    first.run_until(2.0)
+    first.close()
+    second = make_rig(rigs, tmp_path)
+    assert second.service.model_origin == "adapted"
+    assert second.service.classifier.threshold == shipped
