@@ -1,5 +1,6 @@
 """Sample assembly and sensor-frame reception, through the real codec and a virtual bus."""
 
+import logging
 import math
 import time
 import uuid
@@ -9,7 +10,7 @@ import pytest
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
-from service.frames_rx import SensorFrameListener
+from service.frames_rx import RateLimitedLog, SensorFrameListener
 from service.sampling import (
     Sample,
     SampleAssembler,
@@ -160,3 +161,18 @@ def test_a_jump_of_the_stamps_gives_one_stale_outcome():
     outcomes = assembler.add(1.7e9, SPEED_THROTTLE)
     assert [type(o).__name__ for o in outcomes] == ["Sample", "StaleSignals"]
     assert outcomes[1].end_s == 1.7e9
+
+
+def test_bad_frame_log_is_rate_limited(caplog):
+    now = [0.0]
+    limited = RateLimitedLog(logging.getLogger("test.rate"), interval_s=5.0, clock=lambda: now[0])
+    with caplog.at_level(logging.WARNING, logger="test.rate"):
+        for i in range(100):
+            now[0] = i * 0.01
+            limited.warning("bad frame %d", i)
+        now[0] = 6.0
+        limited.warning("bad frame %d", 100)
+    assert [r.getMessage() for r in caplog.records] == [
+        "bad frame 0",
+        "bad frame 100 (99 more since the last report)",
+    ]
