@@ -1,0 +1,56 @@
+"""FdiFaultStatus content from the real DTC memory, encoded by the DBC codec, and its pacing."""
+
+from dataclasses import replace
+
+import pytest
+
+from dbc import load_engine_database
+from dbc.codec import FrameCodec
+from service.dtc_memory import DebounceConfig, DtcMemory, SampleVerdict
+from service.fault_frame import (
+    FAULT_FRAME,
+    DtcStatus,
+    FaultFramePacer,
+    FaultStatus,
+    FaultType,
+    fault_status,
+)
+from service.live_values import LiveValues
+from simulator.faults import FaultFamily
+
+CODEC = FrameCodec(load_engine_database())
+
+
+def test_lost_communication_and_permanent_only_status():
+    memory = DtcMemory(DebounceConfig(pending_after_samples=1, confirmed_after_samples=2))
+    for _ in range(2):
+        memory.record(SampleVerdict.fault(FaultFamily.EGR, 80.0), LiveValues())
+    status = fault_status(None, memory, communication_lost=True)
+    assert (status.dtc_status, status.active_dtc, int(status.mil)) == (
+        DtcStatus.CONFIRMED,
+        0x0401,
+        1,
+    )
+    assert (status.fault_type, status.sensor_comm_lost) == (FaultType.COMMUNICATION_LOST, True)
+    assert status.classifier_state == 31  # not available: no sample
+    memory.clear()  # service 04: only the permanent DTC remains
+    after = fault_status(None, memory, communication_lost=False)
+    assert (after.dtc_status, after.active_dtc, int(after.mil)) == (DtcStatus.PERMANENT, 0x0401, 0)
+    decoded = CODEC.decode(0x3D0, CODEC.encode(FAULT_FRAME, after.signals(), 3))
+    assert (decoded["DtcStatus"], decoded["ActiveDtc"], decoded["FFS_AliveCounter"]) == (
+        3,
+        0x0401,
+        3,
+    )
+
+
+def test_sent_on_change_but_not_for_the_size_alone_and_every_cycle():
+    pacer = FaultFramePacer(cycle_s=1.0)
+    status = FaultStatus(classifier_state=0)
+    assert pacer.due(status, 0.0)
+    assert not pacer.due(replace(status, fault_size_percent=1.5), 0.3)
+    assert pacer.due(replace(status, classifier_state=13), 0.4)
+    assert not pacer.due(replace(status, classifier_state=13), 1.3)
+    assert pacer.due(replace(status, classifier_state=13), 1.5)
+    with pytest.raises(ValueError, match="cycle time"):
+        FaultFramePacer(cycle_s=0)
