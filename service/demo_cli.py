@@ -272,7 +272,11 @@ def run(args: argparse.Namespace) -> int:
             except (ModelFileError, SettingsError, ValueError) as exc:
                 print(f"fdi-service demo: {exc}", file=sys.stderr)
                 return 2
-            return _demo(args, console, fault, service, engine_bus, scan_bus)
+            try:
+                return _demo(args, console, fault, service, engine_bus, scan_bus)
+            except KeyboardInterrupt:  # Ctrl-C: the parts have been stopped on the way out
+                print("fdi-service demo: interrupted", file=sys.stderr)
+                return 130
 
 
 def _demo(
