@@ -319,14 +319,18 @@ class Service:
             self._error_log.warning("frame 0x%03X not sent: %s", msg.arbitration_id, exc)
 
     def _on_valid_frame(self, frame_id: int, t_s: float, values: Mapping[str, float]) -> None:
-        # Notifier thread: keep it short. Exceptions here would reach the bus error listener.
-        if self.watchdog is not None:
-            self.watchdog.feed(time.monotonic())
-        with self._lock:
-            self._latest[frame_id] = (t_s, values)
-            self._newest_stamp_s = max(self._newest_stamp_s, t_s)
-        for outcome in self.sampler.add(t_s, values):
-            self._outcomes.put(outcome)
+        # Notifier thread: keep it short, and never let an error out to the Notifier.
+        try:
+            if self.watchdog is not None:
+                self.watchdog.feed(time.monotonic())
+            with self._lock:
+                self._latest[frame_id] = (t_s, values)
+                self._newest_stamp_s = max(self._newest_stamp_s, t_s)
+            for outcome in self.sampler.add(t_s, values):
+                self._outcomes.put(outcome)
+        except Exception:
+            self.counters.internal_errors += 1
+            log.exception("failed to use frame 0x%03X at t=%.3f s; carrying on", frame_id, t_s)
 
     # --- diagnosis -----------------------------------------------------------------------
 
