@@ -245,7 +245,6 @@ class Service:
         self._fault_frame_counter = 0
         self.notifier: can.Notifier | None = None
         self.obd: ObdServer | None = None
-        self.started_wall_s = time.monotonic()
 
     # --- life cycle ----------------------------------------------------------------------
 
