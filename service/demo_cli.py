@@ -292,16 +292,16 @@ def _demo(
     )
     broadcaster = SensorBroadcaster(engine_bus, simulation, speed=args.speed)
     mode = args.mode or simulation.mode
-    speed = "as fast as possible" if math.isinf(args.speed) else f"{args.speed:g}x real time"
+    speed = "as fast as possible" if math.isinf(args.speed) else f"at {args.speed:g}x real time"
     console.say("airpath-fdi demo: engine simulator + diagnostic service + OBD-II scan tool")
-    console.say(f"  one python-can virtual bus, {args.duration:g} s of engine time at {speed}")
+    console.say(f"  one python-can virtual bus, {args.duration:g} s of engine time {speed}")
     console.say(f"  operating mode: {_describe_mode(mode)}, noise {args.noise * 100:g} %")
     console.say(f"  classifier: {service.model_origin}")
     if fault is None:
         console.say("  no fault injected: the service should set no DTC")
     else:
         console.say(
-            f"  fault: {fault.family.value} {fault.size_percent:+g} % from t = {fault.onset_s:g} s"
+            f"  fault: {_describe_fault(fault)} from t = {fault.onset_s:g} s"
             f" (expected DTC {dtc_for_family(fault.family)})"
         )
     console.say()
@@ -408,3 +408,14 @@ def _describe_mode(mode: OperatingMode) -> str:
     fields = ", ".join(f"{k}={v}" for k, v in profile.model_dump().items() if k != "kind")
     what = "speed reference [krpm] under PID" if mode.closed_loop else "throttle [deg]"
     return f"{what} {profile.model_dump().get('kind')} ({fields})"
+
+
+def _describe_fault(fault: Fault) -> str:
+    size = fault.size_percent
+    if fault.family is FaultFamily.LEAK:
+        return f"intake air leak of {size:g} % of the air intake"
+    if fault.family is FaultFamily.EGR:
+        return f"EGR valve stuck {size:g} % closed"
+    sensor = "temperature" if fault.family is FaultFamily.TEMP_SENSOR else "pressure"
+    way = "over" if size > 0 else "under"
+    return f"manifold {sensor} sensor reading {abs(size):g} % {way}"
