@@ -25,6 +25,14 @@ fail() {
 [ "$(id -u)" -eq 0 ] || fail "must run as root (installs packages, writes /lib/modules)"
 command -v apt-get >/dev/null || fail "apt-get not found: a Debian or Ubuntu host is needed"
 
+# The package lists may be missing or stale on a fresh machine: update them once, on demand.
+apt_updated=0
+apt_update_once() {
+    [ "$apt_updated" -eq 1 ] && return 0
+    apt-get update -q || fail "apt-get update failed"
+    apt_updated=1
+}
+
 missing=()
 for pkg in "${HOST_PACKAGES[@]}"; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" ||
@@ -32,7 +40,7 @@ for pkg in "${HOST_PACKAGES[@]}"; do
 done
 if [ "${#missing[@]}" -gt 0 ]; then
     echo "provision: installing ${missing[*]}"
-    apt-get update -q || fail "apt-get update failed"
+    apt_update_once
     DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "${missing[@]}" ||
         fail "apt-get install ${missing[*]} failed"
 fi
@@ -40,18 +48,30 @@ fi
 if [ ! -x "$VNG_VENV/bin/vng" ]; then
     echo "provision: installing virtme-ng into $VNG_VENV"
     python3 -m venv "$VNG_VENV" || fail "python3 -m venv $VNG_VENV failed"
-    "$VNG_VENV/bin/pip" install --quiet virtme-ng || fail "pip install virtme-ng failed"
+    # 1.42 is the version checked on these machines (see the shared note on SocketCAN).
+    "$VNG_VENV/bin/pip" install --quiet "virtme-ng==1.42" || fail "pip install virtme-ng failed"
 fi
 
 if [ ! -e "$VM_KERNEL_DIR/vmlinuz" ]; then
     # The metapackage linux-image-amd64 names the current kernel package.
-    pkg=$(apt-cache depends linux-image-amd64 | awk '/Depends: linux-image-/{print $2; exit}')
+    kernel_package() {
+        apt-cache depends linux-image-amd64 2>/dev/null |
+            awk '/Depends: linux-image-/{print $2; exit}'
+    }
+    pkg=$(kernel_package)
+    if [ -z "$pkg" ]; then
+        apt_update_once
+        pkg=$(kernel_package)
+    fi
     [ -n "$pkg" ] || fail "apt-cache cannot name the kernel package behind linux-image-amd64"
     ver=${pkg#linux-image-}
     echo "provision: extracting $pkg into $VM_KERNEL_DIR"
     download=$(mktemp -d)
     chmod 755 "$download"  # apt-get download runs as _apt and must write here
-    (cd "$download" && apt-get download "$pkg") || fail "apt-get download $pkg failed"
+    # A stale list may name a version the archive no longer has: update and try once more.
+    (cd "$download" && apt-get download "$pkg") ||
+        { apt_update_once && (cd "$download" && apt-get download "$pkg"); } ||
+        fail "apt-get download $pkg failed"
     mkdir -p "$VM_KERNEL_DIR"
     dpkg -x "$download/${pkg}"_*.deb "$VM_KERNEL_DIR" || fail "dpkg -x of $pkg failed"
     rm -rf "$download"
