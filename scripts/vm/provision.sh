@@ -67,10 +67,10 @@ if [ ! -e "$VM_KERNEL_DIR/vmlinuz" ]; then
     ver=${pkg#linux-image-}
     echo "provision: extracting $pkg into $VM_KERNEL_DIR"
     download=$(mktemp -d)
-    chmod 755 "$download"  # apt-get download runs as _apt and must write here
     # A stale list may name a version the archive no longer has: update and try once more.
-    (cd "$download" && apt-get download "$pkg") ||
-        { apt_update_once && (cd "$download" && apt-get download "$pkg"); } ||
+    # As root into a private directory: no _apt sandbox user (it could not write there).
+    fetch() { (cd "$download" && apt-get download -q -o APT::Sandbox::User=root "$pkg"); }
+    fetch || { apt_update_once && fetch; } ||
         fail "apt-get download $pkg failed"
     mkdir -p "$VM_KERNEL_DIR"
     dpkg -x "$download/${pkg}"_*.deb "$VM_KERNEL_DIR" || fail "dpkg -x of $pkg failed"
