@@ -1,11 +1,13 @@
 """``fdi-service train``: off-line training of the RBF classifier on a simulator data set.
 
-    engine-sim dataset sec5 --out sec5.npz
-    fdi-service train --data sec5.npz --out service/data/default_model.npz
+    fdi-service train --build sec5 --period-mean 0.5 --hidden 150 \
+        --out service/data/default_model.npz
 
-regenerates the shipped default model (docs/classifier.md). By default the paper's two test
-sets of ``sec5`` (26 -> 34 and 34 -> 26 deg, Sec. 5.2) are held out of training and the
-fixed and adaptive classifiers are scored on them.
+regenerates the shipped default model (docs/classifier.md, "The shipped model"): ``--build``
+simulates the data set in-process (as ``engine-sim dataset`` would), ``--period-mean`` makes
+each row the mean of a service period's frames. ``--data FILE`` trains on a data set file
+instead. By default the paper's two test sets of ``sec5`` (26 -> 34 and 34 -> 26 deg,
+Sec. 5.2) are held out of training and the fixed and adaptive classifiers are scored on them.
 """
 
 from __future__ import annotations
@@ -17,12 +19,20 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from service.adaptive import OnlineClassifier, misclassified
 from service.model_io import save_model
 from service.normalisation import SteadyStateNormaliser
 from service.rbf import RBFClassifier
-from simulator.datasets import TABLE2_STEPS, Dataset, load_dataset
+from simulator.datasets import (
+    DEFAULT_NOISE,
+    TABLE2_STEPS,
+    Dataset,
+    build_dataset,
+    get_spec,
+    load_dataset,
+)
 
 PAPER_TEST_STEPS = ((26.0, 34.0), (34.0, 26.0))
 """Sec. 5.2: the acceleration and deceleration sets kept for testing."""
@@ -65,6 +75,7 @@ def train_classifier(
         "dataset": dataset.name,
         "dataset_seed": dataset.meta.get("seed"),
         "dataset_noise_fraction": dataset.meta.get("noise_fraction"),
+        "dataset_period_mean_s": dataset.meta.get("period_mean_s"),
         "training_sets": sorted(present - set(test_sets)),
         "test_sets": sorted(test_sets),
         "training_rows": len(train),
@@ -82,10 +93,31 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         description="Off-line training of Sec. 3.2/5.2: k-means centres, P-nearest widths, "
         "batch least-squares weights; then the fixed and adaptive classifiers are scored "
         "on the held-out sets.",
-        epilog="example: engine-sim dataset sec5 --out sec5.npz && "
-        "fdi-service train --data sec5.npz --out model.npz",
+        epilog="the shipped model: fdi-service train --build sec5 --period-mean 0.5 "
+        "--hidden 150 --out service/data/default_model.npz; from a file: engine-sim dataset "
+        "sec5 --out sec5.npz && fdi-service train --data sec5.npz --out model.npz",
     )
-    parser.add_argument("--data", required=True, metavar="DATASET", help="data set (.npz/.csv)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--data", metavar="DATASET", help="data set file (.npz/.csv)")
+    source.add_argument(
+        "--build",
+        metavar="NAME",
+        help="simulate the named data set here instead (see engine-sim dataset --list)",
+    )
+    parser.add_argument(
+        "--noise",
+        type=float,
+        default=DEFAULT_NOISE,
+        help=f"with --build: noise per frame as a fraction of each signal ({DEFAULT_NOISE})",
+    )
+    parser.add_argument(
+        "--period-mean",
+        type=float,
+        metavar="S",
+        help="with --build: each row the mean of the frames of an S-second period, as the "
+        "service samples (default: the paper's sampled rows)",
+    )
+    parser.add_argument("--data-seed", type=int, default=0, help="with --build: noise seed (0)")
     parser.add_argument("--out", required=True, metavar="MODEL", help="model file to write")
     parser.add_argument("--hidden", type=int, default=60, help="hidden nodes n_h (default 60)")
     parser.add_argument("--p-nearest", type=int, default=2, help="P of the width rule (2)")
@@ -100,16 +132,27 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     parser.add_argument("--residual-window", type=int, default=1, help="M of eq. 10 (1)")
     parser.add_argument("--threshold", type=float, default=0.5, help="r_t of eq. 11 (0.5)")
     parser.add_argument("--no-score", action="store_true", help="skip scoring the test sets")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar for --build")
     parser.set_defaults(func=run, parser=parser)
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
     parser: argparse.ArgumentParser = args.parser
-    try:
-        dataset = load_dataset(args.data)
-    except ValueError as exc:
-        parser.error(f"--data: {exc}")
+    if args.build is None:
+        for option, given in (
+            ("--noise", args.noise != DEFAULT_NOISE),
+            ("--period-mean", args.period_mean is not None),
+            ("--data-seed", args.data_seed != 0),
+        ):
+            if given:
+                parser.error(f"{option} applies to --build only (a --data file is as it was built)")
+        try:
+            dataset = load_dataset(args.data)
+        except ValueError as exc:
+            parser.error(f"--data: {exc}")
+    else:
+        dataset = _build(parser, args)
     if args.test_sets == "paper":
         test_sets = paper_test_sets(dataset)
     elif args.test_sets == "none":
@@ -119,10 +162,11 @@ def run(args: argparse.Namespace) -> int:
             test_sets = [int(v) for v in args.test_sets.split(",")]
         except ValueError:
             parser.error(f"--test-sets {args.test_sets!r}: expected comma-separated set ids")
+    source = args.data if args.build is None else f"--build {args.build}"
     present = set(np.unique(dataset.set_id).tolist())
     if not set(test_sets) <= present:
         missing = sorted(set(test_sets) - present)
-        parser.error(f"--test-sets: sets {missing} are not in {args.data} (sets {sorted(present)})")
+        parser.error(f"--test-sets: sets {missing} are not in {source} (sets {sorted(present)})")
     if args.hidden < 2:
         parser.error(f"--hidden {args.hidden}: need at least 2 hidden nodes")
     if not 1 <= args.p_nearest < args.hidden:
@@ -142,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
             threshold=args.threshold,
         )
     except ValueError as exc:
-        parser.error(f"cannot train on {args.data}: {exc}")
+        parser.error(f"cannot train on {source}: {exc}")
     try:
         save_model(classifier, args.out)
     except OSError as exc:
@@ -160,3 +204,26 @@ def run(args: argparse.Namespace) -> int:
                 f"{adaptive}/{len(part)} adaptive"
             )
     return 0
+
+
+def _build(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Dataset:
+    """Simulate ``--build NAME`` (all its sets: the held-out ones are scored)."""
+    try:
+        spec = get_spec(args.build)
+    except ValueError as exc:
+        parser.error(f"--build: {exc}")
+    if not 0.0 <= args.noise <= 0.5:
+        parser.error(f"--noise {args.noise}: must be a fraction in [0, 0.5]")
+    if args.period_mean is not None and not 0.0 < args.period_mean <= 60.0:
+        parser.error(f"--period-mean {args.period_mean}: must be in (0, 60] s")
+    with tqdm(total=spec.runs(), unit="run", desc=spec.name, disable=args.quiet) as bar:
+        try:
+            return build_dataset(
+                spec.name,
+                seed=args.data_seed,
+                noise=args.noise,
+                progress=bar.update,
+                period_mean_s=args.period_mean,
+            )
+        except ValueError as exc:
+            parser.error(f"--build {args.build}: {exc}")

@@ -15,6 +15,14 @@ matrix X_o of Fig. 5 expects. Each state's block is its own run of the engine:
 X is as measured: sensor-fault factors, then zero-mean normal noise with a standard
 deviation of ``noise`` times each sensor signal's value at the 30 deg reference (the throttle,
 the known input, is noise-free). Noise is seeded per (data set, set, state) from ``seed``.
+
+``period_mean_s`` (None by default: the paper's sampled rows) makes each row what the
+diagnostic service's sample is instead (``service.sampling``, mode ``mean``): the mean of the
+sensor frames of the period ``[t - period_mean_s, t)`` as the broadcaster sends them, one
+measurement (one noise draw) per 10 ms tick, each column averaged over the ticks at which its
+frame is due (``GenMsgCycleTime`` of ``dbc/engine.dbc``: throttle and speed every 10 ms,
+pressure and temperature every 20 ms). A period that starts before t = 0 measures the run's
+starting steady state for its ticks before 0 (the engine ran like that before the run).
 """
 
 from __future__ import annotations
@@ -48,6 +56,7 @@ __all__ = [
     "get_spec",
     "build_dataset",
     "load_dataset",
+    "frame_cycles_ms",
 ]
 
 DEFAULT_NOISE = 0.02
@@ -318,6 +327,47 @@ def _load_csv(p: Path) -> Dataset:
     return Dataset(table[:, 3:], table[:, 1], table[:, 0], table[:, 2], meta)
 
 
+def frame_cycles_ms() -> dict[str, int]:
+    """Per measurement column, the cycle time of the DBC frame that carries it (ms)."""
+    from dbc import load_engine_database
+    from simulator.broadcast import SIGNAL_SOURCES, cyclic_frames
+
+    database = load_engine_database()
+    cycles: dict[str, int] = {}
+    for frame in cyclic_frames(database):
+        for signal in database.get_message_by_name(frame.name).signals:
+            source = SIGNAL_SOURCES.get(signal.name)
+            if source is not None:
+                cycles[source.attribute] = frame.cycle_ms
+    missing = [c for c in Measurement.COLUMNS if c not in cycles]
+    if missing:
+        raise ValueError(f"no DBC frame carries {missing}")
+    return cycles
+
+
+def _period_means(
+    sim: EngineSimulation, times_s: Sequence[float], period_ms: int, cycles_ms: Sequence[int]
+) -> np.ndarray:
+    """Rows of period means of the frames (see the module docstring), one per sample time."""
+    tick_ms = int(np.gcd.reduce(np.asarray(cycles_ms)))
+    if period_ms % tick_ms:
+        raise ValueError(f"period {period_ms} ms is not a multiple of the {tick_ms} ms tick")
+    ends = [int(round(t * 1000.0)) for t in times_s]
+    first = min(ends) - period_ms
+    ticks = np.arange(first - first % tick_ms, max(ends), tick_ms)
+    rows = np.empty((len(ticks), 4))
+    for k, t_ms in enumerate(ticks):
+        sim.advance_to(max(float(t_ms), 0.0) / 1000.0)
+        rows[k] = sim.measure().as_array()
+    due = np.stack([ticks % c == 0 for c in cycles_ms], axis=1)  # ticks x columns
+    out = np.empty((len(ends), 4))
+    for i, end in enumerate(ends):
+        window = (ticks >= end - period_ms) & (ticks < end)
+        for j in range(4):
+            out[i, j] = rows[window & due[:, j], j].mean()
+    return out
+
+
 def _run_seed(seed: int, name: str, set_id: int, state: int) -> int:
     sequence = np.random.SeedSequence([seed, zlib.crc32(name.encode()), set_id, state])
     return int(sequence.generate_state(1)[0])
@@ -332,15 +382,26 @@ def build_dataset(
     set_ids: Iterable[int] | None = None,
     states: Iterable[int] | None = None,
     params: EngineParameters | None = None,
+    period_mean_s: float | None = None,
 ) -> Dataset:
     """Simulate the named data set; ``progress(1)`` is called after each run.
 
     ``set_ids`` and ``states`` restrict the build to some sets / Table 1 states (rows keep
-    the full build's order). The same arguments give the same data.
+    the full build's order). ``period_mean_s`` gives each row as the service samples it,
+    the mean of the frames of that period (module docstring). The same arguments give the
+    same data.
     """
     spec = get_spec(name)
     if not (np.isfinite(noise) and 0.0 <= noise <= 0.5):
         raise ValueError(f"noise {noise!r} must be a fraction in [0, 0.5]")
+    period_ms = 0
+    cycles: list[int] = []
+    if period_mean_s is not None:
+        if not (np.isfinite(period_mean_s) and 0.0 < period_mean_s <= 60.0):
+            raise ValueError(f"period {period_mean_s!r} s must be in (0, 60]")
+        period_ms = int(round(period_mean_s * 1000.0))
+        by_column = frame_cycles_ms()
+        cycles = [by_column[c] for c in Measurement.COLUMNS]
     nominal = params or DEFAULT_PARAMETERS
     sets = spec._pick_sets(set_ids)
     picked_states = _pick_states(states)
@@ -360,7 +421,10 @@ def build_dataset(
                 seed=_run_seed(seed, name, set_spec.set_id, state.index),
             )
             count = len(set_spec.sample_times_s)
-            blocks.append(sim.sample(set_spec.sample_times_s))
+            if period_ms:
+                blocks.append(_period_means(sim, set_spec.sample_times_s, period_ms, cycles))
+            else:
+                blocks.append(sim.sample(set_spec.sample_times_s))
             labels.append(np.full(count, state.index))
             set_col.append(np.full(count, set_spec.set_id))
             times.append(np.array(set_spec.sample_times_s))
@@ -379,6 +443,8 @@ def build_dataset(
             column: 0.0 if column == "throttle_deg" else noise * abs(value)
             for column, value in asdict(reference).items()
         },
+        "period_mean_s": period_mean_s,
+        "frame_cycles_ms": dict(zip(Measurement.COLUMNS, cycles, strict=True)) if cycles else None,
         "reference": asdict(reference),
         "reference_is": "healthy steady state of the nominal engine at 30 deg (Sec. 5.1)",
         "parameters": nominal.model_dump(),

@@ -33,6 +33,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         metavar="IDS",
         help="only these set ids, comma-separated (e.g. 0,5 of sec5)",
     )
+    parser.add_argument(
+        "--period-mean",
+        type=float,
+        metavar="S",
+        help="each row the mean of the sensor frames of an S-second period ending at the "
+        "sample time, as the diagnostic service samples (default: one measurement a row)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run, parser=parser)
     return parser
@@ -55,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
         parser.error(f"NAME: {exc}")
     if not 0.0 <= args.noise <= 0.5:
         parser.error(f"--noise {args.noise}: must be a fraction in [0, 0.5]")
+    if args.period_mean is not None and not 0.0 < args.period_mean <= 60.0:
+        parser.error(f"--period-mean {args.period_mean}: must be in (0, 60] s")
     set_ids = None
     if args.sets:
         try:
@@ -67,7 +76,12 @@ def run(args: argparse.Namespace) -> int:
         parser.error(f"--sets: {exc}")
     with tqdm(total=total, unit="run", desc=spec.name, disable=args.quiet) as bar:
         dataset = build_dataset(
-            spec.name, seed=args.seed, noise=args.noise, progress=bar.update, set_ids=set_ids
+            spec.name,
+            seed=args.seed,
+            noise=args.noise,
+            progress=bar.update,
+            set_ids=set_ids,
+            period_mean_s=args.period_mean,
         )
     try:
         if args.csv:

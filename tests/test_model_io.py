@@ -149,19 +149,18 @@ def test_failed_save_leaves_the_old_file_intact(shipped, tmp_path):
 
 
 def test_regenerating_the_default_model_reproduces_it(shipped, tmp_path):
-    """The documented command, `fdi-service train --data sec5.npz --out ...`, on sec5 built
-    afresh (only its 18 training sets: the 2 held-out ones do not enter the model)."""
+    """The documented command, `fdi-service train --build sec5 --period-mean 0.5 --hidden 300
+    --out ...`, simulates sec5 as the service samples it and reproduces the shipped arrays."""
     held_out = [TABLE2_STEPS.index((26, 34)), TABLE2_STEPS.index((34, 26))]
     assert held_out == shipped.provenance["test_sets"]
-    training = [k for k in range(len(TABLE2_STEPS)) if k not in held_out]
-    data = build_dataset("sec5", set_ids=training)
-    data_path = tmp_path / "sec5.npz"
-    data.save_npz(data_path)
+    assert shipped.provenance["dataset_period_mean_s"] == 0.5
+    assert shipped.provenance["dataset_noise_fraction"] == 0.02
     out = tmp_path / "regenerated.npz"
 
     parser = argparse.ArgumentParser()
     train_cli.add_parser(parser.add_subparsers())
-    args = parser.parse_args(["train", "--data", str(data_path), "--out", str(out)])
+    argv = ["train", "--build", "sec5", "--period-mean", "0.5", "--hidden", "300"]
+    args = parser.parse_args([*argv, "--no-score", "--quiet", "--out", str(out)])
     assert args.func(args) == 0
     regenerated = load_model(out)
     for name in ARRAYS:
@@ -170,7 +169,7 @@ def test_regenerating_the_default_model_reproduces_it(shipped, tmp_path):
         )
     assert regenerated.network.get_params() == shipped.network.get_params()
     assert regenerated.normaliser == shipped.normaliser
-    assert regenerated.provenance["training_sets"] == shipped.provenance["training_sets"]
+    assert regenerated.provenance == shipped.provenance
 
 
 def test_train_cli_rejects_bad_options(tmp_path, capsys):
@@ -199,3 +198,9 @@ def test_train_cli_rejects_bad_options(tmp_path, capsys):
     assert code == 1 and "--out" in err
     code, _ = run("--data", str(data), "--out", out, "--hidden", "20")
     assert code == 0 and load_model(out).network.n_hidden == 20
+    code, err = run("--data", str(data), "--out", out, "--period-mean", "0.5")
+    assert code == "exit 2" and "--period-mean applies to --build only" in err
+    code, err = run("--build", "sec9", "--out", out)
+    assert code == "exit 2" and "--build" in err and "sec9" in err
+    code, err = run("--build", "sec5", "--period-mean", "0", "--out", out)
+    assert code == "exit 2" and "--period-mean 0.0" in err

@@ -112,21 +112,10 @@ def ask(client: ObdClient, payload: bytes, functional: bool = False) -> bytes | 
 
 # Half the step between Table 1 sizes of each family: the estimate must name the right size.
 CASES = [
-    pytest.param(
-        f"leak:0.20@{ONSET_S}",
-        "P2279",
-        FaultFamily.LEAK,
-        0xE1,
-        20.0,
-        2.5,
-        marks=pytest.mark.xfail(
-            strict=True,
-            reason="the shipped model (service/data/default_model.npz) does not detect intake "
-            "leaks at constant throttle: all leak outputs stay below r_t = 0.5",
-        ),
-        id="leak",
-    ),
+    pytest.param(f"leak:0.20@{ONSET_S}", "P2279", FaultFamily.LEAK, 0xE1, 20.0, 2.5, id="leak"),
+    pytest.param(f"leak:0.10@{ONSET_S}", "P2279", FaultFamily.LEAK, 0xE1, 10.0, 2.5, id="leak-10"),
     pytest.param(f"egr:1.0@{ONSET_S}", "P0401", FaultFamily.EGR, 0x31, 100.0, 12.5, id="egr"),
+    pytest.param(f"egr:0.5@{ONSET_S}", "P0401", FaultFamily.EGR, 0x31, 50.0, 12.5, id="egr-50"),
     pytest.param(
         f"temp-sensor:0.8@{ONSET_S}", "P0111", FaultFamily.TEMP_SENSOR, 0xE3, -20.0, 5.0, id="temp"
     ),
