@@ -69,6 +69,21 @@ class FaultFrameWatch:
     def close(self) -> None:
         self.bus.shutdown()
 
+    def frames_for(self, duration_s: float) -> list[dict[str, Any]]:
+        """Every fault frame that arrives within ``duration_s``, decoded."""
+        frames: list[dict[str, Any]] = []
+        deadline = time.monotonic() + duration_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.bus.recv(timeout=left)
+            if msg is not None and msg.arbitration_id == FAULT_FRAME_ID:
+                frames.append(self._decode(msg))
+        return frames
+
+    def _decode(self, msg: can.Message) -> dict[str, Any]:
+        decoded = self.db.decode_message(FAULT_FRAME_ID, bytes(msg.data))
+        assert isinstance(decoded, dict)
+        return dict(decoded)
+
     def wait(self, what: str, accept: Callable[[dict[str, Any]], bool], timeout_s: float) -> dict:
         deadline = time.monotonic() + timeout_s
         last: dict[str, Any] | None = None
@@ -76,9 +91,7 @@ class FaultFrameWatch:
             msg = self.bus.recv(timeout=min(left, 1.0))
             if msg is None or msg.arbitration_id != FAULT_FRAME_ID:
                 continue
-            decoded = self.db.decode_message(FAULT_FRAME_ID, bytes(msg.data))
-            assert isinstance(decoded, dict)
-            last = dict(decoded)
+            last = self._decode(msg)
             if accept(last):
                 return last
         raise AssertionError(f"no fault frame with {what} within {timeout_s} s; last: {last}")
@@ -204,18 +217,15 @@ class Scenario:
         assert only_lost_communication_besides(CODE, ecu["dtcs"]["confirmed"])
         assert ecu["status"]["mil_on"]
 
-    def clear_with_the_engine_healthy(self) -> None:
-        """Mode 04 through ``obd-scan clear``: confirmed gone, MIL off, permanent stays."""
-        watch = self.watch()
-        try:
-            self.start_simulator(fault=False)
-            watch.wait(
-                "fresh sensor frames",
-                lambda f: f["SensorCommLost"] == 0,
-                timeout_s=30 * self.time_scale,
-            )
-        finally:
-            watch.close()
+    def clear_with_the_engine_off_then_run_healthy(self) -> None:
+        """Mode 04 through ``obd-scan clear``, as a technician clears with the engine off.
+
+        With no sensor frames the service can neither heal P0106 nor detect it anew, so what
+        the clear did is what is read back however slowly the commands start: P0106 gone from
+        the confirmed DTCs, still a permanent DTC (mode 04 does not erase those). Then the
+        engine runs without the fault and the service diagnoses it without setting P0106.
+        """
+        assert self.simulator is not None and not self.simulator.alive()
         done = run_command(
             [console_script("obd-scan"), "clear", "--yes", *self.bus.args()]
             + ["--timeout", f"{0.5 * self.time_scale:g}"],
@@ -223,7 +233,31 @@ class Scenario:
         )
         assert done.returncode == 0, done
         assert "cleared" in done.stdout
+        assert "service 04: DTCs, freeze frame and monitor results cleared" in self.service_log()
         ecu = self.dtcs()
-        assert ecu["dtcs"]["confirmed"] == []
+        confirmed = {d["code"] for d in ecu["dtcs"]["confirmed"]}
+        # Only U0100 may be confirmed again: the sensor frames are still missing.
+        assert confirmed <= {LOST_COMMUNICATION}, confirmed
         assert only_lost_communication_besides(CODE, ecu["dtcs"]["permanent"])
-        assert not ecu["status"]["mil_on"]
+        if not confirmed:
+            assert not ecu["status"]["mil_on"]
+
+        watch = self.watch()
+        try:
+            self.start_simulator(fault=False)
+            frame = watch.wait(
+                "fresh sensor frames",
+                lambda f: f["SensorCommLost"] == 0,
+                timeout_s=30 * self.time_scale,
+            )
+            assert frame["ActiveDtc"] != 0x0106, frame
+            # Twice the confirmation debounce (10 samples of 0.5 s) of healthy diagnosis.
+            frames = watch.frames_for(10.0 * max(1.0, self.time_scale / 5))
+        finally:
+            watch.close()
+        assert frames, "no fault frames while the engine ran healthy"
+        assert all(f["ActiveDtc"] != 0x0106 for f in frames), frames[-1]
+
+    def service_log(self) -> str:
+        assert self.service is not None
+        return self.service.log()

@@ -21,8 +21,9 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import can
 import pytest
-from e2e_scenario import Scenario
+from e2e_scenario import CODE, Scenario, only_lost_communication_besides
 from e2e_support import REPO, BusConfig, ProcessGroup, process_group, run_command, wait_for
 
 CHANNEL = os.environ.get("AIRPATH_E2E_SOCKETCAN", "")
@@ -32,12 +33,16 @@ if not CHANNEL:
         allow_module_level=True,
     )
 
+# The whole scenario takes 5-8 minutes in the emulated VM (each of its ~12 Python processes
+# needs tens of seconds to start there): past the suite's 300 s a test, within ci-e2e.sh's
+# VM_TIMEOUT.
+pytestmark = pytest.mark.timeout(1200)
+
 BUS = BusConfig("socketcan", CHANNEL)
 TIME_SCALE = float(os.environ.get("AIRPATH_E2E_TIME_SCALE", "10"))
 # Emulated time is uneven: give the freshness checks room so that a slow guest is not taken
 # for lost communication (the defaults are 0.25 s and 1 s).
 SERVICE_ARGS = ("--stale-timeout-s", "2", "--watchdog-timeout-s", "4")
-_SAMPLES = re.compile(r"status .*\bsamples=(\d+)")
 
 
 def _require_socketcan() -> None:
@@ -81,8 +86,9 @@ def isotp_exchange(request_hex: str, request_id: int) -> str:
     return answer.strip().upper()
 
 
-def _last_samples(log: str) -> int:
-    counts = _SAMPLES.findall(log)
+def _last_counter(log: str, name: str) -> int:
+    """The last value of a counter on the service's status lines (-1 before the first)."""
+    counts = re.findall(rf"status .*\b{name}=(\d+)", log)
     return int(counts[-1]) if counts else -1
 
 
@@ -139,11 +145,6 @@ def test_scenario_on_vcan0_with_can_utils_and_an_interface_fault(processes, tmp_
     # Interface fault: vcan0 down, then up, while both parts run.
     service, simulator = scenario.service, scenario.simulator
     assert service is not None and simulator is not None
-    before = wait_for(
-        "a status line",
-        lambda: _last_samples(service.log()) if _last_samples(service.log()) >= 0 else None,
-        10 * TIME_SCALE,
-    )
     subprocess.run(["ip", "link", "set", CHANNEL, "down"], check=True)
     time.sleep(10)
     down_log = service.log()
@@ -152,16 +153,38 @@ def test_scenario_on_vcan0_with_can_utils_and_an_interface_fault(processes, tmp_
     simulator.assert_alive()
     assert "not sent" in down_log and "Network is down" in down_log, down_log[-2000:]
     assert "lost communication" in down_log, down_log[-2000:]
+
+    def since_up() -> str:
+        return service.log()[len(down_log) :]
+
     wait_for(
-        "sensor frames back", lambda: "sensor frames back" in service.log() or None, 30 * TIME_SCALE
+        "sensor frames back", lambda: "sensor frames back" in since_up() or None, 30 * TIME_SCALE
     )
-    wait_for(
-        "diagnosis to resume (status samples grow)",
-        lambda: _last_samples(service.log()) > before or None,
+    resumed = wait_for(
+        "a status line after the link came back",
+        lambda: n if (n := _last_counter(since_up(), "samples")) >= 0 else None,
         30 * TIME_SCALE,
     )
+    wait_for(
+        "diagnosis to go on by itself (samples counted after the link came back)",
+        lambda: _last_counter(since_up(), "samples") >= resumed + 4 or None,
+        30 * TIME_SCALE,
+    )
+    # Error frames on the bus are counted (bus_errors on the status line), nothing more.
+    errors_before = _last_counter(service.log(), "bus_errors")
+    with can.Bus(interface="socketcan", channel=CHANNEL) as node:
+        for _ in range(3):  # CAN_ERR_PROT: a protocol violation, as a controller reports it
+            node.send(can.Message(arbitration_id=0x008, is_error_frame=True, dlc=8))
+    wait_for(
+        "three more bus errors counted",
+        lambda: _last_counter(service.log(), "bus_errors") >= errors_before + 3 or None,
+        30 * TIME_SCALE,
+    )
+    service.assert_alive()
+
+    # State kept: P0106 still confirmed (U0100 may be there too, from the link fault).
     ecu = scenario.dtcs()
-    assert [d["code"] for d in ecu["dtcs"]["confirmed"]] == ["P0106"]
+    assert only_lost_communication_besides(CODE, ecu["dtcs"]["confirmed"])
 
     scenario.restart_service_without_sensor_frames()
-    scenario.clear_with_the_engine_healthy()
+    scenario.clear_with_the_engine_off_then_run_healthy()
