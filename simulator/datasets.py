@@ -57,6 +57,7 @@ __all__ = [
     "build_dataset",
     "load_dataset",
     "frame_cycles_ms",
+    "period_means",
 ]
 
 DEFAULT_NOISE = 0.02
@@ -343,6 +344,16 @@ def frame_cycles_ms() -> dict[str, int]:
     if missing:
         raise ValueError(f"no DBC frame carries {missing}")
     return cycles
+
+
+def period_means(
+    sim: EngineSimulation, times_s: Sequence[float], period_s: float = 0.5
+) -> np.ndarray:
+    """Run ``sim`` and return, per sample time t, the mean of its sensor frames over
+    ``[t - period_s, t)`` as the service samples them (module docstring); rows x 4."""
+    by_column = frame_cycles_ms()
+    cycles = [by_column[c] for c in Measurement.COLUMNS]
+    return _period_means(sim, times_s, int(round(period_s * 1000.0)), cycles)
 
 
 def _period_means(

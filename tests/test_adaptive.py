@@ -1,4 +1,8 @@
-"""The on-line classifier (Fig. 4) with the shipped model on the real engine simulation."""
+"""The on-line classifier (Fig. 4) with the shipped model on the real engine simulation.
+
+The shipped model is trained on samples as the service forms them (the mean of a 0.5 s
+period of 10 ms frames, docs/classifier.md "The shipped model"), so it is fed such samples;
+the paper's claim of Sec. 5.3 is checked with the paper's 4:60:17 network and data."""
 
 from __future__ import annotations
 
@@ -14,7 +18,8 @@ from service.adaptive import (
     load_model,
     size_estimate_percent,
 )
-from simulator.datasets import build_dataset
+from service.train_cli import train_classifier
+from simulator.datasets import build_dataset, period_means
 from simulator.faults import STATES, FaultFamily, state_by_slug
 from simulator.modes import Constant, OperatingMode
 from simulator.simulation import EngineSimulation
@@ -33,7 +38,8 @@ def classifier(shipped: OnlineClassifier) -> OnlineClassifier:
 
 
 def _run(state_slug: str, seconds: float, throttle_deg: float = 30.0, noise: float = 0.02):
-    """Measurements every 0.3 s of the engine at a constant throttle with one Table 1 state."""
+    """Service samples (0.5 s period means of the frames, each with ``noise``) ending every
+    0.3 s, of the engine at a constant throttle with one Table 1 state."""
     state = state_by_slug(state_slug)
     sim = EngineSimulation(
         mode=OperatingMode.open_loop(Constant(value=throttle_deg)),
@@ -41,7 +47,7 @@ def _run(state_slug: str, seconds: float, throttle_deg: float = 30.0, noise: flo
         noise_fraction=noise,
         seed=7,
     )
-    return sim.sample(0.3 * np.arange(1, int(seconds / 0.3) + 1))
+    return period_means(sim, 0.3 * np.arange(1, int(seconds / 0.3) + 1))
 
 
 def _snapshot(c: OnlineClassifier) -> list[np.ndarray]:
@@ -54,18 +60,21 @@ def _assert_unchanged(before: list[np.ndarray], c: OnlineClassifier) -> None:
         np.testing.assert_array_equal(old, new)
 
 
-def test_adaptive_beats_fixed_on_the_papers_test_sets(shipped):
-    """Sec. 5.3: same centres (one trained network), on the two held-out sec5 sets."""
-    data = build_dataset("sec5", set_ids=[5, 14])  # 26 -> 34 and 34 -> 26 deg, noise 2 %
+def test_adaptive_beats_fixed_on_the_papers_test_sets():
+    """Sec. 5.3: same centres (one trained network, the paper's 4:60:17 on sec5 with 2 %
+    noise per row), on the two held-out sec5 sets."""
+    sec5 = build_dataset("sec5")
+    paper = train_classifier(sec5, [5, 14], n_hidden=60)
+    data = sec5.subset([5, 14])  # 26 -> 34 and 34 -> 26 deg, noise 2 %
     errors = {}
     for adapt in (False, True):
-        online = copy.deepcopy(shipped)
+        online = copy.deepcopy(paper)
         online.adapt = adapt
         errors[adapt] = sum(
             online.step(x).state != s for x, s in zip(data.X, data.state, strict=True)
         )
         if adapt:
-            assert not np.array_equal(online.network.weights_, shipped.network.weights_)
+            assert not np.array_equal(online.network.weights_, paper.network.weights_)
     assert errors[True] < errors[False]
 
 

@@ -1,0 +1,251 @@
+"""How well classifier models detect each fault as the diagnostic service sees the engine.
+
+``python -m bench.model_quality`` trains models on the ``sec5`` layout (Table 2, the paper's
+two test sets held out) in two ways, and scores them on engine runs sampled as the service
+samples them:
+
+- **paper**: each row one measurement with 2 % noise (Sec. 5.1), as ``engine-sim dataset
+  sec5`` and the paper's experiments (``bench.paper``) have it;
+- **service**: each row the mean of the sensor frames of the 0.5 s period ending at the
+  sample time, each frame with its own 2 % noise (``build_dataset(period_mean_s=0.5)``): what
+  ``service.sampling.SampleAssembler`` delivers, about 2 % / sqrt(50) = 0.28 % on speed and
+  2 % / sqrt(25) = 0.4 % on pressure and temperature (their frame comes every 20 ms).
+
+Both at n_h = 60, 150 and 300. The shipped model (``service/data/default_model.npz``) is
+scored too. Each scenario runs the engine for 40 s with the fault (one of the 16 of Table 1,
+or none) from t = 10 s; the simulator measures every 10 ms tick with 2 % noise, the frames'
+values go through the service's own ``SampleAssembler`` (pressure and temperature at the
+ticks where their 20 ms frame is due), and the on-line classifier (adapting, as the service
+runs it) steps on each 0.5 s sample. Scenarios: constant throttle 22, 26, 30, 34, 38 deg
+(inside sec5's range) and 20, 40 deg (outside it), the PID at 3.0 krpm and on a 2.5-3.5 krpm
+sine of 30 s, and throttle steps 26 -> 34 and 34 -> 26 deg at t = 25 s.
+
+Per (model, state, scenario), over the samples from 2 s after the onset on: **detection**
+(some fault fired), **isolation** (the right family), **misclassification** (another state
+than the true one) and **confirmed**: ``confirmed_after_samples`` (10) consecutive samples of
+the right family, which is what makes the service's DTC confirmed. For the fault-free runs, a
+**false DTC** is ``pending_after_samples`` (3) consecutive samples of one fault family.
+It prints the tables and writes them to ``docs/model-quality.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import platform
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from service.adaptive import OnlineClassifier, default_model_path, load_model
+from service.dtc_memory import DebounceConfig
+from service.sampling import Sample, SampleAssembler
+from service.train_cli import train_classifier
+from simulator.broadcast import SIGNAL_SOURCES
+from simulator.datasets import Dataset, build_dataset, frame_cycles_ms
+from simulator.faults import STATES, FaultFamily
+from simulator.modes import OperatingMode, parse_mode
+from simulator.simulation import EngineSimulation
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "model-quality.md"
+NOISE = 0.02
+PERIOD_S = 0.5
+TICK_MS = 10
+ONSET_S = 10.0
+RUN_S = 40.0
+SETTLE_S = 2.0
+HELD_OUT = (5, 14)  # sec5's 26 -> 34 and 34 -> 26 deg (Sec. 5.2)
+INSIDE = ("22", "26", "30", "34", "38", "pid:3.0", "pid:sine:2.5:3.5:30")
+STEPS = ("step:26:34@25", "step:34:26@25")
+OUTSIDE = ("20", "40")
+SIZES = (60, 150, 300)
+_DEBOUNCE = DebounceConfig()
+
+
+@dataclass(frozen=True)
+class Score:
+    detection: float
+    isolation: float
+    misclassification: float
+    confirmed: bool  # faulty run: the right family long enough to confirm
+    false_dtc: bool  # fault-free run: one fault family long enough to go pending
+
+
+def service_samples(mode: OperatingMode, state: int, seed: int) -> list[Sample]:
+    """The samples the service forms from the simulator's frames (see the module docstring)."""
+    faults = [] if state == 0 else [STATES[state].fault(ONSET_S)]
+    sim = EngineSimulation(mode=mode, faults=faults, noise_fraction=NOISE, seed=seed)
+    cycles = frame_cycles_ms()
+    assembler = SampleAssembler(period_s=PERIOD_S)
+    samples: list[Sample] = []
+    for t_ms in range(0, int(RUN_S * 1000) + TICK_MS, TICK_MS):
+        sim.advance_to(t_ms / 1000.0)
+        measured = sim.measure()
+        values = {
+            name: float(getattr(measured, source.attribute)) * source.scale
+            for name, source in SIGNAL_SOURCES.items()
+            if t_ms % cycles[source.attribute] == 0
+        }
+        samples += [o for o in assembler.add(t_ms / 1000.0, values) if isinstance(o, Sample)]
+    return samples
+
+
+def _longest_run(flags: Sequence[bool]) -> int:
+    best = run = 0
+    for flag in flags:
+        run = run + 1 if flag else 0
+        best = max(best, run)
+    return best
+
+
+def score(model: OnlineClassifier, samples: Sequence[Sample], state: int) -> Score:
+    online = copy.deepcopy(model)
+    online.reset()
+    truth = STATES[state]
+    fired, family, states = [], [], []
+    for sample in samples:
+        diagnosis = online.step(sample.x_raw)
+        if sample.end_s > ONSET_S + SETTLE_S:
+            fired.append(diagnosis.fired)
+            family.append(diagnosis.family)
+            states.append(diagnosis.state)
+    right = [f is truth.family for f in family]
+    pending = max(
+        _longest_run([f is fam for f in family])
+        for fam in FaultFamily
+        if fam is not FaultFamily.NONE
+    )
+    return Score(
+        detection=float(np.mean(fired)),
+        isolation=float(np.mean(right)),
+        misclassification=float(np.mean([s != state for s in states])),
+        confirmed=state != 0 and _longest_run(right) >= _DEBOUNCE.confirmed_after_samples,
+        false_dtc=state == 0 and pending >= _DEBOUNCE.pending_after_samples,
+    )
+
+
+def _train(data: Dataset, n_hidden: int) -> OnlineClassifier:
+    return train_classifier(data, n_hidden=n_hidden)  # data holds the training sets only
+
+
+def _table(
+    names: Sequence[str],
+    scores: dict[tuple[str, str, int], Score],
+    scenarios: Sequence[str],
+) -> list[str]:
+    lines = [
+        "| state | " + " | ".join(names) + " |",
+        "| --- |" + " --- |" * len(names),
+    ]
+    for state in STATES:
+        cells = []
+        for name in names:
+            runs = [scores[(name, sc, state.index)] for sc in scenarios]
+            if state.index == 0:
+                cells.append(f"{sum(r.false_dtc for r in runs)} false")
+            else:
+                confirmed = sum(r.confirmed for r in runs)
+                isolation = np.mean([r.isolation for r in runs])
+                cells.append(f"{confirmed}/{len(runs)} ({isolation:.0%})")
+        lines.append(f"| {state.slug} | " + " | ".join(cells) + " |")
+    totals = []
+    for name in names:
+        faulty = [scores[(name, sc, s)] for sc in scenarios for s in range(1, len(STATES))]
+        totals.append(
+            f"{sum(r.confirmed for r in faulty)}/{len(faulty)}, "
+            f"miscl. {np.mean([r.misclassification for r in faulty]):.0%}"
+        )
+    lines.append("| **all faults** | " + " | ".join(totals) + " |")
+    return lines
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="n_h 60 and 300, 30 deg only")
+    parser.add_argument("--no-write", action="store_true", help=f"do not write {OUT.name}")
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+    training = [k for k in range(20) if k not in HELD_OUT]
+    sizes = (60, 300) if args.quick else SIZES
+    data = {
+        "paper": build_dataset("sec5", noise=NOISE, set_ids=training),
+        "service": build_dataset("sec5", noise=NOISE, set_ids=training, period_mean_s=PERIOD_S),
+    }
+    models: dict[str, OnlineClassifier] = {"shipped": load_model(default_model_path())}
+    for kind, dataset in data.items():
+        for n_hidden in sizes:
+            models[f"{kind}-{n_hidden}"] = _train(dataset, n_hidden)
+    print(f"data sets and models: {time.perf_counter() - started:.0f} s")
+
+    groups = {
+        "inside": ("30",) if args.quick else INSIDE,
+        "steps": () if args.quick else STEPS,
+        "outside": () if args.quick else OUTSIDE,
+    }
+    scores: dict[tuple[str, str, int], Score] = {}
+    for k, scenario in enumerate(sc for group in groups.values() for sc in group):
+        mode = parse_mode(scenario)
+        for state in STATES:
+            samples = service_samples(mode, state.index, seed=1000 * k + state.index)
+            for name, model in models.items():
+                scores[(name, scenario, state.index)] = score(model, samples, state.index)
+        print(f"scenario {scenario}: {time.perf_counter() - started:.0f} s", flush=True)
+
+    names = list(models)
+    shipped = models["shipped"]
+    lines = [
+        "# Model quality as the service sees the engine",
+        "",
+        "Written by `python -m bench.model_quality` (module docstring: method). Models: "
+        "`paper-N` trained on sec5 rows of one measurement with 2 % noise (the paper's data, "
+        "and before this the shipped model's, as `paper-60`); `service-N` on sec5 rows that are "
+        "the mean of a 0.5 s period of 10 ms frames each with 2 % noise, as the service samples; "
+        f"`shipped` is `service/data/default_model.npz` (4:{shipped.network.n_hidden}:17, "
+        f"provenance {shipped.provenance.get('dataset')}, period mean "
+        f"{shipped.provenance.get('dataset_period_mean_s')} s). All trained on the 18 training "
+        "sets, k-means seed 0, r_t = 0.5, M = 1, adapting on-line as in the service.",
+        "",
+        "Each cell: in how many scenarios the fault is **confirmed** (10 consecutive samples of "
+        "the right family, the service's debouncing), and in brackets the mean **isolation** "
+        "(share of samples from 2 s after the onset with the right family); the no-fault row "
+        "counts runs with a **false DTC** (3 consecutive samples of one fault family: pending). "
+        "The last row: faults confirmed over all faulty runs, and the mean misclassification "
+        "(samples decided as another state than the true one, which includes a wrong size).",
+        "",
+    ]
+    titles = {
+        "inside": "Constant throttle 22-38 deg and PID speed references (inside sec5's range)",
+        "steps": "Throttle steps 26 -> 34 and 34 -> 26 deg at t = 25 s (fault from 10 s)",
+        "outside": "Constant throttle 20 and 40 deg (outside sec5's 22-38 deg)",
+    }
+    for group, scenarios in groups.items():
+        if not scenarios:
+            continue
+        lines += [f"## {titles[group]}", "", f"Scenarios: {', '.join(scenarios)}.", ""]
+        lines += _table(names, scores, scenarios)
+        lines.append("")
+    detect = {
+        name: np.mean([scores[(name, sc, s)].detection for sc in groups["inside"] for s in (1, 2)])
+        for name in names
+    }
+    lines += [
+        "Detection (some fault fired) of leaks 5 and 10 % inside the range, mean over "
+        "scenarios: " + ", ".join(f"{n} {v:.0%}" for n, v in detect.items()) + ".",
+        "",
+        f"Run: {time.strftime('%Y-%m-%d')}, {platform.python_version()}, "
+        f"{time.perf_counter() - started:.0f} s{' (--quick)' if args.quick else ''}.",
+        "",
+    ]
+    text = "\n".join(lines)
+    print(text)
+    if not args.no_write and not args.quick:
+        OUT.write_text(text)
+        print(f"wrote {OUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
