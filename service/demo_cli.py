@@ -39,7 +39,7 @@ from simulator.simulation import EngineSimulation
 
 __all__ = ["add_parser", "run"]
 
-DEFAULT_FAULT = "egr:1.0"
+DEFAULT_FAULT = "leak:0.10"  # the paper's first fault family
 DEFAULT_ONSET_S = 15.0
 DEFAULT_DURATION_S = 40.0
 DEFAULT_SPEED = 10.0
@@ -116,7 +116,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         default=DEFAULT_FAULT,
         metavar="FAMILY:SIZE[@TIME]|PRESET[@TIME]|none",
         help=(
-            f"the fault to inject (default {DEFAULT_FAULT}): leak:0.10, egr:0.5, "
+            f"the fault to inject (default {DEFAULT_FAULT}): leak:0.20, egr:0.5, "
             "temp-sensor:0.8, pressure-sensor:1.2, a Table 1 preset such as egr-75-closed, "
             "or none for a fault-free run"
         ),
