@@ -16,9 +16,10 @@ scored too. Each scenario runs the engine for 40 s with the fault (one of the 16
 or none) from t = 10 s; the simulator measures every 10 ms tick with 2 % noise, the frames'
 values go through the service's own ``SampleAssembler`` (pressure and temperature at the
 ticks where their 20 ms frame is due), and the on-line classifier (adapting, as the service
-runs it) steps on each 0.5 s sample. Scenarios: constant throttle 22, 26, 30, 34, 38 deg
-(inside sec5's range) and 20, 40 deg (outside it), the PID at 3.0 krpm and on a 2.5-3.5 krpm
-sine of 30 s, and throttle steps 26 -> 34 and 34 -> 26 deg at t = 25 s.
+runs it) steps on each 0.5 s sample. Scenarios: constant throttle at sec5's angles 22, 26,
+30, 34, 38 deg (Table 2's sets step between these five values only), between them at 24, 28,
+32, 36 deg, and outside its range at 20 and 40 deg; throttle steps 26 -> 34 and 34 -> 26 deg
+at t = 25 s; the PID at 3.0 krpm and on a 2.5-3.5 krpm sine of 30 s.
 
 Per (model, state, scenario), over the samples from 2 s after the onset on: **detection**
 (some fault fired), **isolation** (the right family), **misclassification** (another state
@@ -58,7 +59,9 @@ ONSET_S = 10.0
 RUN_S = 40.0
 SETTLE_S = 2.0
 HELD_OUT = (5, 14)  # sec5's 26 -> 34 and 34 -> 26 deg (Sec. 5.2)
-INSIDE = ("22", "26", "30", "34", "38", "pid:3.0", "pid:sine:2.5:3.5:30")
+SEC5_ANGLES = ("22", "26", "30", "34", "38")  # the only throttle values in Table 2's sets
+BETWEEN = ("24", "28", "32", "36")
+PID = ("pid:3.0", "pid:sine:2.5:3.5:30")
 STEPS = ("step:26:34@25", "step:34:26@25")
 OUTSIDE = ("20", "40")
 SIZES = (60, 150, 300)
@@ -181,12 +184,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"data sets and models: {time.perf_counter() - started:.0f} s")
 
     groups = {
-        "inside": ("30",) if args.quick else INSIDE,
+        "angles": ("30",) if args.quick else SEC5_ANGLES,
         "steps": () if args.quick else STEPS,
+        "between": () if args.quick else BETWEEN,
+        "pid": () if args.quick else PID,
         "outside": () if args.quick else OUTSIDE,
     }
     scores: dict[tuple[str, str, int], Score] = {}
     for k, scenario in enumerate(sc for group in groups.values() for sc in group):
+        # seeds by position: adding a scenario at the end leaves the others' noise alone
         mode = parse_mode(scenario)
         for state in STATES:
             samples = service_samples(mode, state.index, seed=1000 * k + state.index)
@@ -217,10 +223,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         "",
     ]
     titles = {
-        "inside": "Constant throttle 22-38 deg and PID speed references (inside sec5's range)",
+        "angles": "Constant throttle at sec5's angles 22, 26, 30, 34, 38 deg",
         "steps": "Throttle steps 26 -> 34 and 34 -> 26 deg at t = 25 s (fault from 10 s)",
+        "between": "Constant throttle between sec5's angles: 24, 28, 32, 36 deg",
+        "pid": "PID speed control: 3.0 krpm, and a 2.5-3.5 krpm sine of 30 s",
         "outside": "Constant throttle 20 and 40 deg (outside sec5's 22-38 deg)",
     }
+    every = [sc for group in groups.values() for sc in group]
+    lines += [
+        "## Per scenario",
+        "",
+        "Faults confirmed of the 16, and `F` where the fault-free run raised a false DTC.",
+        "",
+        "| scenario | " + " | ".join(names) + " |",
+        "| --- |" + " --- |" * len(names),
+    ]
+    for scenario in every:
+        cells = []
+        for name in names:
+            runs = [scores[(name, scenario, s)] for s in range(len(STATES))]
+            false = " F" if runs[0].false_dtc else ""
+            cells.append(f"{sum(r.confirmed for r in runs[1:])}{false}")
+        lines.append(f"| {scenario} | " + " | ".join(cells) + " |")
+    lines.append("")
     for group, scenarios in groups.items():
         if not scenarios:
             continue
@@ -228,12 +253,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         lines += _table(names, scores, scenarios)
         lines.append("")
     detect = {
-        name: np.mean([scores[(name, sc, s)].detection for sc in groups["inside"] for s in (1, 2)])
+        name: np.mean([scores[(name, sc, s)].detection for sc in groups["angles"] for s in (1, 2)])
         for name in names
     }
     lines += [
-        "Detection (some fault fired) of leaks 5 and 10 % inside the range, mean over "
+        "Detection (some fault fired) of leaks 5 and 10 % at sec5's angles, mean over the "
         "scenarios: " + ", ".join(f"{n} {v:.0%}" for n, v in detect.items()) + ".",
+        "",
+        "What this means for the service and why the shipped model is what it is: "
+        'docs/classifier.md, "The shipped model".',
         "",
         f"Run: {time.strftime('%Y-%m-%d')}, {platform.python_version()}, "
         f"{time.perf_counter() - started:.0f} s{' (--quick)' if args.quick else ''}.",

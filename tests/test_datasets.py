@@ -195,3 +195,26 @@ def test_cli_bad_options_name_the_option(argv, message, capsys):
         main(argv)
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_period_mean_rows_are_what_the_service_samples():
+    """Each row the mean of a 0.5 s period of 10 ms frames, each frame with its own 2 % noise:
+    speed from 50 values (2 % / sqrt(50)), pressure and temperature from 25 (2 % / sqrt(25))."""
+    plain = build_dataset("ref-3.0", noise=0.0, states=[0])
+    clean = build_dataset("ref-3.0", noise=0.0, states=[0], period_mean_s=0.5)
+    # steady engine, no noise: the period mean is the value itself
+    np.testing.assert_allclose(clean.X[1:], plain.X[1:], rtol=1e-9)
+    noisy = build_dataset("ref-3.0", states=[0], period_mean_s=0.5)
+    assert noisy.meta["period_mean_s"] == 0.5
+    assert noisy.meta["frame_cycles_ms"] == {
+        "throttle_deg": 10,
+        "manifold_pressure_bar": 20,
+        "manifold_temperature_k": 20,
+        "engine_speed_krpm": 10,
+    }
+    reference = noisy.reference
+    spread = np.std(noisy.X - plain.X, axis=0) / reference
+    for column, frames in ((1, 25), (2, 25), (3, 50)):
+        assert 0.7 < spread[column] / (0.02 / np.sqrt(frames)) < 1.35  # 60 rows: a loose band
+    with pytest.raises(ValueError, match="period"):
+        build_dataset("sec5", set_ids=[0], states=[0], period_mean_s=0.005)
