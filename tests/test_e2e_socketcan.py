@@ -33,10 +33,10 @@ if not CHANNEL:
         allow_module_level=True,
     )
 
-# The whole scenario takes 5-8 minutes in the emulated VM (each of its ~12 Python processes
+# The whole scenario takes 6-11 minutes in the emulated VM (each of its ~12 Python processes
 # needs tens of seconds to start there): past the suite's 300 s a test, within ci-e2e.sh's
 # VM_TIMEOUT.
-pytestmark = pytest.mark.timeout(1200)
+pytestmark = pytest.mark.timeout(1500)
 
 BUS = BusConfig("socketcan", CHANNEL)
 TIME_SCALE = float(os.environ.get("AIRPATH_E2E_TIME_SCALE", "10"))

@@ -3,8 +3,8 @@
 # kernel, because the kernel of the CI machines has no CAN. Provisions the host first (root).
 # Never skips: if the VM cannot be had, it says so and fails.
 #
-# Time budget: VM_TIMEOUT seconds for the VM (default 1500 = 25 min; the test inside has
-# 1200 s); it took 7-8 minutes here on a loaded 2-core machine. Provisioning a fresh machine
+# Time budget: VM_TIMEOUT seconds for the VM (default 1800 = 30 min; the test inside has
+# 1500 s); it took 7-11 minutes here on a loaded 2-core machine. Provisioning a fresh machine
 # (apt packages, virtme-ng, the 70 MB kernel package) comes on top, about a minute.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -18,5 +18,5 @@ VM_OUT=$(mktemp -d /tmp/airpath-vm.XXXXXX)
 export VM_OUT
 MPLCONFIGDIR="$VM_OUT/matplotlib" .venv/bin/python -c "import matplotlib.font_manager"
 
-VM_TIMEOUT=${VM_TIMEOUT:-1500} bash scripts/vm/run-in-vm.sh scripts/vm/guest-e2e.sh
+VM_TIMEOUT=${VM_TIMEOUT:-1800} bash scripts/vm/run-in-vm.sh scripts/vm/guest-e2e.sh
 echo "ci-e2e: real-SocketCAN end-to-end step passed in $(($(date +%s) - start)) s"
