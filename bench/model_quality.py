@@ -26,7 +26,10 @@ Per (model, state, scenario), over the samples from 2 s after the onset on: **de
 than the true one) and **confirmed**: ``confirmed_after_samples`` (10) consecutive samples of
 the right family, which is what makes the service's DTC confirmed. For the fault-free runs, a
 **false DTC** is ``pending_after_samples`` (3) consecutive samples of one fault family.
-It prints the tables and writes them to ``docs/model-quality.md``.
+Last, the real service (``bench.service_bench.detection``: simulator and ``Service`` on a
+python-can virtual bus, constant 30 deg, 2 % noise, the shipped model, default debouncing)
+for each Table 1 fault from t = 10 s and a fault-free run, 40 s each: the confirmed DTC,
+when, and the mode 06 size. It prints the tables and writes them to ``docs/model-quality.md``.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from __future__ import annotations
 import argparse
 import copy
 import platform
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -41,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.service_bench import detection, simulated_run
 from service.adaptive import OnlineClassifier, default_model_path, load_model
 from service.dtc_memory import DebounceConfig
 from service.sampling import Sample, SampleAssembler
@@ -165,6 +170,35 @@ def _table(
     return lines
 
 
+def real_service_runs(quick: bool) -> list[str]:
+    """The shipped model in the real service at 30 deg (see the module docstring)."""
+    lines = [
+        "## The real service, shipped model, 30 deg",
+        "",
+        "Simulator and service on a python-can virtual bus (`bench.service_bench.detection`), "
+        f"fault from t = {ONSET_S:g} s, {RUN_S:g} s each, default debouncing.",
+        "",
+        "| injected | confirmed DTC | confirmed at (s) | mode 06 size (%) | Table 1 size (%) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    states = (STATES[1], STATES[8]) if quick else STATES[1:]
+    with tempfile.TemporaryDirectory() as tmp:
+        for state in states:
+            text = f"{state.family.value}:{state.magnitude:g}@{ONSET_S:g}"
+            found = detection(text, Path(tmp) / state.slug, RUN_S)
+            at = "-" if found.confirmed_s is None else f"{found.confirmed_s:.1f}"
+            size = "-" if found.size_percent is None else f"{found.size_percent:+.1f}"
+            lines.append(
+                f"| {text} | {found.dtc or 'none'} | {at} | {size} | {state.size_percent:+g} |"
+            )
+        _, service = simulated_run(None, Path(tmp) / "no-fault", RUN_S)
+        memory = service.memory
+        dtcs = memory.confirmed_dtcs() + memory.pending_dtcs()
+        lines.append(f"| none | {', '.join(map(str, dtcs)) or 'none'} | - | - | 0 |")
+    print("real service runs done", flush=True)
+    return [*lines, ""]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="n_h 60 and 300, 30 deg only")
@@ -252,6 +286,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         lines += [f"## {titles[group]}", "", f"Scenarios: {', '.join(scenarios)}.", ""]
         lines += _table(names, scores, scenarios)
         lines.append("")
+    lines += real_service_runs(quick=args.quick)
     detect = {
         name: np.mean([scores[(name, sc, s)].detection for sc in groups["angles"] for s in (1, 2)])
         for name in names
