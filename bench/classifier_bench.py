@@ -1,6 +1,6 @@
-"""Benchmark of the on-line RBF classifier: cost per sample and size, n_h = 60 and 150.
+"""Benchmark of the on-line RBF classifier: cost per sample and size, n_h = 60, 150 and 300.
 
-``python -m bench.classifier_bench [--data sec5.npz]`` trains the 4:60:17 and 4:150:17
+``python -m bench.classifier_bench [--data sec5.npz]`` trains the 4:60:17, 4:150:17 and 4:300:17
 networks on the 18 training sets of ``sec5`` (the paper's split, Sec. 5.2; the data set is
 simulated when ``--data`` is not given), then on the two held-out sets measures
 
@@ -33,7 +33,8 @@ from service.train_cli import paper_test_sets, train_classifier
 from simulator.datasets import Dataset, build_dataset, load_dataset
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "classifier-bench.md"
-SIZES = (60, 150)
+# 60 and 150: the paper's networks (Sec. 5.2); 300: the size of the shipped service model.
+SIZES = (60, 150, 300)
 SEC6_SETS = ("ref-3.0", "ref-sine", "load-sine", "aged")
 """Sec. 6 data sets (speed-controlled, loads, ageing) also scored with the 4:60:17 network."""
 
@@ -169,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
         "Adapting adds the off-line widths (for the width floor), the RLS covariance",
         "(n_h x n_h, the bulk: it grows with the square of n_h) and the M x 17 residual",
         "history. The model file (`service/data/default_model.npz`) stores float64.",
+        "n_h = 300 is the size of the shipped service model; here it is trained like the",
+        "others (2 % noise per row), so its cost is the shipped model's but its misclassified",
+        "counts are not (that model is trained on period means: docs/classifier.md).",
         "",
         "Misclassified: samples whose decided state is not the simulated one. 'adaptive' is",
         "the default (a sample is learned only when its decided output reaches r_t);",
