@@ -5,6 +5,9 @@ Every frame on a sensor ID of ``engine.dbc`` is checked by :class:`dbc.codec.Fra
 counter means a frozen sender). A frame failing any check is counted by reason, logged at most
 once per ``log_interval_s`` with the number suppressed in between, and never used. Frames on
 other IDs, remote and error frames are ignored (the bus filters should keep most away).
+
+A foreign engine ECU's frames (a user's DBC, service/signal_map.py) usually carry no such
+protection: for IDs not in ``protected_ids`` only the length and the decode are checked.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
+from typing import Any
 
 import can
 
@@ -21,6 +25,7 @@ from dbc.codec import (
     AliveCounterCheck,
     FrameChecksumError,
     FrameCodec,
+    FrameDecodeError,
     FrameError,
     FrameLengthError,
 )
@@ -36,6 +41,22 @@ ValidFrame = Callable[[int, float, Mapping[str, float]], None]
 def sensor_frame_ids(codec: FrameCodec, sender: str = "ENGINE") -> tuple[int, ...]:
     """IDs of the frames ``sender`` sends in the database (the service listens to these)."""
     return tuple(sorted(m.frame_id for m in codec.database.messages if sender in (m.senders or ())))
+
+
+def _decode_unprotected(codec: FrameCodec, frame_id: int, payload: bytes) -> dict[str, Any]:
+    """Length-checked physical values of a frame without CRC or counter (a foreign ECU's)."""
+    message = codec.message(frame_id)
+    if len(payload) != message.length:
+        raise FrameLengthError(
+            f"{message.name} (0x{frame_id:03X}): {len(payload)} bytes, expected {message.length}"
+        )
+    try:
+        decoded = message.decode(payload, decode_choices=False, scaling=True)
+    except Exception as exc:  # cantools raises several types for bad payloads
+        raise FrameDecodeError(f"{message.name} (0x{frame_id:03X}): {exc}") from exc
+    if not isinstance(decoded, dict):
+        raise FrameDecodeError(f"{message.name} (0x{frame_id:03X}): not a plain message")
+    return decoded
 
 
 class RateLimitedLog:
@@ -82,13 +103,18 @@ class SensorFrameListener(can.Listener):
         on_valid: ValidFrame,
         *,
         frame_ids: Iterable[int] | None = None,
+        protected_ids: Iterable[int] | None = None,
         log_interval_s: float = 5.0,
     ) -> None:
         self.codec = codec
         self.on_valid = on_valid
         self.frame_ids = frozenset(sensor_frame_ids(codec) if frame_ids is None else frame_ids)
-        self._counters = {
-            fid: (codec.counter_signal(fid), AliveCounterCheck()) for fid in self.frame_ids
+        self.protected_ids = self.frame_ids if protected_ids is None else frozenset(protected_ids)
+        self._counters: dict[int, tuple[str, AliveCounterCheck] | None] = {
+            fid: (codec.counter_signal(fid), AliveCounterCheck())
+            if fid in self.protected_ids
+            else None
+            for fid in self.frame_ids
         }
         self.frames = 0
         self.bad_frames = 0
@@ -98,20 +124,23 @@ class SensorFrameListener(can.Listener):
 
     @property
     def counter_jumps(self) -> int:
-        return sum(check.jumps for _, check in self._counters.values())
+        return sum(entry[1].jumps for entry in self._counters.values() if entry is not None)
 
     def on_message_received(self, msg: can.Message) -> None:
         fid = msg.arbitration_id
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             self.ignored += 1
             return
-        entry = self._counters.get(fid)
-        if entry is None:
+        if fid not in self._counters:
             self.ignored += 1
             return
-        counter_signal, check = entry
+        entry = self._counters[fid]
         try:
-            values = self.codec.decode(fid, bytes(msg.data))
+            values = (
+                self.codec.decode(fid, bytes(msg.data))
+                if entry is not None
+                else _decode_unprotected(self.codec, fid, bytes(msg.data))
+            )
         except FrameError as exc:
             reason = (
                 "length"
@@ -122,8 +151,8 @@ class SensorFrameListener(can.Listener):
             )
             self._reject(reason, str(exc))
             return
-        if not check.accept(int(values[counter_signal])):
-            self._reject("counter", f"0x{fid:03X}: alive counter {check.last} repeated")
+        if entry is not None and not entry[1].accept(int(values[entry[0]])):
+            self._reject("counter", f"0x{fid:03X}: alive counter {entry[1].last} repeated")
             return
         self.frames += 1
         self.on_valid(fid, float(msg.timestamp), values)

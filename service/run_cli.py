@@ -58,6 +58,11 @@ def _field_type(annotation: Any) -> Any:
     return annotation
 
 
+def _integer(text: str) -> int:
+    """An integer option, decimal or hex (``0x7E1``, as CAN IDs are written)."""
+    return int(text, 0)
+
+
 def add_settings_arguments(parser: argparse.ArgumentParser, *, skip: tuple[str, ...] = ()) -> None:
     """One flag per :class:`ServiceSettings` field; unset flags leave env/file/default."""
     group = parser.add_argument_group(
@@ -80,8 +85,10 @@ def add_settings_arguments(parser: argparse.ArgumentParser, *, skip: tuple[str, 
         }
         if isinstance(kind, type) and issubclass(kind, enum.Enum):
             options["choices"] = [member.value for member in kind]
+        elif typing.get_origin(kind) is dict:
+            options.update(type=json.loads, metavar="JSON")  # a table of the settings file
         else:
-            options["type"] = kind
+            options["type"] = _integer if kind is int else kind
             options["metavar"] = (
                 name.rsplit("_", 1)[-1].upper()
                 if kind in (int, float)

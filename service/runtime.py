@@ -46,14 +46,15 @@ from service.adaptive import (
 )
 from service.dtc_memory import DtcEvent, DtcMemory, SampleVerdict
 from service.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
-from service.frames_rx import RateLimitedLog, SensorFrameListener, sensor_frame_ids
+from service.frames_rx import RateLimitedLog, SensorFrameListener
 from service.live_values import LiveValues
 from service.model_io import ModelFileError
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
 from service.obd_server import ObdServer
 from service.sampling import Sample, SampleAssembler, StaleSignals, WallClockWatchdog
-from service.settings import ServiceSettings
+from service.settings import ServiceSettings, SettingsError
+from service.signal_map import CLASSIFIER_INPUTS, SignalMap
 from service.state_store import DTC_MEMORY_FILE, StateStore
 from simulator.faults import FaultFamily
 
@@ -68,8 +69,11 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 ADAPTED_MODEL_FILE = "adapted-model.npz"
-_SPEED_FRAME = 0x120  # EngineSpeedThrottle
-_MANIFOLD_FRAME = 0x121  # IntakeManifold
+# LiveValues holds one validity flag per pair of inputs (the two frames of engine.dbc).
+_VALIDITY_FLAGS = (
+    ("engine_speed_throttle_valid", ("engine_speed_krpm", "throttle_deg")),
+    ("intake_manifold_valid", ("manifold_pressure_bar", "manifold_temperature_k")),
+)
 
 
 @dataclass
@@ -172,10 +176,10 @@ def load_classifier(settings: ServiceSettings, store: StateStore) -> tuple[Onlin
 
 
 def sensor_filters(
-    request_ids: tuple[int, ...], codec: FrameCodec
+    request_ids: tuple[int, ...], sensor_ids: tuple[int, ...]
 ) -> list[can.typechecking.CanFilter]:
-    """Hardware acceptance filters: exactly the sensor frames and the OBD request IDs."""
-    ids = (*sensor_frame_ids(codec), *request_ids)
+    """Hardware acceptance filters: exactly the mapped sensor frames and the OBD request IDs."""
+    ids = (*sensor_ids, *request_ids)
     return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in ids]
 
 
@@ -210,6 +214,16 @@ class Service:
         self.bus = bus
         self.settings = settings
         self.codec = codec or FrameCodec(load_engine_database())
+        try:
+            self.signal_map: SignalMap = settings.signal_map(self.codec.database)
+        except ValueError as exc:
+            raise SettingsError(str(exc)) from None
+        # The fault frame stays in engine.dbc; the sensor frames are the mapped database's.
+        self.sensor_codec = (
+            self.codec
+            if self.signal_map.database is self.codec.database
+            else FrameCodec(self.signal_map.database)
+        )
         settings.prepare_state_dir()
         self.store = StateStore(settings.state_dir)
         self.memory: DtcMemory = self.store.load_dtc_memory(settings.debounce_config())
@@ -220,6 +234,7 @@ class Service:
             period_s=settings.sample_period_s,
             stale_timeout_s=settings.stale_timeout_s,
             mode=settings.sample_mode,
+            signals=tuple((name, 1.0) for name in CLASSIFIER_INPUTS),  # converted by the map
         )
         self.watchdog = (
             WallClockWatchdog(settings.watchdog_timeout_s)
@@ -227,7 +242,12 @@ class Service:
             else None
         )
         self.pacer = FaultFramePacer(settings.fault_frame_cycle_s)
-        self.listener = SensorFrameListener(self.codec, self._on_valid_frame)
+        self.listener = SensorFrameListener(
+            self.sensor_codec,
+            self._on_valid_frame,
+            frame_ids=self.signal_map.frame_ids,
+            protected_ids=self.signal_map.protected_ids,
+        )
         self._error_log = RateLimitedLog(log)
         self._lock = threading.RLock()  # DTC memory, last diagnosis, fault frame, live values
         self._model_lock = threading.Lock()  # the classifier (stepped vs saved)
@@ -259,14 +279,34 @@ class Service:
             self.settings.state_dir,
             ",".join(d.code for d in self.memory.confirmed_dtcs()) or "none",
         )
+        log.info("sensor signals: %s", self.signal_map.describe())
+        unprotected = sorted(set(self.signal_map.frame_ids) - self.signal_map.protected_ids)
+        if unprotected:
+            log.warning(
+                "sensor frames %s carry no CRC-8/alive counter: only length and decode checked",
+                ", ".join(f"0x{fid:03X}" for fid in unprotected),
+            )
         self.notifier = can.Notifier(
             self.bus,
             [self.listener, _BusErrorListener(self.counters, self._error_log)],
             timeout=0.1,
         )
-        self.obd = ObdServer(self.send, self.notifier, self._answer_obd)
+        request_id, response_id = self.settings.obd_ids()
+        self.obd = ObdServer(
+            self.send,
+            self.notifier,
+            self._answer_obd,
+            physical_id=request_id,
+            response_id=response_id,
+        )
+        log.info(
+            "OBD-II: requests 0x%03X/0x%03X, answers on 0x%03X",
+            self.obd.functional_id,
+            request_id,
+            response_id,
+        )
         try:
-            self.bus.set_filters(sensor_filters(self.obd.request_ids, self.codec))
+            self.bus.set_filters(sensor_filters(self.obd.request_ids, self.signal_map.frame_ids))
         except (can.CanError, NotImplementedError) as exc:
             log.warning("bus filters not set (%s); filtering in software", exc)
         self.obd.start()
@@ -322,10 +362,11 @@ class Service:
         try:
             if self.watchdog is not None:
                 self.watchdog.feed(time.monotonic())
+            inputs = self.signal_map.inputs(frame_id, values)
             with self._lock:
-                self._latest[frame_id] = (t_s, values)
+                self._latest[frame_id] = (t_s, inputs)
                 self._newest_stamp_s = max(self._newest_stamp_s, t_s)
-            for outcome in self.sampler.add(t_s, values):
+            for outcome in self.sampler.add(t_s, inputs):
                 self._outcomes.put(outcome)
         except Exception:
             self.counters.internal_errors += 1
@@ -465,24 +506,27 @@ class Service:
         silent = self.watchdog is not None and self.watchdog.expired(time.monotonic())
         with self._lock:
             newest = self._newest_stamp_s
-            values: dict[str, Any] = {}
-            for frame_id, flag in (
-                (_SPEED_FRAME, "engine_speed_throttle_valid"),
-                (_MANIFOLD_FRAME, "intake_manifold_valid"),
-            ):
-                entry = self._latest.get(frame_id)
-                if entry is None:
+            values: dict[str, float] = {}
+            fresh: dict[str, bool] = {}
+            for source in self.signal_map.sources:
+                entry = self._latest.get(source.frame_id)
+                if entry is None or source.input_name not in entry[1]:
                     continue
-                t_s, decoded = entry
-                values.update(decoded)
-                values[flag] = not silent and newest - t_s <= self.settings.stale_timeout_s
+                t_s, inputs = entry
+                values[source.input_name] = inputs[source.input_name]
+                fresh[source.input_name] = (
+                    not silent and newest - t_s <= self.settings.stale_timeout_s
+                )
+        flags = {
+            flag: all(fresh.get(name, False) for name in names) for flag, names in _VALIDITY_FLAGS
+        }
         return LiveValues(
-            manifold_pressure_bar=values.get("ManifoldPressure", math.nan),
-            manifold_temperature_k=values.get("ManifoldTemperature", math.nan),
-            engine_speed_krpm=values.get("EngineSpeed", math.nan) / 1000.0,
-            throttle_deg=values.get("ThrottleAngle", math.nan),
-            intake_manifold_valid=values.get("intake_manifold_valid", False),
-            engine_speed_throttle_valid=values.get("engine_speed_throttle_valid", False),
+            manifold_pressure_bar=values.get("manifold_pressure_bar", math.nan),
+            manifold_temperature_k=values.get("manifold_temperature_k", math.nan),
+            engine_speed_krpm=values.get("engine_speed_krpm", math.nan),
+            throttle_deg=values.get("throttle_deg", math.nan),
+            intake_manifold_valid=flags["intake_manifold_valid"],
+            engine_speed_throttle_valid=flags["engine_speed_throttle_valid"],
         )
 
     def _answer_obd(self, request: bytes, functional: bool) -> bytes | None:

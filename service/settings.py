@@ -16,22 +16,34 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, ValidationError, field_validator, model_validator
+import cantools
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
     SettingsConfigDict,
 )
 
+from dbc import load_engine_database
 from service.dtc_memory import DebounceConfig
 from service.obd.ecu_view import DEFAULT_ECU_NAME, DEFAULT_VIN, EcuIdentity
 from service.sampling import SampleMode
+from service.signal_map import SignalMap, SignalMapError, build_signal_map
 
-__all__ = ["ServiceSettings", "SettingsError", "default_state_dir", "load_settings", "ENV_PREFIX"]
+__all__ = [
+    "SensorSignal",
+    "ServiceSettings",
+    "SettingsError",
+    "load_sensor_database",
+    "default_state_dir",
+    "load_settings",
+    "ENV_PREFIX",
+]
 
 ENV_PREFIX = "FDI_"
 
 _DEBOUNCE = DebounceConfig()
+_FAULT_FRAME_ID = 0x3D0  # FdiFaultStatus in dbc/engine.dbc
 
 _config_file: contextvars.ContextVar[Path | None] = contextvars.ContextVar(
     "fdi_config_file", default=None
@@ -73,6 +85,51 @@ class _ConfigFileSource(PydanticBaseSettingsSource):
     def __call__(self) -> dict[str, Any]:
         path = _config_file.get()
         return {} if path is None else _read_config_file(path)
+
+
+class SensorSignal(BaseModel):
+    """Where one classifier input comes from (a ``[fdi-service.sensor_signals.<input>]`` table).
+
+    ``input = scale * value + offset``, or a named ``unit`` (service/signal_map.py).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    signal: str = Field(description="MESSAGE.SIGNAL in the sensor DBC")
+    unit: str | None = None
+    scale: float | None = None
+    offset: float | None = None
+    protected: bool = Field(
+        False, description="the message carries this project's CRC-8 and alive counter"
+    )
+
+
+# ISO 15765-4 11-bit physical addressing: requests 0x7E0-0x7E7, responses request + 8.
+_OBD_REQUEST_IDS = range(0x7E0, 0x7E8)
+_OBD_RESERVED_IDS = range(0x7DF, 0x7F0)
+
+
+def _can_id(value: Any) -> Any:
+    """A CAN ID given as text may be hex (``0x7E1``), as in every CAN tool."""
+    if isinstance(value, str):
+        try:
+            return int(value, 0)
+        except ValueError:
+            raise ValueError(f"not a CAN ID: {value!r} (e.g. 0x7E1)") from None
+    return value
+
+
+def load_sensor_database(path: Path) -> cantools.database.can.Database:
+    """The user's sensor DBC; SettingsError naming the file when it cannot be read."""
+    try:
+        db = cantools.database.load_file(str(path), strict=True)
+    except OSError as exc:
+        raise SettingsError(f"sensor DBC {path}: cannot read it: {exc.strerror}") from None
+    except Exception as exc:  # cantools raises several parse error types
+        raise SettingsError(f"sensor DBC {path}: not a valid DBC: {exc}") from None
+    if not isinstance(db, cantools.database.can.Database):
+        raise SettingsError(f"sensor DBC {path}: not a CAN database")
+    return db
 
 
 class ServiceSettings(BaseSettings):
@@ -127,6 +184,44 @@ class ServiceSettings(BaseSettings):
     fault_frame_cycle_s: float = Field(1.0, gt=0, description="FdiFaultStatus cycle time")
     vin: str = Field(DEFAULT_VIN, description="vehicle identification number (mode 09)")
     ecu_name: str = Field(DEFAULT_ECU_NAME, description="ECU name ACRONYM-Name (mode 09 0A)")
+    obd_request_id: int = Field(
+        0x7E0,
+        description="physical OBD request ID, 0x7E0-0x7E7 (default 0x7E0; 0x7DF is always served)",
+    )
+    obd_response_id: int | None = Field(
+        None,
+        description="OBD response ID, 0x7E8-0x7EF: the request ID + 8 (default: that)",
+    )
+    sensor_dbc: Path | None = Field(
+        None, description="DBC of the engine ECU's frames (default: dbc/engine.dbc)"
+    )
+    sensor_signals: dict[str, SensorSignal] | None = Field(
+        None,
+        description="classifier input -> {signal, unit or scale/offset, protected} "
+        "(default: the engine.dbc signals)",
+    )
+    throttle_full_travel_deg: float | None = Field(
+        None, gt=0, le=180, description="throttle full travel, for a throttle in percent"
+    )
+
+    @field_validator("obd_request_id", "obd_response_id", mode="before")
+    @classmethod
+    def _parse_can_id(cls, value: Any) -> Any:
+        return _can_id(value)
+
+    @field_validator("obd_request_id")
+    @classmethod
+    def _check_request_id(cls, value: int) -> int:
+        if value not in _OBD_REQUEST_IDS:
+            raise ValueError(f"0x{value:X} is not an ISO 15765-4 physical request ID (0x7E0-0x7E7)")
+        return value
+
+    @field_validator("sensor_dbc")
+    @classmethod
+    def _check_sensor_dbc(cls, path: Path | None) -> Path | None:
+        if path is not None and not path.is_file():
+            raise ValueError(f"sensor DBC {path} does not exist")
+        return path
 
     @field_validator("model")
     @classmethod
@@ -140,7 +235,53 @@ class ServiceSettings(BaseSettings):
         # The parts validate themselves; their ValueErrors name the fields.
         self.debounce_config()
         self.identity()
+        if self.obd_response_id not in (None, self.obd_request_id + 8):
+            raise ValueError(
+                f"setting obd_response_id: 0x{self.obd_response_id:X} must be the request ID "
+                f"0x{self.obd_request_id:X} + 8 = 0x{self.obd_request_id + 8:X} (ISO 15765-4)"
+            )
+        if self.sensor_dbc is not None and self.sensor_signals is None:
+            raise ValueError(
+                "setting sensor_dbc: needs sensor_signals, the mapping of its signals to the "
+                "classifier inputs"
+            )
+        self.signal_map()
         return self
+
+    def signal_map(
+        self, default_database: cantools.database.can.Database | None = None
+    ) -> SignalMap:
+        """The classifier inputs' sources (default: ``engine.dbc``, or ``default_database``).
+
+        Raises ValueError (SettingsError for an unreadable DBC) naming what is wrong.
+        """
+        if self.sensor_dbc is not None:
+            database = load_sensor_database(self.sensor_dbc)
+        else:
+            database = default_database or load_engine_database()
+        signals = (
+            None
+            if self.sensor_signals is None
+            else {name: entry.model_dump() for name, entry in self.sensor_signals.items()}
+        )
+        where = f" ({self.sensor_dbc})" if self.sensor_dbc is not None else ""
+        try:
+            mapping = build_signal_map(
+                database, signals, throttle_full_travel_deg=self.throttle_full_travel_deg
+            )
+        except SignalMapError as exc:
+            raise ValueError(f"setting sensor_signals{where}: {exc}") from None
+        clash = [f for f in mapping.frame_ids if f in _OBD_RESERVED_IDS or f == _FAULT_FRAME_ID]
+        if clash:
+            raise ValueError(
+                f"setting sensor_signals{where}: frame ID 0x{clash[0]:03X} is an OBD-II or "
+                "FdiFaultStatus ID of this service"
+            )
+        return mapping
+
+    def obd_ids(self) -> tuple[int, int]:
+        """The physical request ID and the response ID (request + 8, ISO 15765-4)."""
+        return self.obd_request_id, self.obd_request_id + 8
 
     def identity(self) -> EcuIdentity:
         """Mode 09's VIN and ECU name."""
@@ -187,7 +328,8 @@ def _describe(error: dict[str, Any]) -> str:
         return str(error.get("msg", "invalid")).removeprefix("Value error, ")
     option = "--" + name.replace("_", "-")
     env = ENV_PREFIX + name.upper()
-    return f"setting {name} ({option}, {env}): {error.get('msg', 'invalid')}"
+    message = str(error.get("msg", "invalid")).removeprefix("Value error, ")
+    return f"setting {name} ({option}, {env}): {message}"
 
 
 def load_settings(config_file: Path | None = None, **overrides: Any) -> ServiceSettings:
