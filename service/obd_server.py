@@ -4,7 +4,9 @@ Transport only; what an answer says is the pure OBD dispatcher's business (``ser
 bound by the runtime into ``handler(request, functional) -> bytes | None``.
 
 - Requests arrive on 0x7DF (functional: every emissions ECU answers, single frames only) and
-  0x7E0 (physical, this ECU); responses go out on 0x7E8, every frame padded to 8 bytes.
+  0x7E0 (physical, this ECU); responses go out on 0x7E8, every frame padded to 8 bytes. The
+  physical pair is the runtime's to choose (``obd_request_id``: 0x7E1 -> 0x7E9 for a second
+  ECU next to a real engine ECU).
 - One :class:`isotp.TransportLayer` per request ID, since an 11-bit ``isotp.Address`` has a
   single receive ID (``physical_id``/``functional_id`` only apply to 29-bit addressing). Both
   are fed by one :class:`IsoTpRouter` listener on the service's single ``can.Notifier``, not
