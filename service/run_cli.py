@@ -111,7 +111,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         description=(
             "Decode the engine's sensor frames, diagnose and adapt on every sample, keep the "
             "DTC memory, broadcast FdiFaultStatus and answer OBD-II requests (0x7DF/0x7E0 -> "
-            "0x7E8) until SIGINT/SIGTERM, which save the state and stop cleanly."
+            "0x7E8 by default) until SIGINT/SIGTERM, which save the state and stop cleanly."
         ),
         epilog="example: fdi-service run -i socketcan -c vcan0 --state-dir /var/lib/airpath-fdi",
     )

@@ -15,6 +15,7 @@ import json
 import logging
 import math
 import re
+import time
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -123,6 +124,8 @@ class Bench:
     reports: list[SampleReport]
     expected: dict[int, tuple[float, ...]]
     log: str
+    last_sent: dict[str, float]
+    """The last frames' values in the ECU's own units (RPM, TPS, MAP, IAT)."""
 
 
 class _Records(logging.Handler):
@@ -157,6 +160,7 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
     reports: list[SampleReport] = []
     mapped.add_observer(reports.append)
     sums: dict[int, list[list[float]]] = {}
+    last_sent: dict[str, Any] = {}
     mapped.start()
     default.start()
     try:
@@ -171,6 +175,10 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
                 sums.setdefault(period, [[], [], [], []])[column].append(value)
             for frame in frames:
                 ecu_bus.send(frame)
+        assert len(frames) == 2  # the last step sends both frames
+        for frame in frames:
+            decoded: Any = db.decode_message(frame.arbitration_id, bytes(frame.data))
+            last_sent.update(decoded)
         assert mapped.wait_for_sample(RUN_S - PERIOD_S, timeout_s=20.0)
         expected = {
             period: tuple(sum(v) / len(v) for v in columns) for period, columns in sums.items()
@@ -182,6 +190,7 @@ def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Bench]:
             reports,
             expected,
             "\n".join(r.getMessage() for r in handler.records),
+            last_sent,
         )
     finally:
         mapped.stop()
@@ -250,6 +259,34 @@ def test_obd_scan_reads_dtcs_of_both_and_the_second_ecu_physically(bench: Bench,
     assert ecu["ecu_id"] == "0x7E9"
     assert [t["mid"] for t in ecu["tests"] if not t["passed"]] == [0xE2]
     assert bench.default.status().obd_requests == asked_default  # physical: not asked
+
+
+def test_obd_scan_reads_live_values_of_the_foreign_frames(bench: Bench, capsys) -> None:
+    code, out = scan(bench, capsys, "live", "--count", "1", "--ecu", "7E9")
+    assert code == ExitCode.OK
+    (ecu,) = out["ecus"]
+    values = {v["name"]: v["value"] for v in ecu["values"]}
+    sent = bench.last_sent
+    # Mode 01 resolution: 1 kPa, 0.25 rpm, 1 degC, 100/255 % (of the service's 90 deg scale).
+    assert values["INTAKE_PRESSURE"] == pytest.approx(sent["MAP"], abs=1)
+    assert values["RPM"] == pytest.approx(sent["RPM"], abs=1)
+    assert values["INTAKE_TEMP"] == pytest.approx(sent["IAT"], abs=1)
+    throttle_deg = sent["TPS"] * THROTTLE_TRAVEL_DEG / 100
+    assert values["THROTTLE_POS"] == pytest.approx(throttle_deg * 100 / 90, abs=0.5)
+
+
+def test_a_frame_of_the_wrong_length_is_counted_not_used(bench: Bench) -> None:
+    before = bench.mapped.status().frames
+    injector = can.Bus(interface="virtual", channel=bench.channel)
+    try:
+        injector.send(can.Message(arbitration_id=0x329, data=bytes(5), is_extended_id=False))
+    finally:
+        injector.shutdown()
+    deadline = time.monotonic() + 5.0
+    while bench.mapped.listener.bad_by_reason["length"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert bench.mapped.listener.bad_by_reason == {"length": 1}
+    assert bench.mapped.status().frames == before
 
 
 def write_dbc(tmp_path: Path) -> Path:
