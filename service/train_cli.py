@@ -1,6 +1,6 @@
 """``fdi-service train``: off-line training of the RBF classifier on a simulator data set.
 
-    fdi-service train --build sec5 --period-mean 0.5 --hidden 150 \
+    fdi-service train --build sec5 --period-mean 0.5 --hidden 300 \
         --out service/data/default_model.npz
 
 regenerates the shipped default model (docs/classifier.md, "The shipped model"): ``--build``
@@ -19,7 +19,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from service.adaptive import OnlineClassifier, misclassified
 from service.model_io import save_model
@@ -29,10 +28,9 @@ from simulator.datasets import (
     DEFAULT_NOISE,
     TABLE2_STEPS,
     Dataset,
-    build_dataset,
-    get_spec,
     load_dataset,
 )
+from simulator.datasets_cli import simulate
 
 PAPER_TEST_STEPS = ((26.0, 34.0), (34.0, 26.0))
 """Sec. 5.2: the acceleration and deceleration sets kept for testing."""
@@ -94,7 +92,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         "batch least-squares weights; then the fixed and adaptive classifiers are scored "
         "on the held-out sets.",
         epilog="the shipped model: fdi-service train --build sec5 --period-mean 0.5 "
-        "--hidden 150 --out service/data/default_model.npz; from a file: engine-sim dataset "
+        "--hidden 300 --out service/data/default_model.npz; from a file: engine-sim dataset "
         "sec5 --out sec5.npz && fdi-service train --data sec5.npz --out model.npz",
     )
     source = parser.add_mutually_exclusive_group(required=True)
@@ -208,22 +206,12 @@ def run(args: argparse.Namespace) -> int:
 
 def _build(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Dataset:
     """Simulate ``--build NAME`` (all its sets: the held-out ones are scored)."""
-    try:
-        spec = get_spec(args.build)
-    except ValueError as exc:
-        parser.error(f"--build: {exc}")
-    if not 0.0 <= args.noise <= 0.5:
-        parser.error(f"--noise {args.noise}: must be a fraction in [0, 0.5]")
-    if args.period_mean is not None and not 0.0 < args.period_mean <= 60.0:
-        parser.error(f"--period-mean {args.period_mean}: must be in (0, 60] s")
-    with tqdm(total=spec.runs(), unit="run", desc=spec.name, disable=args.quiet) as bar:
-        try:
-            return build_dataset(
-                spec.name,
-                seed=args.data_seed,
-                noise=args.noise,
-                progress=bar.update,
-                period_mean_s=args.period_mean,
-            )
-        except ValueError as exc:
-            parser.error(f"--build {args.build}: {exc}")
+    return simulate(
+        parser,
+        "--build",
+        args.build,
+        seed=args.data_seed,
+        noise=args.noise,
+        period_mean_s=args.period_mean,
+        quiet=args.quiet,
+    )

@@ -7,7 +7,7 @@ import sys
 
 from tqdm import tqdm
 
-from simulator.datasets import DATASETS, DEFAULT_NOISE, build_dataset, get_spec
+from simulator.datasets import DATASETS, DEFAULT_NOISE, Dataset, build_dataset, get_spec
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -45,6 +45,48 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return parser
 
 
+def simulate(
+    parser: argparse.ArgumentParser,
+    option: str,
+    name: str,
+    *,
+    seed: int,
+    noise: float,
+    period_mean_s: float | None,
+    set_ids: list[int] | None = None,
+    quiet: bool = False,
+) -> Dataset:
+    """Check the data set options, then build it with a progress bar.
+
+    Shared by ``engine-sim dataset`` and ``fdi-service train --build``; a bad value exits
+    through ``parser.error`` naming ``option`` (or the option that holds it).
+    """
+    try:
+        spec = get_spec(name)
+    except ValueError as exc:
+        parser.error(f"{option}: {exc}")
+    if not 0.0 <= noise <= 0.5:
+        parser.error(f"--noise {noise}: must be a fraction in [0, 0.5]")
+    if period_mean_s is not None and not 0.0 < period_mean_s <= 60.0:
+        parser.error(f"--period-mean {period_mean_s}: must be in (0, 60] s")
+    try:
+        total = spec.runs(set_ids)
+    except ValueError as exc:
+        parser.error(f"--sets: {exc}")
+    with tqdm(total=total, unit="run", desc=spec.name, disable=quiet) as bar:
+        try:
+            return build_dataset(
+                spec.name,
+                seed=seed,
+                noise=noise,
+                progress=bar.update,
+                set_ids=set_ids,
+                period_mean_s=period_mean_s,
+            )
+        except ValueError as exc:
+            parser.error(f"{option} {name}: {exc}")
+
+
 def run(args: argparse.Namespace) -> int:
     parser: argparse.ArgumentParser = args.parser
     if args.list:
@@ -56,33 +98,22 @@ def run(args: argparse.Namespace) -> int:
         parser.error("NAME is required (or --list)")
     if args.out is None:
         parser.error("--out FILE is required")
-    try:
-        spec = get_spec(args.name)
-    except ValueError as exc:
-        parser.error(f"NAME: {exc}")
-    if not 0.0 <= args.noise <= 0.5:
-        parser.error(f"--noise {args.noise}: must be a fraction in [0, 0.5]")
-    if args.period_mean is not None and not 0.0 < args.period_mean <= 60.0:
-        parser.error(f"--period-mean {args.period_mean}: must be in (0, 60] s")
     set_ids = None
     if args.sets:
         try:
             set_ids = [int(v) for v in args.sets.split(",")]
         except ValueError:
             parser.error(f"--sets {args.sets!r}: expected comma-separated integers")
-    try:
-        total = spec.runs(set_ids)
-    except ValueError as exc:
-        parser.error(f"--sets: {exc}")
-    with tqdm(total=total, unit="run", desc=spec.name, disable=args.quiet) as bar:
-        dataset = build_dataset(
-            spec.name,
-            seed=args.seed,
-            noise=args.noise,
-            progress=bar.update,
-            set_ids=set_ids,
-            period_mean_s=args.period_mean,
-        )
+    dataset = simulate(
+        parser,
+        "NAME",
+        args.name,
+        seed=args.seed,
+        noise=args.noise,
+        period_mean_s=args.period_mean,
+        set_ids=set_ids,
+        quiet=args.quiet,
+    )
     try:
         if args.csv:
             dataset.save_csv(args.out)
@@ -93,5 +124,5 @@ def run(args: argparse.Namespace) -> int:
             f"engine-sim dataset: error: --out {args.out}: {exc.strerror or exc}", file=sys.stderr
         )
         return 1
-    print(f"wrote {len(dataset)} rows of {spec.name} to {args.out}")
+    print(f"wrote {len(dataset)} rows of {dataset.name} to {args.out}")
     return 0
