@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from simulator.faults import STATES, EngineState
-from simulator.modes import Constant, OperatingMode, Profile, Sawtooth, Sine, Step
+from simulator.modes import Constant, OperatingMode, Profile, RandomSteps, Sawtooth, Sine, Step
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.simulation import EngineSimulation, Measurement, reference_measurement
 
@@ -154,6 +154,80 @@ def _sec6(
     return DatasetSpec(name, description, 0.5, (SetSpec(0, description, mode, times, aged),))
 
 
+ENVELOPE_SETTLE_S = 8.0
+"""The first seconds of each ``envelope`` run, which a trainer drops: the service's speed
+model (started at the first sample's measured speed) has not yet settled there."""
+
+
+def _envelope() -> DatasetSpec:
+    """The operating envelope (issue: diagnosis that holds wherever the engine runs): throttle
+    20-40 deg held, stepped, swept and random, PID driving 2.0-3.8 krpm, load changes; each
+    state's run 40 s from its faulty steady state, sampled every 0.5 s."""
+    modes: list[tuple[str, OperatingMode]] = [
+        (f"throttle {a:g} deg", OperatingMode.open_loop(Constant(value=a)))
+        for a in (20.0, 22.5, 25.0, 27.5, 30.0, 32.5, 35.0, 37.5, 40.0)
+    ]
+    modes += [
+        (
+            "throttle sine 20-40 deg, 20 s",
+            OperatingMode.open_loop(Sine(low=20, high=40, period_s=20)),
+        ),
+        (
+            "throttle saw 20-40 deg, 15 s",
+            OperatingMode.open_loop(Sawtooth(low=20, high=40, period_s=15)),
+        ),
+        (
+            "throttle step 22 -> 38 deg at 20 s",
+            OperatingMode.open_loop(Step(initial=22, final=38, at_s=20)),
+        ),
+        (
+            "throttle step 38 -> 22 deg at 20 s",
+            OperatingMode.open_loop(Step(initial=38, final=22, at_s=20)),
+        ),
+        (
+            "throttle random 20-40 deg, 5 s",
+            OperatingMode.open_loop(RandomSteps(low=20, high=40, hold_s=5, seed=3)),
+        ),
+        *(
+            (f"PID {v:.1f} krpm", OperatingMode.speed_controlled(Constant(value=v)))
+            for v in (2.0, 2.9, 3.8)
+        ),
+        (
+            "PID sine 2.0-3.8 krpm, 30 s",
+            OperatingMode.speed_controlled(Sine(low=2.0, high=3.8, period_s=30)),
+        ),
+        (
+            "PID saw 2.0-3.8 krpm, 30 s",
+            OperatingMode.speed_controlled(Sawtooth(low=2.0, high=3.8, period_s=30)),
+        ),
+        (
+            "throttle 30 deg, load sine 0.8-1.2, 30 s",
+            OperatingMode.open_loop(Constant(value=30), Sine(low=0.8, high=1.2, period_s=30)),
+        ),
+        (
+            "PID 3.0 krpm, load saw 0.8-1.2, 30 s",
+            OperatingMode.speed_controlled(
+                Constant(value=3.0), Sawtooth(low=0.8, high=1.2, period_s=30)
+            ),
+        ),
+        (
+            "throttle sine 22-38 deg, 25 s, load sine 0.8-1.2, 17 s",
+            OperatingMode.open_loop(
+                Sine(low=22, high=38, period_s=25), Sine(low=0.8, high=1.2, period_s=17)
+            ),
+        ),
+    ]
+    times = _times(0.5, 80)
+    sets = tuple(SetSpec(k, text, mode, times) for k, (text, mode) in enumerate(modes))
+    return DatasetSpec(
+        "envelope",
+        f"operating envelope: {len(sets)} sets (throttle 20-40 deg, PID 2.0-3.8 krpm, loads), "
+        "17 states x 40 s at 0.5 s",
+        0.5,
+        sets,
+    )
+
+
 def _registry() -> dict[str, DatasetSpec]:
     low, high = SPEED_RANGE_KRPM
     saw_ref = Sawtooth(low=low, high=high, period_s=SEC6_PERIOD_S)
@@ -181,6 +255,7 @@ def _registry() -> dict[str, DatasetSpec]:
             sine_load,
             aged=True,
         ),
+        _envelope(),
     ]
     return {s.name: s for s in specs}
 

@@ -1,0 +1,233 @@
+"""The service's own nominal engine: what the air path *should* do, from the measured signals.
+
+The diagnosis front end (``service.features.residuals``) compares the measurements with this
+model. It is the quasi-static part of the paper's mean value model (Sec. 2), evaluated on
+numpy arrays (one element per engine, so that training and benchmarks run many engines at
+once through the same code the service runs with one):
+
+- the manifold's mass balance of eq. 1 at equilibrium: throttle flow plus healthy EGR equals
+  the speed-density port flow, solved for the manifold pressure (tabulated once over throttle
+  angle and speed, then interpolated: the ECU-style map keeps each sample cheap);
+- the steady manifold temperature of eq. 1-2: the mixing temperature of air and EGR;
+- the crankshaft's power balance of eq. 3, with the manifold at its equilibrium (its filling
+  takes milliseconds, the speed seconds) and no torque delay.
+
+It is deliberately *not* the simulator's model: no manifold dynamics, no torque delay, no
+fault terms, and the parameters are the service's settings (a user describes their engine;
+the defaults are the nominal engine of docs/engine-model.md). The plant the service watches
+differs from it by production spread, ageing and structure; the front end's baseline trims
+(``service.features.baseline``) absorb what remains.
+
+Field names and units are those of ``engine-sim run --engine FILE`` so that one JSON file can
+describe the simulated engine and the service's nominal engine alike.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = ["NominalEngine", "PressureMap"]
+
+Array = NDArray[np.float64]
+
+# Within this distance of pressure ratio 1 the sqrt flow law is replaced by its chord to 0
+# (its slope is infinite at 1), as in the plant model.
+_LINEAR_BAND = 0.005
+_ETA_LAMBDA_STOICHIOMETRIC = -1.299 + 3.599 - 1.332  # lambda = 1, as the paper's engine
+
+
+class NominalEngine(BaseModel):
+    """Parameters of the service's nominal engine (defaults: docs/engine-model.md)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    displacement_l: float = Field(default=1.275, gt=0)
+    ambient_pressure_bar: float = Field(default=1.013, gt=0)
+    ambient_temperature_k: float = Field(default=298.0, gt=0)
+    gas_constant: float = Field(default=287e-5, gt=0)
+    throttle_flow_coefficient: float = Field(default=3.3, gt=0)
+    throttle_leakage_kg_s: float = Field(default=0.0, ge=0)
+    critical_pressure_ratio: float = Field(default=0.4125, gt=0, lt=1)
+    port_flow_slope: float = Field(default=0.961, gt=0)
+    port_flow_offset_bar: float = Field(default=0.07, ge=0)
+    egr_share_of_inflow: float = Field(default=1.0 / 6.0, ge=0, lt=1)
+    egr_temperature_k: float = Field(default=500.0, gt=0)
+    fuel_heating_value_kj_kg: float = Field(default=43_000.0, gt=0)
+    stoichiometric_air_fuel_ratio: float = Field(default=14.7, gt=0)
+    inertia_kg_m2: float = Field(default=0.42, gt=0)
+    load_coefficient_kw_krpm3: float = Field(default=0.236, ge=0)
+
+    # --- the manifold ---
+
+    @property
+    def egr_per_air(self) -> float:
+        """Healthy EGR flow per unit of throttle air: a share s of the inflow is s/(1-s)."""
+        return self.egr_share_of_inflow / (1.0 - self.egr_share_of_inflow)
+
+    @property
+    def mixing_temperature_k(self) -> float:
+        """Steady T_i of eq. 1-2 for the healthy engine: air and EGR mixed."""
+        egr = self.egr_per_air
+        return (self.ambient_temperature_k + egr * self.egr_temperature_k) / (1.0 + egr)
+
+    def throttle_air_kg_s(self, throttle_deg: ArrayLike, manifold_pressure_bar: ArrayLike) -> Array:
+        """Air past the throttle, Hendricks' form m_at1 p_a/sqrt(T_a) beta1(alpha) beta2(p_r)."""
+        c = np.cos(np.radians(np.asarray(throttle_deg, dtype=np.float64)))
+        beta1 = 1.0 - 1.4073 * c + 0.4087 * c * c
+        ratio = np.asarray(manifold_pressure_bar, dtype=np.float64) / self.ambient_pressure_bar
+        edge = 1.0 - _LINEAR_BAND
+        clipped = np.clip(ratio, self.critical_pressure_ratio, edge)
+        beta2 = np.sqrt(np.maximum(clipped**0.4404 - clipped**2.3143, 0.0)) / 0.7404
+        beta2_edge = math.sqrt(edge**0.4404 - edge**2.3143) / 0.7404
+        beta2 = np.where(
+            ratio > edge, beta2_edge * np.clip(1.0 - ratio, 0.0, None) / _LINEAR_BAND, beta2
+        )
+        beta2 = np.where(ratio <= self.critical_pressure_ratio, 1.0, beta2)
+        scale = self.throttle_flow_coefficient * self.ambient_pressure_bar
+        return (
+            scale / math.sqrt(self.ambient_temperature_k) * beta1 * beta2
+            + self.throttle_leakage_kg_s
+        )
+
+    def port_flow_kg_s(
+        self,
+        manifold_pressure_bar: ArrayLike,
+        manifold_temperature_k: ArrayLike,
+        engine_speed_krpm: ArrayLike,
+    ) -> Array:
+        """Speed-density flow into the cylinders: V_d n 1000/(120 R T_i) (s_i p_i - y_i)."""
+        p = np.asarray(manifold_pressure_bar, dtype=np.float64)
+        charge = np.maximum(self.port_flow_slope * p - self.port_flow_offset_bar, 0.0)
+        n = np.maximum(np.asarray(engine_speed_krpm, dtype=np.float64), 0.0)
+        temp = np.asarray(manifold_temperature_k, dtype=np.float64)
+        return self.displacement_l * 1e-3 * n * 1000.0 / (120.0 * self.gas_constant * temp) * charge
+
+    def _imbalance(self, throttle_deg: Array, p: Array, n: Array) -> Array:
+        inflow = self.throttle_air_kg_s(throttle_deg, p) * (1.0 + self.egr_per_air)
+        return inflow - self.port_flow_kg_s(p, self.mixing_temperature_k, n)
+
+    def steady_pressure_bar(self, throttle_deg: ArrayLike, engine_speed_krpm: ArrayLike) -> Array:
+        """p_i closing the healthy mass balance (eq. 1 at equilibrium), by bisection.
+
+        Inflow falls and port flow rises with p, so the root between the port flow's zero
+        and ambient pressure is unique.
+        """
+        alpha = np.asarray(throttle_deg, dtype=np.float64)
+        n = np.asarray(engine_speed_krpm, dtype=np.float64)
+        shape = np.broadcast(alpha, n).shape
+        low = np.full(shape, self.port_flow_offset_bar / self.port_flow_slope)
+        high = np.full(shape, self.ambient_pressure_bar)
+        for _ in range(48):  # the bracket shrinks below 1e-14 bar
+            mid = 0.5 * (low + high)
+            above = self._imbalance(alpha, mid, n) < 0.0  # too much port flow: p is lower
+            high = np.where(above, mid, high)
+            low = np.where(above, low, mid)
+        return 0.5 * (low + high)
+
+    @property
+    def pressure_map(self) -> PressureMap:
+        """The steady pressure tabulated over the engine's range (built once per parameter
+        set, on first use: about 0.5 s)."""
+        return _pressure_map(self)
+
+    # --- the crankshaft (eq. 3) ---
+
+    @property
+    def inertia_kw_s_krpm2(self) -> float:
+        """I of eq. 3 with P in kW and n in krpm: J (pi/30)^2 1000."""
+        return self.inertia_kg_m2 * (math.pi / 30.0) ** 2 * 1000.0
+
+    def net_power_kw(
+        self,
+        manifold_pressure_bar: ArrayLike,
+        engine_speed_krpm: ArrayLike,
+        load_factor: float = 1.0,
+    ) -> Array:
+        """H_u eta_i m_f - (P_f + P_p + P_b) of eq. 3 at the nominal load, no torque delay."""
+        p = np.asarray(manifold_pressure_bar, dtype=np.float64)
+        n = np.asarray(engine_speed_krpm, dtype=np.float64)
+        port = self.port_flow_kg_s(p, self.mixing_temperature_k, n)
+        fuel = port / (1.0 + self.egr_per_air) / self.stoichiometric_air_fuel_ratio
+        n_eff = np.maximum(n, 0.05)
+        # Hendricks' eta_n eta_p eta_lambda, with eta_lambda(1) = -1.299 + 3.599 - 1.332.
+        eta_p = 0.9301 + 0.2154 * p - 0.1657 * p * p
+        eta = 0.558 * (1.0 - 0.392 * n_eff**-0.36) * eta_p * _ETA_LAMBDA_STOICHIOMETRIC
+        v_l = self.displacement_l
+        friction = n * (1.673 + 0.272 * n + 0.0135 * n * n) * v_l / 1.27
+        pumping = v_l * (self.ambient_pressure_bar - p) * n / 1.2
+        load = load_factor * self.load_coefficient_kw_krpm3 * n**3
+        return self.fuel_heating_value_kj_kg * eta * fuel - friction - pumping - load
+
+    def equilibrium_pressure_bar(
+        self, throttle_deg: ArrayLike, engine_speed_krpm: ArrayLike
+    ) -> Array:
+        """:meth:`steady_pressure_bar` at a fraction of the cost: the map's value, refined by
+        one secant step on the mass balance (relative error below 1e-8 inside the map)."""
+        alpha = np.asarray(throttle_deg, dtype=np.float64)
+        n = np.asarray(engine_speed_krpm, dtype=np.float64)
+        p = self.pressure_map(alpha, n)
+        h = 1e-6
+        f0 = self._imbalance(alpha, p, n)
+        slope = (self._imbalance(alpha, p + h, n) - f0) / h
+        step = np.where(slope < 0.0, f0 / np.where(slope < 0.0, slope, -1.0), 0.0)
+        return p - np.clip(step, -0.01, 0.01)
+
+    def speed_rate_krpm_s(self, throttle_deg: ArrayLike, engine_speed_krpm: ArrayLike) -> Array:
+        """dn/dt of eq. 3 with the manifold at its equilibrium for the throttle and speed."""
+        n = np.asarray(engine_speed_krpm, dtype=np.float64)
+        p = self.equilibrium_pressure_bar(throttle_deg, n)
+        return self.net_power_kw(p, n) / (self.inertia_kw_s_krpm2 * np.maximum(n, 0.05))
+
+
+@functools.lru_cache(maxsize=16)
+def _pressure_map(engine: NominalEngine) -> PressureMap:
+    return PressureMap.build(engine)
+
+
+class PressureMap:
+    """Steady manifold pressure over a (throttle, speed) grid, bilinear in between.
+
+    0.25 deg by 0.025 krpm: the interpolation error is below 1.2e-4 of the value inside the
+    range (:meth:`NominalEngine.equilibrium_pressure_bar` refines it). Outside the range the
+    edge values hold (such
+    inputs are unlike anything trained and come out as unknown anyway).
+    """
+
+    THROTTLE_DEG = (2.0, 90.0, 0.25)
+    SPEED_KRPM = (0.3, 9.0, 0.025)
+
+    def __init__(self, throttle_deg: Array, speed_krpm: Array, pressure_bar: Array) -> None:
+        self.throttle_deg = throttle_deg
+        self.speed_krpm = speed_krpm
+        self.pressure_bar = pressure_bar
+
+    @classmethod
+    def build(cls, engine: NominalEngine) -> PressureMap:
+        alpha = np.arange(cls.THROTTLE_DEG[0], cls.THROTTLE_DEG[1] + 1e-9, cls.THROTTLE_DEG[2])
+        n = np.arange(cls.SPEED_KRPM[0], cls.SPEED_KRPM[1] + 1e-9, cls.SPEED_KRPM[2])
+        grid = engine.steady_pressure_bar(alpha[:, None], n[None, :])
+        return cls(alpha, n, grid)
+
+    def __call__(self, throttle_deg: ArrayLike, engine_speed_krpm: ArrayLike) -> Array:
+        a0, _, da = self.THROTTLE_DEG
+        n0, _, dn = self.SPEED_KRPM
+        fa = (np.asarray(throttle_deg, dtype=np.float64) - a0) / da
+        fn = (np.asarray(engine_speed_krpm, dtype=np.float64) - n0) / dn
+        fa = np.clip(fa, 0.0, len(self.throttle_deg) - 1.000001)
+        fn = np.clip(fn, 0.0, len(self.speed_krpm) - 1.000001)
+        i = fa.astype(np.intp)
+        j = fn.astype(np.intp)
+        u = fa - i
+        v = fn - j
+        g = self.pressure_bar
+        return (
+            g[i, j] * (1 - u) * (1 - v)
+            + g[i + 1, j] * u * (1 - v)
+            + g[i, j + 1] * (1 - u) * v
+            + g[i + 1, j + 1] * u * v
+        )

@@ -1,0 +1,122 @@
+"""The diagnosis front end: residuals of the measurements against the nominal engine.
+
+The paper's classifier takes the four raw measurements (Fig. 3), which move with the operating
+point far more than with a fault (30 -> 34 deg moves p_i by about 5 sigma of the 2 % noise, a
+5 % leak by about 1 sigma), so it is right only where it was trained. The residual front end
+gives the same classifier four inputs that are close to zero on a healthy engine at *any*
+operating point and that each fault moves in its own way, from the four measured signals
+alone (throttle alpha, manifold pressure p, manifold temperature T, speed n) and the service's
+nominal engine (``service.features.nominal_engine``):
+
+- ``pressure``    r_p = p / p_ss(alpha, n) - 1: the manifold's mass balance (eq. 1 at
+  equilibrium, healthy EGR, nominal T) at the measured throttle and speed. A pressure sensor
+  reading k times the truth gives k - 1 at every operating point; a leak or a closed EGR
+  valve lowers the true pressure.
+- ``temperature`` r_T = T / T_mix - 1: the manifold temperature against the nominal mixing
+  temperature of air and EGR (eq. 1-2 at equilibrium). A temperature sensor factor k gives
+  k - 1; EGR stuck closed cools the manifold (-2.2 % at 25 % closed, -10 % fully closed).
+- ``air_flow``    r_m = 1 - m_port(p, T, n) / ((1 + e) m_at(alpha, p)): the share of the
+  modelled inflow that does not reach the cylinders, from the measured values. A leak of
+  fraction l gives l at every operating point (eq. 4); EGR stuck closed by c gives
+  c e / (1 + e); sensor faults give their own operating-point-dependent values.
+- ``speed``       r_n = n / n_model - 1: the nominal engine's crankshaft (eq. 3, manifold at
+  equilibrium, nominal load) fed the measured throttle, integrated from sample to sample
+  (a parallel model started at the measured speed). A leak or an EGR fault changes the
+  torque the throttle gives; a sensor fault does not. It is the only input that separates a
+  leak from a pressure sensor reading low at the same r_p and r_m, and the only one a load
+  change moves (-3 to -6 % at +20 % load).
+
+All four are ratios, so they hold across operating points; what stays of an engine's own
+offsets (production spread, ageing) the baseline trims remove. Each method works on one
+sample (shape ``(4,)``) or on a batch of engines (``(N, 4)``), one row per engine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from service.features.nominal_engine import NominalEngine
+
+__all__ = ["RESIDUALS", "ResidualFrontEnd"]
+
+Array = NDArray[np.float64]
+
+RESIDUALS: tuple[str, ...] = ("pressure", "temperature", "air_flow", "speed")
+"""The residual front end's outputs, in the classifier's input order."""
+
+_SPEED_RANGE_KRPM = (0.3, 9.0)
+_AIR_FLOW_BOUND = 1.0
+
+
+@dataclass
+class ResidualFrontEnd:
+    """Residuals of raw measurement vectors ``[alpha_deg, p_bar, T_k, n_krpm]`` (Sec. 5.1's
+    inputs) against ``engine``; stateful only through the speed model, one per engine row.
+
+    ``period_s`` is the sample period (the speed model advances by it at each call),
+    ``substeps`` the number of Heun steps per period.
+    """
+
+    engine: NominalEngine = field(default_factory=NominalEngine)
+    period_s: float = 0.5
+    substeps: int = 5
+    _model_speed_krpm: Array | None = field(init=False, default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.period_s > 0:
+            raise ValueError(f"period_s={self.period_s} must be > 0")
+        if self.substeps < 1:
+            raise ValueError(f"substeps={self.substeps} must be >= 1")
+
+    names = RESIDUALS
+
+    def reset(self) -> None:
+        """Restart the speed model at the next sample's measured speed (after a gap)."""
+        self._model_speed_krpm = None
+
+    @property
+    def model_speed_krpm(self) -> Array | None:
+        return self._model_speed_krpm
+
+    def static_residuals(self, x_raw: ArrayLike) -> Array:
+        """r_p, r_T and r_m of ``x_raw`` (no state), columns in :data:`RESIDUALS` order,
+        the speed column left at 0."""
+        x = np.asarray(x_raw, dtype=np.float64)
+        alpha, p, temp, n = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+        engine = self.engine
+        out = np.zeros(x.shape, dtype=np.float64)
+        out[..., 0] = p / engine.equilibrium_pressure_bar(alpha, n) - 1.0
+        out[..., 1] = temp / engine.mixing_temperature_k - 1.0
+        inflow = engine.throttle_air_kg_s(alpha, p) * (1.0 + engine.egr_per_air)
+        air_flow = 1.0 - engine.port_flow_kg_s(p, temp, n) / np.maximum(inflow, 1e-9)
+        # A pressure reading near ambient leaves no modelled inflow: bound the ratio there.
+        out[..., 2] = np.clip(air_flow, -_AIR_FLOW_BOUND, _AIR_FLOW_BOUND)
+        return out
+
+    def __call__(self, x_raw: ArrayLike) -> Array:
+        """The four residuals of a sample (or of one sample per engine), advancing the speed
+        model by one period with the sample's throttle."""
+        x = np.asarray(x_raw, dtype=np.float64)
+        out = self.static_residuals(x)
+        out[..., 3] = x[..., 3] / self._advance_speed(x[..., 0], x[..., 3]) - 1.0
+        return out
+
+    def _advance_speed(self, throttle_deg: Array, measured_krpm: Array) -> Array:
+        """The speed model's mean over this period (Heun steps, trapezoidal mean)."""
+        lo, hi = _SPEED_RANGE_KRPM
+        n = self._model_speed_krpm
+        if n is None or n.shape != np.shape(measured_krpm):
+            n = np.clip(np.asarray(measured_krpm, dtype=np.float64), lo, hi)
+        dt = self.period_s / self.substeps
+        rate = self.engine.speed_rate_krpm_s
+        total = 0.5 * n
+        for k in range(self.substeps):
+            k1 = rate(throttle_deg, n)
+            k2 = rate(throttle_deg, np.clip(n + dt * k1, lo, hi))
+            n = np.clip(n + 0.5 * dt * (k1 + k2), lo, hi)
+            total = total + (n if k < self.substeps - 1 else 0.5 * n)
+        self._model_speed_krpm = n
+        return total / self.substeps
