@@ -1,0 +1,187 @@
+"""One engine's diagnosis, sample by sample: front end, classifier, size, verdict (pure).
+
+:class:`EngineDiagnosis` is what the service runs on every sample (``service.runtime``) and
+what the benchmarks and the log replay run: the same object, no bus, no threads, no files.
+
+- ``features = "raw"``: the paper's classifier on the four raw measurements (Fig. 3, Sec. 5.1
+  normalisation), its size estimate interpolated between the Table 1 sizes of the decided
+  family's outputs.
+- ``features = "residual"``: the measurements become the residuals of
+  ``service.features.residuals`` against the service's nominal engine, less the engine's
+  learnt baseline trims (``service.features.baseline``), and the same classifier (Gaussian
+  RBF, eq. 5-12) decides on them. The fault size comes from the residual of the decided
+  family (:func:`residual_size_percent`), averaged over the last ``SIZE_WINDOW`` samples that
+  decided that family: the residuals measure the size directly, at any size, where the
+  network's outputs only interpolate between the four trained ones (docs/classifier.md,
+  departures).
+
+The verdict for DTC memory (``service.diagnostics.memory``) is *unknown* (the monitors do not
+run) for an input unlike anything trained, and for every sample of the trims' learning phase:
+a production ECU reports its monitors "not complete" until its adaptations are learnt.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dbc.states import FaultFamily
+from service.classifier.normalisation import MEASUREMENTS
+from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
+from service.diagnostics.memory import SampleVerdict
+from service.features.baseline import BaselineTrims
+from service.features.nominal_engine import NominalEngine
+from service.features.residuals import ResidualFrontEnd
+
+__all__ = [
+    "SIZE_WINDOW",
+    "DiagnosisStep",
+    "EngineDiagnosis",
+    "check_raw",
+    "residual_size_percent",
+    "verdict_for",
+]
+
+Array = NDArray[np.float64]
+
+SIZE_WINDOW = 10
+"""Samples (5 s) averaged into the reported size: the EGR estimate's 3-point noise per sample
+falls to 1 point, and a growing fault is followed within seconds."""
+
+
+def check_raw(x_raw: ArrayLike) -> Array:
+    """The raw sample as an array; ValueError for a wrong shape, NonFiniteInputError for NaN
+    or infinity (naming the measurement)."""
+    x = np.asarray(x_raw, dtype=np.float64)
+    if x.shape != (len(MEASUREMENTS),):
+        raise ValueError(f"expected {len(MEASUREMENTS)} measurements, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        bad = [f"{n}={v}" for n, v in zip(MEASUREMENTS, x.tolist(), strict=True) if not math.isfinite(v)]
+        raise NonFiniteInputError(f"non-finite measurement {', '.join(bad)}; sample ignored")
+    return x
+
+
+def residual_size_percent(
+    family: FaultFamily, residuals: ArrayLike, engine: NominalEngine | None = None
+) -> float:
+    """The size of a fault of ``family`` that the (trimmed) residuals show, in the units of
+    ``Fault.size_percent``: leak % of the inflow, EGR % closed, sensors % over/under.
+
+    - leak: the air-flow residual is the leak fraction (eq. 4 at equilibrium);
+    - sensors: the pressure / temperature residual is the factor less one;
+    - EGR: the fraction closed c from both the temperature (the mixing temperature with EGR
+      e (1 - c) per unit of air) and the air-flow residual (1 - (1 + e (1 - c)) / (1 + e)),
+      averaged: each alone has about 4 points of noise per sample.
+    """
+    r = np.asarray(residuals, dtype=np.float64)
+    if family is FaultFamily.LEAK:
+        return 100.0 * float(r[2])
+    if family is FaultFamily.PRESSURE_SENSOR:
+        return 100.0 * float(r[0])
+    if family is FaultFamily.TEMP_SENSOR:
+        return 100.0 * float(r[1])
+    if family is FaultFamily.EGR:
+        engine = engine or NominalEngine()
+        e = engine.egr_per_air
+        temp = engine.mixing_temperature_k * (1.0 + float(r[1]))
+        t_air, t_egr = engine.ambient_temperature_k, engine.egr_temperature_k
+        egr_from_temp = (temp - t_air) / (t_egr - temp) if temp < t_egr else e
+        egr_from_flow = (1.0 + e) * (1.0 - float(r[2])) - 1.0
+        closed = 1.0 - 0.5 * (egr_from_temp + egr_from_flow) / e
+        return 100.0 * min(max(closed, 0.0), 1.0)
+    return 0.0
+
+
+def verdict_for(diagnosis: Diagnosis, size_percent: float, ready: bool = True) -> SampleVerdict:
+    """What one classified sample tells DTC memory: unknown (monitors do not run) when the
+    input is unlike the training data or the monitors are not ready, else the family."""
+    if diagnosis.unknown or not ready:
+        return SampleVerdict.unknown()
+    if diagnosis.family is FaultFamily.NONE:
+        return SampleVerdict.fault_free()
+    return SampleVerdict.fault(diagnosis.family, size_percent)
+
+
+@dataclass(frozen=True)
+class DiagnosisStep:
+    """The outcome of one sample."""
+
+    diagnosis: Diagnosis
+    verdict: SampleVerdict
+    size_percent: float
+    """The reported fault size (0 for no fault)."""
+    residuals: Array | None
+    """The front end's residuals before the trims (None for raw features)."""
+    ready: bool
+    """False during the trims' learning phase (the verdict is then unknown)."""
+
+
+@dataclass
+class EngineDiagnosis:
+    """The per-sample diagnosis of one engine (see the module docstring).
+
+    ``front_end`` None means raw features. ``trims`` None means none (a fixed front end);
+    ``learn_trims`` False keeps given trims as they are.
+    """
+
+    classifier: OnlineClassifier
+    front_end: ResidualFrontEnd | None = None
+    trims: BaselineTrims | None = None
+    learn_trims: bool = True
+    _size_family: FaultFamily = field(init=False, default=FaultFamily.NONE, repr=False)
+    _sizes: deque[float] = field(init=False, default_factory=lambda: deque(maxlen=SIZE_WINDOW))
+
+    @property
+    def features(self) -> str:
+        return "raw" if self.front_end is None else "residual"
+
+    def reset(self) -> None:
+        """After a gap in the samples: restart the speed model and the size average."""
+        if self.front_end is not None:
+            self.front_end.reset()
+        self._size_family = FaultFamily.NONE
+        self._sizes.clear()
+
+    def step(self, x_raw: ArrayLike, residuals: ArrayLike | None = None) -> DiagnosisStep:
+        """Diagnose one raw sample ``[alpha_deg, p_bar, T_k, n_krpm]``.
+
+        ``residuals`` may carry the front end's output for this sample when a caller has
+        computed it for many engines at once (the benchmarks); the front end is then not
+        called (it must then not be used for this engine at all).
+        Raises ``NonFiniteInputError`` (nothing changed) for a non-finite sample.
+        """
+        if self.front_end is None:
+            diagnosis = self.classifier.step(x_raw)
+            size = diagnosis.size_estimate_percent if diagnosis.family else 0.0
+            return DiagnosisStep(diagnosis, verdict_for(diagnosis, size), size, None, True)
+        if residuals is None:
+            residuals = self.front_end(check_raw(x_raw))
+        r = np.asarray(residuals, dtype=np.float64)
+        trimmed = r if self.trims is None else self.trims.correct(r)
+        diagnosis = self.classifier.step(trimmed)
+        ready = self.trims is None or not bool(self.trims.learning)
+        if self.trims is not None and self.learn_trims:
+            confident = (
+                diagnosis.family is FaultFamily.NONE
+                and not diagnosis.unknown
+                and float(diagnosis.outputs[0]) >= self.trims.config.confidence
+            )
+            self.trims.learn(r, confident)
+        size = self._size(diagnosis.family, trimmed)
+        return DiagnosisStep(diagnosis, verdict_for(diagnosis, size, ready), size, r, ready)
+
+    def _size(self, family: FaultFamily, trimmed: Array) -> float:
+        if family is not self._size_family:
+            self._size_family = family
+            self._sizes.clear()
+        if family is FaultFamily.NONE:
+            return 0.0
+        engine = self.front_end.engine if self.front_end is not None else None
+        size = residual_size_percent(family, trimmed, engine)
+        if math.isfinite(size):
+            self._sizes.append(size)
+        return sum(self._sizes) / len(self._sizes) if self._sizes else 0.0
