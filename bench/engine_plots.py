@@ -17,8 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dbc.states import STATES, Fault, FaultFamily  # noqa: E402
 from simulator import model  # noqa: E402
-from simulator.faults import STATES, Fault, FaultFamily  # noqa: E402
 from simulator.modes import Constant, OperatingMode, Sine, Step  # noqa: E402
 from simulator.params import DEFAULT_PARAMETERS  # noqa: E402
 from simulator.simulation import EngineSimulation, Measurement  # noqa: E402

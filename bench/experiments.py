@@ -33,11 +33,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bench.metrics import Metrics, score
+from dbc.states import STATES
 from service.adaptive import OnlineClassifier
 from service.normalisation import SteadyStateNormaliser
 from service.rbf import RBFClassifier
 from simulator.datasets import TABLE2_STEPS, Dataset, build_dataset, get_spec
-from simulator.faults import STATES
 from simulator.modes import Constant, OperatingMode
 from simulator.simulation import EngineSimulation
 

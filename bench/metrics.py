@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from simulator.faults import STATES, EngineState, FaultFamily
+from dbc.states import STATES, EngineState, FaultFamily
 
 __all__ = ["Metrics", "score", "state_changes", "METRIC_COLUMNS"]
 

@@ -46,13 +46,13 @@ from pathlib import Path
 import numpy as np
 
 from bench.service_bench import detection, simulated_run
+from dbc.states import STATES, FaultFamily
 from service.adaptive import OnlineClassifier, default_model_path, load_model
 from service.dtc_memory import DebounceConfig
 from service.sampling import Sample, SampleAssembler
 from service.train_cli import train_classifier
 from simulator.broadcast import SIGNAL_SOURCES
 from simulator.datasets import Dataset, build_dataset, frame_cycles_ms
-from simulator.faults import STATES, FaultFamily
 from simulator.modes import OperatingMode, parse_mode
 from simulator.simulation import EngineSimulation
 

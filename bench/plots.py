@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.experiments import Result  # noqa: E402
-from simulator.faults import STATES  # noqa: E402
+from dbc.states import STATES  # noqa: E402
 
 __all__ = ["plot_outputs", "plot_name"]
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from bench.experiments import ExperimentConfig, Learning, Result, Scenario
 from bench.metrics import METRIC_COLUMNS, Metrics
-from simulator.faults import STATES
+from dbc.states import STATES
 
 __all__ = ["Claim", "check_claims", "results_table", "scenario_tables", "claims_table"]
 

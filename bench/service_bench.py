@@ -40,11 +40,12 @@ import can
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
+from dbc.states import FaultFamily
 from service.dtc_memory import DtcEventKind
 from service.runtime import SampleReport, Service
 from service.settings import ServiceSettings, load_settings
 from simulator.broadcast import SensorBroadcaster
-from simulator.faults import FaultFamily, parse_fault
+from simulator.faults import parse_fault
 from simulator.simulation import EngineSimulation
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "service-bench.md"

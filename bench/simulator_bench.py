@@ -15,8 +15,8 @@ from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 
+from dbc.states import state_by_slug
 from simulator.datasets import DATASETS, build_dataset
-from simulator.faults import state_by_slug
 from simulator.modes import parse_mode
 from simulator.simulation import DEFAULT_STEP_S, EngineSimulation
 

@@ -1,6 +1,6 @@
 """Pure decoding of OBD-II answers (SAE J1979 on ISO 15765-4): modes 01/02/03/07/09/0A,
 monitor status and negative responses. Mode 06 records are in :mod:`scantool.monitors`,
-DTC codes and texts in :mod:`scantool.dtc_codes`.
+DTC codes and texts in :mod:`dbc.j2012`.
 
 Every function takes the bytes of one complete answer (ISO-TP already reassembled, padding
 already removed) and returns plain data; nothing here touches a bus.
@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from scantool.dtc_codes import describe, split_dtcs
+from dbc.j2012 import describe, split_dtcs
 
 __all__ = [
     "DecodeError",

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dbc.codec import AliveCounterCheck, FrameCodec, FrameError
+from dbc.j2012 import Dtc
 from scantool.client import FUNCTIONAL_REQUEST_ID, RESPONSE_IDS
-from scantool.dtc_codes import decode_dtc
 
 __all__ = ["FrameDescriber", "isotp_kind"]
 
@@ -88,7 +88,7 @@ class FrameDescriber:
         signal = message.get_signal_by_name(name)
         if name in _DTC_SIGNALS:
             number = int(value)
-            return decode_dtc(number >> 8, number & 0xFF) if number else "none"
+            return Dtc(number).code if number else "none"
         if signal.choices and int(value) in signal.choices:
             return str(signal.choices[int(value)])
         if signal.unit:

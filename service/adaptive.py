@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from dbc.states import STATES, EngineState, FaultFamily
 from service.normalisation import SteadyStateNormaliser
 from service.rbf import RBFClassifier
-from simulator.faults import STATES, EngineState, FaultFamily
 
 __all__ = [
     "Diagnosis",

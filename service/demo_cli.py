@@ -23,6 +23,7 @@ from typing import Any
 
 import can
 
+from dbc.states import STATES, Fault, FaultFamily
 from scantool.client import ObdClient
 from scantool.decoders import DecodeError, decode_dtc_list, decode_monitor_status
 from scantool.monitors import decode_test_results
@@ -33,7 +34,7 @@ from service.obd.mode06 import MONITORS
 from service.runtime import SampleReport, Service
 from service.settings import SettingsError, load_settings
 from simulator.broadcast import SensorBroadcaster
-from simulator.faults import STATES, Fault, FaultFamily, parse_fault
+from simulator.faults import parse_fault
 from simulator.modes import OperatingMode, parse_mode
 from simulator.simulation import EngineSimulation
 

@@ -34,9 +34,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from service.dtc import FAMILY_DTC, LOST_COMMUNICATION_DTC, Dtc, family_for_dtc
+from dbc.j2012 import Dtc
+from dbc.states import FaultFamily
+from service.dtc import FAMILY_DTC, LOST_COMMUNICATION_DTC, family_for_dtc
 from service.live_values import LiveValues
-from simulator.faults import FaultFamily
 
 __all__ = [
     "STATE_VERSION",

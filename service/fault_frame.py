@@ -15,8 +15,8 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
+from dbc.states import FaultFamily
 from service.dtc_memory import DtcMemory
-from simulator.faults import FaultFamily
 
 if TYPE_CHECKING:
     from service.adaptive import Diagnosis

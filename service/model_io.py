@@ -17,9 +17,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dbc.states import STATES
 from service.normalisation import SteadyStateNormaliser
 from service.rbf import RBFClassifier
-from simulator.faults import STATES
 
 if TYPE_CHECKING:
     from service.adaptive import OnlineClassifier

@@ -36,6 +36,7 @@ import can
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
+from dbc.states import FaultFamily
 from service.adaptive import (
     Diagnosis,
     NonFiniteInputError,
@@ -56,7 +57,6 @@ from service.sampling import Sample, SampleAssembler, StaleSignals, WallClockWat
 from service.settings import ServiceSettings, SettingsError
 from service.signal_map import CLASSIFIER_INPUTS, SignalMap
 from service.state_store import DTC_MEMORY_FILE, StateStore
-from simulator.faults import FaultFamily
 
 __all__ = [
     "ADAPTED_MODEL_FILE",

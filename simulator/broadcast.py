@@ -33,7 +33,7 @@ import cantools
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
-from simulator.faults import Fault
+from dbc.states import Fault
 
 if TYPE_CHECKING:
     from simulator.simulation import EngineSimulation, Measurement

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from simulator.faults import STATES, EngineState
+from dbc.states import STATES, EngineState
 from simulator.modes import Constant, OperatingMode, Profile, Sawtooth, Sine, Step
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.simulation import EngineSimulation, Measurement, reference_measurement

@@ -37,7 +37,8 @@ from pydantic import (
     model_validator,
 )
 
-from simulator.faults import Fault, parse_fault
+from dbc.states import Fault
+from simulator.faults import parse_fault
 
 __all__ = [
     "Constant",

@@ -18,8 +18,8 @@ from typing import ClassVar
 
 import numpy as np
 
+from dbc.states import Fault, FaultFamily
 from simulator import model
-from simulator.faults import Fault, FaultFamily
 from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, SpeedController
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 

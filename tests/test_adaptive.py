@@ -11,6 +11,7 @@ import copy
 import numpy as np
 import pytest
 
+from dbc.states import STATES, FaultFamily, state_by_slug
 from service.adaptive import (
     NonFiniteInputError,
     OnlineClassifier,
@@ -20,7 +21,6 @@ from service.adaptive import (
 )
 from service.train_cli import train_classifier
 from simulator.datasets import build_dataset, period_means
-from simulator.faults import STATES, FaultFamily, state_by_slug
 from simulator.modes import Constant, OperatingMode
 from simulator.simulation import EngineSimulation
 

@@ -11,6 +11,7 @@ from e2e_support import ProcessGroup, start_hub, wait_for
 
 from dbc import load_engine_database
 from dbc.codec import AliveCounterCheck, FrameCodec
+from dbc.states import Fault, FaultFamily
 from simulator.broadcast import (
     CyclicFrame,
     FrameSchedule,
@@ -20,7 +21,6 @@ from simulator.broadcast import (
     sensor_signals,
 )
 from simulator.cli import main as engine_sim
-from simulator.faults import Fault, FaultFamily
 from simulator.modes import parse_mode
 from simulator.simulation import EngineSimulation
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dbc.states import STATES, state_by_slug
 from simulator import model
 from simulator.cli import main
 from simulator.datasets import (
@@ -15,7 +16,6 @@ from simulator.datasets import (
     get_spec,
     load_dataset,
 )
-from simulator.faults import STATES, state_by_slug
 from simulator.params import DEFAULT_PARAMETERS
 
 SEC6 = [

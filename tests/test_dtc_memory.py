@@ -6,14 +6,9 @@ import math
 import pytest
 from obd.decoders import parse_dtc
 
-from service.dtc import (
-    FAMILY_DTC,
-    LOST_COMMUNICATION_DTC,
-    Dtc,
-    DtcFormatError,
-    dtc_for_family,
-    family_for_dtc,
-)
+from dbc.j2012 import Dtc, DtcFormatError
+from dbc.states import STATES, FaultFamily
+from service.dtc import FAMILY_DTC, LOST_COMMUNICATION_DTC, dtc_for_family, family_for_dtc
 from service.dtc_memory import (
     DEFAULT_SIZE_LIMITS_PERCENT,
     STATE_VERSION,
@@ -23,7 +18,6 @@ from service.dtc_memory import (
     SampleVerdict,
 )
 from service.live_values import LiveValues
-from simulator.faults import STATES, FaultFamily
 
 P0401 = FAMILY_DTC[FaultFamily.EGR]
 P2279 = FAMILY_DTC[FaultFamily.LEAK]

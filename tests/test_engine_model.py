@@ -9,8 +9,8 @@ import pytest
 from pydantic import ValidationError
 from scipy.integrate import solve_ivp
 
+from dbc.states import STATES, Fault, FaultFamily, state_by_slug
 from simulator import model
-from simulator.faults import STATES, Fault, FaultFamily, state_by_slug
 from simulator.modes import (
     Constant,
     OperatingMode,

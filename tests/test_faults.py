@@ -1,6 +1,7 @@
 import pytest
 
-from simulator.faults import STATES, Fault, FaultFamily, parse_fault, state_by_slug
+from dbc.states import STATES, Fault, FaultFamily, state_by_slug
+from simulator.faults import parse_fault
 
 
 def test_table1_order_and_magnitudes():

@@ -10,11 +10,11 @@ import zipfile
 import numpy as np
 import pytest
 
+from dbc.states import STATES
 from service import train_cli
 from service.adaptive import OnlineClassifier, default_model_path, load_model, save_model
 from service.model_io import FORMAT_VERSION, ModelFileError
 from simulator.datasets import TABLE2_STEPS, build_dataset
-from simulator.faults import STATES
 from simulator.modes import Step
 from simulator.simulation import EngineSimulation, OperatingMode
 

@@ -13,11 +13,11 @@ import pytest
 from obd import decoders
 from obd.protocols import ISO_15765_4_11bit_500k
 
+from dbc.states import FaultFamily
 from service.dtc import FAMILY_DTC, LOST_COMMUNICATION_DTC
 from service.dtc_memory import DebounceConfig, DtcMemory, SampleVerdict
 from service.live_values import LiveValues
 from service.obd import EcuIdentity, EcuView, handle, mode01, mode02, mode06
-from simulator.faults import FaultFamily
 
 P0401 = FAMILY_DTC[FaultFamily.EGR]
 

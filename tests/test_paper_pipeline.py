@@ -13,7 +13,7 @@ from bench.metrics import METRIC_COLUMNS, score
 from bench.paper import render
 from bench.plots import plot_name, plot_outputs
 from bench.report import check_claims, scenario_tables
-from simulator.faults import state_by_slug
+from dbc.states import state_by_slug
 
 LEAK_5 = state_by_slug("leak-5").index
 LEAK_10 = state_by_slug("leak-10").index

@@ -7,7 +7,8 @@ import obd
 import pytest
 from obd.protocols import ISO_15765_4_11bit_500k
 
-from scantool import decoders, dtc_codes, monitors
+from dbc import j2012
+from scantool import decoders, monitors
 
 
 def elm(*lines: str) -> list[obd.protocols.protocol.Message]:
@@ -88,7 +89,7 @@ def test_recorded_p0128_with_aa_padding() -> None:
     assert data == bytes.fromhex("43010128")
     (dtc,) = decoders.decode_dtc_list(data)
     code, text = obd.decoders.dtc(elm("7E8 04 43 01 01 28 AA AA AA"))[0]
-    assert dtc == {"code": code, "description": dtc_codes.describe("P0128")}
+    assert dtc == {"code": code, "description": j2012.describe("P0128")}
     assert dtc["description"] == text
 
 
@@ -104,23 +105,23 @@ def test_dtc_list_multi_frame_and_modes_07_0a() -> None:
 
 @pytest.mark.parametrize("code", ["P0106", "P0111", "P0401", "P2279", "P0128", "P0171", "U0100"])
 def test_dtc_round_trip_and_descriptions_match_python_obd(code: str) -> None:
-    raw = dtc_codes.encode_dtc(code)
-    assert dtc_codes.decode_dtc(raw[0], raw[1]) == code
-    assert dtc_codes.describe(code)
+    raw = j2012.Dtc.parse(code).to_bytes()
+    assert j2012.Dtc.from_bytes(raw).code == code
+    assert j2012.describe(code)
     theirs = obd.codes.DTC.get(code)
     if theirs is not None:
         # Both tables hold SAE J2012 texts; wording differs in small ways, not in meaning.
         common = {w.strip("(),/").lower() for w in theirs.split()} & {
-            w.strip("(),/").lower() for w in dtc_codes.describe(code).split()
+            w.strip("(),/").lower() for w in j2012.describe(code).split()
         }
         assert len(common) >= 2, (code, theirs)
 
 
 def test_unknown_dtc_is_code_only() -> None:
-    assert dtc_codes.decode_dtc(0x3F, 0xFF) == "P3FFF"
-    assert dtc_codes.describe("P3FFF") is None
-    with pytest.raises(ValueError, match="not a DTC"):
-        dtc_codes.encode_dtc("X0100")
+    assert j2012.Dtc.from_bytes(b"\x3f\xff").code == "P3FFF"
+    assert j2012.describe("P3FFF") is None
+    with pytest.raises(ValueError, match="bad DTC 'X0100'"):
+        j2012.Dtc.parse("X0100")
 
 
 def test_mode06_egr_monitor_record_against_python_obd() -> None:

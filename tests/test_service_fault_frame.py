@@ -6,6 +6,7 @@ import pytest
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
+from dbc.states import FaultFamily
 from service.dtc_memory import DebounceConfig, DtcMemory, SampleVerdict
 from service.fault_frame import (
     FAULT_FRAME,
@@ -16,7 +17,6 @@ from service.fault_frame import (
     fault_status,
 )
 from service.live_values import LiveValues
-from simulator.faults import FaultFamily
 
 CODEC = FrameCodec(load_engine_database())
 

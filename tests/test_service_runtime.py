@@ -23,6 +23,7 @@ import pytest
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec, frame_checksum
+from dbc.states import FaultFamily
 from scantool.client import ObdClient
 from scantool.monitors import decode_test_results
 from service.adaptive import default_model_path, load_model, save_model
@@ -31,7 +32,7 @@ from service.runtime import ADAPTED_MODEL_FILE, SampleReport, Service
 from service.settings import load_settings
 from service.state_store import DTC_MEMORY_FILE
 from simulator.broadcast import SensorBroadcaster
-from simulator.faults import FaultFamily, parse_fault
+from simulator.faults import parse_fault
 from simulator.simulation import EngineSimulation
 
 CODEC = FrameCodec(load_engine_database())

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import pytest
 
+from dbc.states import FaultFamily
 from service.dtc import FAMILY_DTC
 from service.dtc_memory import DebounceConfig, DtcMemory, SampleVerdict
 from service.live_values import LiveValues
 from service.state_store import DTC_MEMORY_FILE, StateFileError, StateStore
-from simulator.faults import FaultFamily
 
 P0401 = FAMILY_DTC[FaultFamily.EGR]
 LIVE = LiveValues(0.61, 331.2, 3.42, 30.0, True, True)
@@ -129,7 +129,7 @@ WRITER = textwrap.dedent(
     from service.dtc_memory import DebounceConfig, DtcMemory, SampleVerdict
     from service.live_values import LiveValues
     from service.state_store import StateStore
-    from simulator.faults import FaultFamily
+    from dbc.states import FaultFamily
 
     store = StateStore(sys.argv[1])
     memory = store.load_dtc_memory(DebounceConfig(pending_after_samples=2,

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from dbc.states import FaultFamily
 from service.dtc_memory import DtcMemory
 from service.live_values import LiveValues
 from service.obd.ecu_view import EcuView
@@ -38,7 +39,6 @@ from service.obd.responses import (
     is_bitmap_id,
     supported_bitmap,
 )
-from simulator.faults import FaultFamily
 
 __all__ = [
     "SID",

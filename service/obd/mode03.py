@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from service.dtc import Dtc
+from dbc.j2012 import Dtc
 from service.obd.ecu_view import EcuView
 from service.obd.responses import NRC_SUBFUNCTION_NOT_SUPPORTED, POSITIVE_OFFSET, RequestRejected
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dbc.states import FaultFamily
 from service.dtc_memory import MonitorResult
 from service.obd.ecu_view import EcuView
 from service.obd.responses import (
@@ -31,7 +32,6 @@ from service.obd.responses import (
     is_bitmap_id,
     supported_bitmap,
 )
-from simulator.faults import FaultFamily
 
 __all__ = [
     "SID",

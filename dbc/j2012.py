@@ -1,18 +1,25 @@
-"""Diagnostic trouble codes: the two-byte SAE J2012 encoding and the standard descriptions.
+"""SAE J2012 diagnostic trouble codes: the one two-byte codec and the standard descriptions.
+
+A DTC is one letter (P powertrain, C chassis, B body, U network) and four hex digits. On the
+wire (SAE J1979 modes 03/07/0A, the fault frame of dbc/engine.dbc) it is two bytes: bits 7-6
+of the high byte give the letter (00 P, 01 C, 10 B, 11 U), bits 5-4 the first digit (0-3),
+bits 3-0 the second digit and the low byte the last two digits: P0401 = ``04 01``,
+U0100 = ``C1 00``. The service encodes with it, the scan tool decodes with it.
 
 Pure functions. The table holds the codes this project's service sets (P2279, P0401, P0106,
-P0111 and their relatives) and the ones a scan tool meets most often on petrol engines; a
-code outside it is shown as the code alone, since a wrong text is worse than none.
+P0111, U0100 and their relatives) and the ones a scan tool meets most often on petrol engines;
+a code outside it is shown as the code alone, since a wrong text is worse than none.
 """
 
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 
-__all__ = ["DESCRIPTIONS", "decode_dtc", "encode_dtc", "describe", "split_dtcs"]
+__all__ = ["DESCRIPTIONS", "Dtc", "DtcFormatError", "describe", "split_dtcs"]
 
 _LETTERS = "PCBU"
-_CODE_RE = re.compile(r"^([PCBU])([0-3])([0-9A-F])([0-9A-F]{2})$")
+_DTC_TEXT_RE = re.compile(r"^([PCBU])([0-3])([0-9A-F]{3})$")
 
 # SAE J2012 / ISO 15031-6 generic (ISO/SAE controlled) codes.
 DESCRIPTIONS: dict[str, str] = {
@@ -86,7 +93,7 @@ DESCRIPTIONS: dict[str, str] = {
     "P2135": "Throttle/Pedal Position Sensor/Switch A / B Voltage Correlation",
     "U0001": "High Speed CAN Communication Bus",
     "U0073": "Control Module Communication Bus A Off",
-    "U0100": "Lost Communication With ECM/PCM A",
+    "U0100": 'Lost Communication With ECM/PCM "A"',
     "U0101": "Lost Communication With TCM",
     "U0121": "Lost Communication With Anti-Lock Brake System (ABS) Control Module",
     "U0140": "Lost Communication With Body Control Module",
@@ -94,20 +101,53 @@ DESCRIPTIONS: dict[str, str] = {
 }
 
 
-def decode_dtc(high: int, low: int) -> str:
-    """The code of a two-byte DTC: ``0x04 0x01`` is P0401, ``0xC1 0x00`` is U0100."""
-    letter = _LETTERS[(high >> 6) & 0x03]
-    return f"{letter}{(high >> 4) & 0x03}{high & 0x0F:X}{low:02X}"
+class DtcFormatError(ValueError):
+    """A DTC that is not a valid J2012 code or two-byte encoding."""
 
 
-def encode_dtc(code: str) -> bytes:
-    """The two bytes of a code such as ``P0401``; raises ValueError on a malformed code."""
-    match = _CODE_RE.match(code.strip().upper())
-    if match is None:
-        raise ValueError(f"not a DTC: {code!r} (expected e.g. P0401)")
-    letter, second, third, last = match.groups()
-    high = (_LETTERS.index(letter) << 6) | (int(second) << 4) | int(third, 16)
-    return bytes([high, int(last, 16)])
+@dataclass(frozen=True, order=True)
+class Dtc:
+    """One diagnostic trouble code, held as its 16-bit J2012 encoding (``0x0401``)."""
+
+    value: int
+
+    def __post_init__(self) -> None:
+        if not 0 < self.value <= 0xFFFF:
+            # 0x0000 is "no DTC" in every list and frame, never a code.
+            raise DtcFormatError(f"DTC encoding {self.value:#06x} outside 0x0001..0xFFFF")
+
+    @classmethod
+    def parse(cls, text: str) -> Dtc:
+        """``Dtc.parse("P0401")``; raises :class:`DtcFormatError` naming the bad text."""
+        match = _DTC_TEXT_RE.match(text.strip().upper())
+        if match is None:
+            raise DtcFormatError(
+                f"bad DTC {text!r}: expected a letter P/C/B/U, a digit 0-3 and three hex digits"
+            )
+        letter, first, rest = match.groups()
+        return cls((_LETTERS.index(letter) << 14) | (int(first) << 12) | int(rest, 16))
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Dtc:
+        if len(data) != 2:
+            raise DtcFormatError(f"a DTC is two bytes, got {len(data)}: {data.hex(' ')}")
+        return cls(int.from_bytes(data, "big"))
+
+    def to_bytes(self) -> bytes:
+        return self.value.to_bytes(2, "big")
+
+    @property
+    def code(self) -> str:
+        """The five-character code, e.g. ``"P0401"``."""
+        return f"{_LETTERS[self.value >> 14]}{(self.value >> 12) & 0x3}{self.value & 0xFFF:03X}"
+
+    @property
+    def text(self) -> str:
+        """The J2012 description, "" for a code outside :data:`DESCRIPTIONS`."""
+        return DESCRIPTIONS.get(self.code, "")
+
+    def __str__(self) -> str:
+        return self.code
 
 
 def describe(code: str) -> str | None:
@@ -117,9 +157,8 @@ def describe(code: str) -> str | None:
 
 def split_dtcs(data: bytes) -> list[str]:
     """Codes of a run of two-byte DTCs; ``00 00`` entries (padding by some ECUs) are dropped."""
-    codes = []
-    for i in range(0, len(data) - 1, 2):
-        if data[i] == 0 and data[i + 1] == 0:
-            continue
-        codes.append(decode_dtc(data[i], data[i + 1]))
-    return codes
+    return [
+        Dtc.from_bytes(data[i : i + 2]).code
+        for i in range(0, len(data) - 1, 2)
+        if data[i : i + 2] != b"\x00\x00"
+    ]
