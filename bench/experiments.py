@@ -3,8 +3,8 @@
 A *scenario* names its training data, its test data and the networks to compare. Every
 network is trained off-line (``RBFClassifier.fit``: k-means centres, P-nearest widths, least
 squares weights) and then run on-line over the test sequence, one sample at a time, through
-``service.adaptive.OnlineClassifier`` (Fig. 4), once per residual window M (eq. 10) with the
-threshold r_t (eq. 11). The ways of running a network (``Learning``):
+``service.classifier.online.OnlineClassifier`` (Fig. 4), once per residual window M (eq. 10)
+with the threshold r_t (eq. 11). The ways of running a network (``Learning``):
 
 - ``FIXED``: no adaptation (the paper's non-adaptive classifier);
 - ``ADAPTIVE``: the paper's Fig. 4 -- after every sample the widths (eq. 9, 12) and weights
@@ -34,9 +34,9 @@ from numpy.typing import NDArray
 
 from bench.metrics import Metrics, score
 from dbc.states import STATES
-from service.adaptive import OnlineClassifier
-from service.normalisation import SteadyStateNormaliser
-from service.rbf import RBFClassifier
+from service.classifier.normalisation import SteadyStateNormaliser
+from service.classifier.online import OnlineClassifier
+from service.classifier.rbf import RBFClassifier
 from simulator.datasets import TABLE2_STEPS, Dataset, build_dataset, get_spec
 from simulator.modes import Constant, OperatingMode
 from simulator.simulation import EngineSimulation

@@ -8,10 +8,10 @@ samples them:
   sec5`` and the paper's experiments (``bench.paper``) have it;
 - **service**: each row the mean of the sensor frames of the 0.5 s period ending at the
   sample time, each frame with its own 2 % noise (``build_dataset(period_mean_s=0.5)``): what
-  ``service.sampling.SampleAssembler`` delivers, about 2 % / sqrt(50) = 0.28 % on speed and
+  ``service.bus.sampling.SampleAssembler`` delivers, about 2 % / sqrt(50) = 0.28 % on speed and
   2 % / sqrt(25) = 0.4 % on pressure and temperature (their frame comes every 20 ms).
 
-Both at n_h = 60, 150 and 300. The shipped model (``service/data/default_model.npz``) is
+Both at n_h = 60, 150 and 300. The shipped model (``service/classifier/data/default_model.npz``) is
 scored too. Each scenario runs the engine for 40 s with the fault (one of the 16 of Table 1,
 or none) from t = 10 s; the simulator measures every 10 ms tick with 2 % noise, the frames'
 values go through the service's own ``SampleAssembler`` (pressure and temperature at the
@@ -44,13 +44,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from service.classifier.training import train_classifier
 
 from bench.service_bench import detection, simulated_run
 from dbc.states import STATES, FaultFamily
-from service.adaptive import OnlineClassifier, default_model_path, load_model
-from service.dtc_memory import DebounceConfig
-from service.sampling import Sample, SampleAssembler
-from service.train_cli import train_classifier
+from service.bus.sampling import Sample, SampleAssembler
+from service.classifier.model_io import default_model_path, load_model
+from service.classifier.online import OnlineClassifier
+from service.diagnostics.memory import DebounceConfig
 from simulator.broadcast import SIGNAL_SOURCES
 from simulator.datasets import Dataset, build_dataset, frame_cycles_ms
 from simulator.modes import OperatingMode, parse_mode
@@ -243,7 +244,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "`paper-N` trained on sec5 rows of one measurement with 2 % noise (the paper's data, "
         "and before this the shipped model's, as `paper-60`); `service-N` on sec5 rows that are "
         "the mean of a 0.5 s period of 10 ms frames each with 2 % noise, as the service samples; "
-        f"`shipped` is `service/data/default_model.npz` (4:{shipped.network.n_hidden}:17, "
+        "`shipped` is `service/classifier/data/default_model.npz` "
+        f"(4:{shipped.network.n_hidden}:17, "
         f"provenance {shipped.provenance.get('dataset')}, period mean "
         f"{shipped.provenance.get('dataset_period_mean_s')} s). All trained on the 18 training "
         "sets, k-means seed 0, r_t = 0.5, M = 1, adapting on-line as in the service.",

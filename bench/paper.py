@@ -30,7 +30,7 @@ from bench.experiments import (
     total_work,
 )
 from bench.report import Claim, analysis, check_claims, claims_table, scenario_tables
-from service.rbf import RBFClassifier
+from service.classifier.rbf import RBFClassifier
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results.md"
@@ -67,7 +67,7 @@ SETUP = """\
   period of the 30 s saw-tooth or sine profiles) all with 2 % noise: the paper does not say
   which noise Sec. 6 used, and with a fixed reference the noise-free data of a state is one
   repeated point, too few distinct points for the k-means of 60-100 centres.
-- **Networks** (`service.rbf.RBFClassifier`): k-means++ centres (seed below), P-nearest
+- **Networks** (`service.classifier.rbf.RBFClassifier`): k-means++ centres (seed below), P-nearest
   widths, least-squares weights, 4 inputs normalised by the 30 deg steady state (Sec. 5.1).
   Node counts: Sec. 5.3 4:60:17 fixed and adaptive, 4:150:17 fixed (Sec. 5.2). Sec. 6: the
   fixed networks as the figure captions state (100 in Fig. 12, 90 in Fig. 14, 60 in
@@ -75,7 +75,7 @@ SETUP = """\
   throughout (the size of Sec. 5, and Sec. 7's 'much smaller network'); where the fixed one
   is larger, a fixed 4:60:17 is run too. On-line parameters: the classifier's defaults,
   `{params}`.
-- **Decision** (`service.adaptive.OnlineClassifier`, Fig. 4): residuals of eq. 10 over the
+- **Decision** (`service.classifier.online.OnlineClassifier`, Fig. 4): residuals of eq. 10 over the
   last M samples against the no-fault target, a fault fires when its residual reaches
   r_t = 0.5 (eq. 11), the decided state is the fired fault with the largest residual, else
   no fault. Fixed networks are decided by the same rule.

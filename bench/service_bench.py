@@ -41,7 +41,7 @@ import can
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
 from dbc.states import FaultFamily
-from service.dtc_memory import DtcEventKind
+from service.diagnostics.memory import DtcEventKind
 from service.runtime import SampleReport, Service
 from service.settings import ServiceSettings, load_settings
 from simulator.broadcast import SensorBroadcaster

@@ -27,9 +27,9 @@ from dbc.states import STATES, Fault, FaultFamily
 from scantool.client import ObdClient
 from scantool.decoders import DecodeError, decode_dtc_list, decode_monitor_status
 from scantool.monitors import decode_test_results
-from service.dtc import dtc_for_family
-from service.dtc_memory import DtcEventKind
-from service.model_io import ModelFileError
+from service.classifier.model_io import ModelFileError
+from service.diagnostics.dtc_table import dtc_for_family
+from service.diagnostics.memory import DtcEventKind
 from service.obd.mode06 import MONITORS
 from service.runtime import SampleReport, Service
 from service.settings import SettingsError, load_settings

@@ -25,7 +25,7 @@ from typing import Any
 import can
 import can.cli
 
-from service.model_io import ModelFileError
+from service.classifier.model_io import ModelFileError
 from service.runtime import Service
 from service.settings import ServiceSettings, SettingsError, load_settings
 from service.state_store import StateFileError

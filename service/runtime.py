@@ -10,10 +10,10 @@ Threads, each with one job:
   the DTC memory, persists it whenever its status changes, sends the fault frame on change;
 - the **housekeeping** thread, on the wall clock: the lost-communication watchdog, the fault
   frame's cycle, the periodic save of the adapted model and the DTC memory, the status line;
-- two **OBD server** threads (service/obd_server.py), answering from the DTC memory under the
+- two **OBD server** threads (service/bus/obd_server.py), answering from the DTC memory under the
   same lock as the diagnosis thread updates it.
 
-The classifier's clock is the frames' time stamps (service/sampling.py); the wall clock only
+The classifier's clock is the frames' time stamps (service/bus/sampling.py); the wall clock only
 paces housekeeping. State lives in the state directory: ``dtc-memory.json`` (written on every
 DTC status change, so a kill -9 loses no confirmed DTC) and ``adapted-model.npz`` (the
 classifier as it has adapted, saved every ``save_interval_s`` and at shutdown).
@@ -37,25 +37,18 @@ import can
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
 from dbc.states import FaultFamily
-from service.adaptive import (
-    Diagnosis,
-    NonFiniteInputError,
-    OnlineClassifier,
-    default_model_path,
-    load_model,
-    save_model,
-)
-from service.dtc_memory import DtcEvent, DtcMemory, SampleVerdict
-from service.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
-from service.frames_rx import RateLimitedLog, SensorFrameListener
-from service.live_values import LiveValues
-from service.model_io import ModelFileError
+from service.bus.frames_rx import RateLimitedLog, SensorFrameListener
+from service.bus.obd_server import ObdServer
+from service.bus.sampling import Sample, SampleAssembler, StaleSignals, WallClockWatchdog
+from service.bus.signal_map import CLASSIFIER_INPUTS, SignalMap
+from service.classifier.model_io import ModelFileError, default_model_path, load_model, save_model
+from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
+from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
+from service.diagnostics.live_values import LiveValues
+from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
-from service.obd_server import ObdServer
-from service.sampling import Sample, SampleAssembler, StaleSignals, WallClockWatchdog
 from service.settings import ServiceSettings, SettingsError
-from service.signal_map import CLASSIFIER_INPUTS, SignalMap
 from service.state_store import DTC_MEMORY_FILE, StateStore
 
 __all__ = [

@@ -25,10 +25,10 @@ from pydantic_settings import (
 )
 
 from dbc import load_engine_database
-from service.dtc_memory import DebounceConfig
+from service.bus.sampling import SampleMode
+from service.bus.signal_map import SignalMap, SignalMapError, build_signal_map
+from service.diagnostics.memory import DebounceConfig
 from service.obd.ecu_view import DEFAULT_ECU_NAME, DEFAULT_VIN, EcuIdentity
-from service.sampling import SampleMode
-from service.signal_map import SignalMap, SignalMapError, build_signal_map
 
 __all__ = [
     "SensorSignal",
@@ -90,7 +90,7 @@ class _ConfigFileSource(PydanticBaseSettingsSource):
 class SensorSignal(BaseModel):
     """Where one classifier input comes from (a ``[fdi-service.sensor_signals.<input>]`` table).
 
-    ``input = scale * value + offset``, or a named ``unit`` (service/signal_map.py).
+    ``input = scale * value + offset``, or a named ``unit`` (service/bus/signal_map.py).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)

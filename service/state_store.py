@@ -23,7 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from service.dtc_memory import DebounceConfig, DtcMemory
+from service.diagnostics.memory import DebounceConfig, DtcMemory
 
 __all__ = ["StateStore", "StateFileError", "DTC_MEMORY_FILE"]
 

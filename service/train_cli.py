@@ -1,7 +1,7 @@
 """``fdi-service train``: off-line training of the RBF classifier on a simulator data set.
 
     fdi-service train --build sec5 --period-mean 0.5 --hidden 300 \
-        --out service/data/default_model.npz
+        --out service/classifier/data/default_model.npz
 
 regenerates the shipped default model (docs/classifier.md, "The shipped model"): ``--build``
 simulates the data set in-process (as ``engine-sim dataset`` would), ``--period-mean`` makes
@@ -13,17 +13,14 @@ Sec. 5.2) are held out of training and the fixed and adaptive classifiers are sc
 from __future__ import annotations
 
 import argparse
-import hashlib
 import sys
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from service.adaptive import OnlineClassifier, misclassified
-from service.model_io import save_model
-from service.normalisation import SteadyStateNormaliser
-from service.rbf import RBFClassifier
+from service.classifier.model_io import save_model
+from service.classifier.online import misclassified
+from service.classifier.training import train_classifier
 from simulator.datasets import (
     DEFAULT_NOISE,
     TABLE2_STEPS,
@@ -45,45 +42,6 @@ def paper_test_sets(dataset: Dataset) -> list[int]:
     return [k for k in (TABLE2_STEPS.index(step) for step in PAPER_TEST_STEPS) if k in present]
 
 
-def train_classifier(
-    dataset: Dataset,
-    test_sets: Sequence[int] = (),
-    *,
-    n_hidden: int = 60,
-    p_nearest: int = 2,
-    seed: int = 0,
-    residual_window: int = 1,
-    threshold: float = 0.5,
-) -> OnlineClassifier:
-    """Fit the network on the sets of ``dataset`` not in ``test_sets`` (pure: no I/O)."""
-    present = set(np.unique(dataset.set_id).tolist())
-    unknown = sorted(set(test_sets) - present)
-    if unknown:
-        raise ValueError(f"test sets {unknown} are not in the data set (sets {sorted(present)})")
-    train = dataset.subset(sorted(present - set(test_sets)))
-    if len(train) == 0:
-        raise ValueError("no training rows left after holding out the test sets")
-    normaliser = SteadyStateNormaliser.from_values(dataset.reference)
-    network = RBFClassifier(n_hidden=n_hidden, p_nearest=p_nearest, random_state=seed)
-    network.fit(normaliser.normalise(train.X), train.state)
-    classifier = OnlineClassifier(
-        network, normaliser, residual_window=residual_window, threshold=threshold
-    )
-    classifier.provenance = {
-        "dataset": dataset.name,
-        "dataset_seed": dataset.meta.get("seed"),
-        "dataset_noise_fraction": dataset.meta.get("noise_fraction"),
-        "dataset_period_mean_s": dataset.meta.get("period_mean_s"),
-        "training_sets": sorted(present - set(test_sets)),
-        "test_sets": sorted(test_sets),
-        "training_rows": len(train),
-        "training_sha256": hashlib.sha256(
-            np.ascontiguousarray(train.X).tobytes() + train.state.astype("<i8").tobytes()
-        ).hexdigest(),
-    }
-    return classifier
-
-
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
         "train",
@@ -92,8 +50,9 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         "batch least-squares weights; then the fixed and adaptive classifiers are scored "
         "on the held-out sets.",
         epilog="the shipped model: fdi-service train --build sec5 --period-mean 0.5 "
-        "--hidden 300 --out service/data/default_model.npz; from a file: engine-sim dataset "
-        "sec5 --out sec5.npz && fdi-service train --data sec5.npz --out model.npz",
+        "--hidden 300 --out service/classifier/data/default_model.npz; from a file: "
+        "engine-sim dataset sec5 --out sec5.npz && "
+        "fdi-service train --data sec5.npz --out model.npz",
     )
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--data", metavar="DATASET", help="data set file (.npz/.csv)")

@@ -17,7 +17,7 @@ deviation of ``noise`` times each sensor signal's value at the 30 deg reference 
 the known input, is noise-free). Noise is seeded per (data set, set, state) from ``seed``.
 
 ``period_mean_s`` (None by default: the paper's sampled rows) makes each row what the
-diagnostic service's sample is instead (``service.sampling``, mode ``mean``): the mean of the
+diagnostic service's sample is instead (``service.bus.sampling``, mode ``mean``): the mean of the
 sensor frames of the period ``[t - period_mean_s, t)`` as the broadcaster sends them, one
 measurement (one noise draw) per 10 ms tick, each column averaged over the ticks at which its
 frame is due (``GenMsgCycleTime`` of ``dbc/engine.dbc``: throttle and speed every 10 ms,

@@ -10,16 +10,11 @@ import copy
 
 import numpy as np
 import pytest
+from service.classifier.training import train_classifier
 
 from dbc.states import STATES, FaultFamily, state_by_slug
-from service.adaptive import (
-    NonFiniteInputError,
-    OnlineClassifier,
-    default_model_path,
-    load_model,
-    size_estimate_percent,
-)
-from service.train_cli import train_classifier
+from service.classifier.model_io import default_model_path, load_model
+from service.classifier.online import NonFiniteInputError, OnlineClassifier, size_estimate_percent
 from simulator.datasets import build_dataset, period_means
 from simulator.modes import Constant, OperatingMode
 from simulator.simulation import EngineSimulation
@@ -200,7 +195,7 @@ def test_covariance_stays_bounded_over_a_long_run_at_one_operating_point(classif
 
 
 def test_rejects_a_network_without_the_17_states(shipped):
-    from service.rbf import RBFClassifier
+    from service.classifier.rbf import RBFClassifier
 
     rng = np.random.default_rng(0)
     net = RBFClassifier(n_hidden=5).fit(rng.normal(size=(40, 4)), np.repeat([0, 1], 20))

@@ -8,8 +8,14 @@ from obd.decoders import parse_dtc
 
 from dbc.j2012 import Dtc, DtcFormatError
 from dbc.states import STATES, FaultFamily
-from service.dtc import FAMILY_DTC, LOST_COMMUNICATION_DTC, dtc_for_family, family_for_dtc
-from service.dtc_memory import (
+from service.diagnostics.dtc_table import (
+    FAMILY_DTC,
+    LOST_COMMUNICATION_DTC,
+    dtc_for_family,
+    family_for_dtc,
+)
+from service.diagnostics.live_values import LiveValues
+from service.diagnostics.memory import (
     DEFAULT_SIZE_LIMITS_PERCENT,
     STATE_VERSION,
     DebounceConfig,
@@ -17,7 +23,6 @@ from service.dtc_memory import (
     DtcMemory,
     SampleVerdict,
 )
-from service.live_values import LiveValues
 
 P0401 = FAMILY_DTC[FaultFamily.EGR]
 P2279 = FAMILY_DTC[FaultFamily.LEAK]

@@ -12,8 +12,14 @@ import pytest
 
 from dbc.states import STATES
 from service import train_cli
-from service.adaptive import OnlineClassifier, default_model_path, load_model, save_model
-from service.model_io import FORMAT_VERSION, ModelFileError
+from service.classifier.model_io import (
+    FORMAT_VERSION,
+    ModelFileError,
+    default_model_path,
+    load_model,
+    save_model,
+)
+from service.classifier.online import OnlineClassifier
 from simulator.datasets import TABLE2_STEPS, build_dataset
 from simulator.modes import Step
 from simulator.simulation import EngineSimulation, OperatingMode

@@ -14,9 +14,9 @@ from obd import decoders
 from obd.protocols import ISO_15765_4_11bit_500k
 
 from dbc.states import FaultFamily
-from service.dtc import FAMILY_DTC, LOST_COMMUNICATION_DTC
-from service.dtc_memory import DebounceConfig, DtcMemory, SampleVerdict
-from service.live_values import LiveValues
+from service.diagnostics.dtc_table import FAMILY_DTC, LOST_COMMUNICATION_DTC
+from service.diagnostics.live_values import LiveValues
+from service.diagnostics.memory import DebounceConfig, DtcMemory, SampleVerdict
 from service.obd import EcuIdentity, EcuView, handle, mode01, mode02, mode06
 
 P0401 = FAMILY_DTC[FaultFamily.EGR]

@@ -46,7 +46,7 @@ def test_wheel_holds_the_package_data_and_console_scripts(wheel: Path) -> None:
         entry_points = next(n for n in names if n.endswith("entry_points.txt"))
         scripts = archive.read(entry_points).decode()
     assert "dbc/engine.dbc" in names
-    assert "service/data/default_model.npz" in names
+    assert "service/classifier/data/default_model.npz" in names
     for script in ("engine-sim", "fdi-service", "obd-scan"):
         assert f"{script} =" in scripts
 
@@ -69,7 +69,7 @@ def test_installed_wheel_finds_its_data_outside_the_checkout(wheel: Path, tmp_pa
         timeout=240,
     )
     probe = (
-        "import dbc, service.adaptive as a, pathlib;"
+        "import dbc, service.classifier.model_io as a, pathlib;"
         "db = dbc.load_engine_database();"
         "assert 'site' in str(dbc.engine_dbc_path()), dbc.engine_dbc_path();"
         "clf = a.load_model(a.default_model_path());"

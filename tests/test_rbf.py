@@ -1,4 +1,4 @@
-"""The RBF network numerics (service.rbf) on small data whose answer is known."""
+"""The RBF network numerics (service.classifier.rbf) on small data whose answer is known."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.linalg import lstsq
 
-from service.rbf import (
+from service.classifier.rbf import (
     NotFittedError,
     RBFClassifier,
     hidden_outputs,

@@ -7,8 +7,7 @@ import pytest
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
 from dbc.states import FaultFamily
-from service.dtc_memory import DebounceConfig, DtcMemory, SampleVerdict
-from service.fault_frame import (
+from service.diagnostics.fault_frame import (
     FAULT_FRAME,
     DtcStatus,
     FaultFramePacer,
@@ -16,7 +15,8 @@ from service.fault_frame import (
     FaultType,
     fault_status,
 )
-from service.live_values import LiveValues
+from service.diagnostics.live_values import LiveValues
+from service.diagnostics.memory import DebounceConfig, DtcMemory, SampleVerdict
 
 CODEC = FrameCodec(load_engine_database())
 

@@ -28,9 +28,9 @@ import pytest
 
 from scantool.cli import main as obd_scan
 from scantool.command import ExitCode
+from service.bus.signal_map import CLASSIFIER_INPUTS
 from service.runtime import SampleReport, Service
 from service.settings import SettingsError, load_settings
-from service.signal_map import CLASSIFIER_INPUTS
 from simulator.faults import parse_fault
 from simulator.simulation import EngineSimulation, Measurement
 

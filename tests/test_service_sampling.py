@@ -10,8 +10,8 @@ import pytest
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
-from service.frames_rx import RateLimitedLog, SensorFrameListener
-from service.sampling import (
+from service.bus.frames_rx import RateLimitedLog, SensorFrameListener
+from service.bus.sampling import (
     Sample,
     SampleAssembler,
     SampleMode,

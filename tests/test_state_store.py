@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 
 from dbc.states import FaultFamily
-from service.dtc import FAMILY_DTC
-from service.dtc_memory import DebounceConfig, DtcMemory, SampleVerdict
-from service.live_values import LiveValues
+from service.diagnostics.dtc_table import FAMILY_DTC
+from service.diagnostics.live_values import LiveValues
+from service.diagnostics.memory import DebounceConfig, DtcMemory, SampleVerdict
 from service.state_store import DTC_MEMORY_FILE, StateFileError, StateStore
 
 P0401 = FAMILY_DTC[FaultFamily.EGR]
@@ -126,8 +126,8 @@ def test_bad_state_file_names_are_refused(tmp_path):
 WRITER = textwrap.dedent(
     """
     import sys
-    from service.dtc_memory import DebounceConfig, DtcMemory, SampleVerdict
-    from service.live_values import LiveValues
+    from service.diagnostics.memory import DebounceConfig, DtcMemory, SampleVerdict
+    from service.diagnostics.live_values import LiveValues
     from service.state_store import StateStore
     from dbc.states import FaultFamily
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from service.dtc_memory import DtcMemory
-from service.live_values import LiveValues
+from service.diagnostics.live_values import LiveValues
+from service.diagnostics.memory import DtcMemory
 
 __all__ = ["EcuIdentity", "EcuView", "DEFAULT_VIN", "DEFAULT_ECU_NAME", "NOT_OBD_COMPLIANT"]
 

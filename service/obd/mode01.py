@@ -28,8 +28,8 @@ import math
 from collections.abc import Callable
 
 from dbc.states import FaultFamily
-from service.dtc_memory import DtcMemory
-from service.live_values import LiveValues
+from service.diagnostics.live_values import LiveValues
+from service.diagnostics.memory import DtcMemory
 from service.obd.ecu_view import EcuView
 from service.obd.responses import (
     NRC_CONDITIONS_NOT_CORRECT,

@@ -5,7 +5,7 @@ frame 0 only: the conditions when the first DTC was set. PIDs: 0x00 (bitmap), 0x
 that stored the frame, ``00 00`` when none is stored) and the live PIDs of service 01 (0x0B
 manifold pressure, 0x0C engine speed, 0x0F intake air temperature, 0x11 throttle position),
 scaled the same way. The frozen fault size has no J1979 PID; it stays in the stored state
-(service/dtc_memory.py), and service 06 carries the current size estimate.
+(service/diagnostics/memory.py), and service 06 carries the current size estimate.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Service 04: clear emission-related diagnostic information.
 
 ``04`` -> ``44``. Clears pending and confirmed DTCs, the freeze frame, the mode 06 results,
-readiness and the MIL timers; permanent DTCs stay (service/dtc_memory.py). The handler only
+readiness and the MIL timers; permanent DTCs stay (service/diagnostics/memory.py). The handler only
 asks: the runtime's ``clear_diagnostics`` does it and persists the result. J1979 lets an ECU
 refuse the clear with "conditions not correct" (e.g. engine running); this ECU clears whenever
 it is asked, since it controls no actuator that a clear could upset.

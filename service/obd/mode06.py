@@ -23,7 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from dbc.states import FaultFamily
-from service.dtc_memory import MonitorResult
+from service.diagnostics.memory import MonitorResult
 from service.obd.ecu_view import EcuView
 from service.obd.responses import (
     NRC_SUBFUNCTION_NOT_SUPPORTED,

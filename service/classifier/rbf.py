@@ -4,7 +4,7 @@
 Pure numerics, no I/O. Shaped like a scikit-learn estimator: ``__init__`` only stores the
 hyper-parameters, ``fit`` returns ``self``, learned state ends in ``_``, ``predict`` and
 ``decision_function`` classify, ``partial_fit`` adapts. Inputs are already normalised
-(``service.normalisation``); outputs are one per class (one-hot targets, Fig. 5).
+(``service.classifier.normalisation``); outputs are one per class (one-hot targets, Fig. 5).
 """
 
 from __future__ import annotations

@@ -6,10 +6,11 @@ Pure state machine: :meth:`DtcMemory.record` takes one classified sample (a
 is service 04. No files, clocks or threads: the caller persists :meth:`to_dict` when
 :meth:`record` reports a change (service/state_store.py).
 
-One monitor per DTC of service/dtc.py. For each sample a monitor either *fails* (the classifier
-decides its fault family, or for U0100 the sensor frames are stale), *passes* (the sample is
-classified and decides anything else), or *does not run* (the classifier cannot decide: an
-unknown input, or no sample because communication is lost). The rules (docs/obd.md maps them
+One monitor per DTC of service/diagnostics/dtc_table.py. For each sample a monitor either
+*fails* (the classifier decides its fault family, or for U0100 the sensor frames are stale),
+*passes* (the sample is classified and decides anything else), or *does not run* (the
+classifier cannot decide: an unknown input, or no sample because communication is lost). The
+rules (docs/obd.md maps them
 onto OBD-II's drive-cycle rules):
 
 - ``pending_after_samples`` consecutive failing samples: the DTC is *pending* (mode 07) and,
@@ -36,8 +37,8 @@ from typing import Any
 
 from dbc.j2012 import Dtc
 from dbc.states import FaultFamily
-from service.dtc import FAMILY_DTC, LOST_COMMUNICATION_DTC, family_for_dtc
-from service.live_values import LiveValues
+from service.diagnostics.dtc_table import FAMILY_DTC, LOST_COMMUNICATION_DTC, family_for_dtc
+from service.diagnostics.live_values import LiveValues
 
 __all__ = [
     "STATE_VERSION",

@@ -23,34 +23,23 @@ import functools
 import logging
 import math
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dbc.states import STATES, EngineState, FaultFamily
-from service.normalisation import SteadyStateNormaliser
-from service.rbf import RBFClassifier
+from service.classifier.normalisation import SteadyStateNormaliser
+from service.classifier.rbf import RBFClassifier
 
 __all__ = [
     "Diagnosis",
     "NonFiniteInputError",
     "OnlineClassifier",
-    "default_model_path",
     "misclassified",
-    "load_model",
-    "save_model",
     "size_estimate_percent",
 ]
 
-DEFAULT_MODEL_NAME = "default_model.npz"
 _log = logging.getLogger(__name__)
-
-
-def default_model_path() -> Path:
-    """The model shipped in the package (trained on the ``sec5`` data set, docs/classifier.md)."""
-    return Path(str(resources.files("service") / "data" / DEFAULT_MODEL_NAME))
 
 
 class NonFiniteInputError(ValueError):
@@ -263,6 +252,3 @@ def misclassified(
         online.step(x).state != int(s) for x, s in zip(np.asarray(X_raw), truth, strict=True)
     )
 
-
-# Re-exported here so the service needs one import; model_io imports this module lazily.
-from service.model_io import load_model, save_model  # noqa: E402

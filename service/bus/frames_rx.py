@@ -6,7 +6,7 @@ counter means a frozen sender). A frame failing any check is counted by reason, 
 once per ``log_interval_s`` with the number suppressed in between, and never used. Frames on
 other IDs, remote and error frames are ignored (the bus filters should keep most away).
 
-A foreign engine ECU's frames (a user's DBC, service/signal_map.py) usually carry no such
+A foreign engine ECU's frames (a user's DBC, service/bus/signal_map.py) usually carry no such
 protection: for IDs not in ``protected_ids`` only the length and the decode are checked.
 """
 

@@ -12,23 +12,37 @@ import json
 import os
 import tempfile
 import zipfile
+from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from dbc.states import STATES
-from service.normalisation import SteadyStateNormaliser
-from service.rbf import RBFClassifier
+from service.classifier.normalisation import SteadyStateNormaliser
+from service.classifier.online import OnlineClassifier
+from service.classifier.rbf import RBFClassifier
 
-if TYPE_CHECKING:
-    from service.adaptive import OnlineClassifier
-
-__all__ = ["FORMAT", "FORMAT_VERSION", "ModelFileError", "load_model", "save_model"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "ModelFileError",
+    "default_model_path",
+    "load_model",
+    "save_model",
+]
 
 FORMAT = "airpath-fdi-rbf-classifier"
 FORMAT_VERSION = 1
 _ARRAYS = ("classes", "centres", "widths", "initial_widths", "weights", "covariance", "history")
+
+
+DEFAULT_MODEL_NAME = "default_model.npz"
+
+
+def default_model_path() -> Path:
+    """The model shipped in the package (trained on the ``sec5`` data set, docs/classifier.md)."""
+    return Path(str(resources.files("service.classifier") / "data" / DEFAULT_MODEL_NAME))
 
 
 class ModelFileError(ValueError):
@@ -144,8 +158,6 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
 
 def load_model(path: str | os.PathLike[str]) -> OnlineClassifier:
     """Read a model written by ``save_model``; raises ``ModelFileError`` on any problem."""
-    from service.adaptive import OnlineClassifier
-
     source = Path(path)
     meta, arrays = _read(source)
     if meta.get("states") != state_table():

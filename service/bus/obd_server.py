@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import can
 import isotp
 
-from service.frames_rx import RateLimitedLog
+from service.bus.frames_rx import RateLimitedLog
 
 __all__ = [
     "OBD_FUNCTIONAL_ID",

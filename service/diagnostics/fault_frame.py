@@ -16,10 +16,10 @@ from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 from dbc.states import FaultFamily
-from service.dtc_memory import DtcMemory
+from service.diagnostics.memory import DtcMemory
 
 if TYPE_CHECKING:
-    from service.adaptive import Diagnosis
+    from service.classifier.online import Diagnosis
 
 __all__ = [
     "FAULT_FRAME",

@@ -1,0 +1,2 @@
+"""The adaptive RBF classifier (Sec. 3-5): network, normalisation, on-line step, model files,
+training."""
