@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 import scipy
-from service.classifier.training import train_classifier
 
 from service.classifier.online import OnlineClassifier
 from service.classifier.online import misclassified as count_misclassified
-from service.train_cli import paper_test_sets
+from service.classifier.training import train_classifier
+from service.commands.train import paper_test_sets
 from simulator.datasets import Dataset, build_dataset, load_dataset
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "classifier-bench.md"

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from collections.abc import Sequence
 
+from dbc.logs import add_verbose_argument, configure_logging
 from scantool import (
     clear_cli,
     dtc_cli,
@@ -27,19 +27,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         epilog="Exit status: 0 success, 1 error, 2 bad options, 3 no answer, "
         "4 negative response, 5 bus unavailable, 6 clear not confirmed.",
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    add_verbose_argument(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in (info_cli, live_cli, dtc_cli, freeze_cli, monitors_cli, clear_cli, sniff_cli):
         module.add_parser(sub)
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG
-        if args.verbose > 1
-        else logging.INFO
-        if args.verbose
-        else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    configure_logging(args.verbose)
     try:
         return int(args.func(args) or 0)
     except (BusUnavailable, BusWriteError) as exc:

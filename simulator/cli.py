@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import logging
 from collections.abc import Sequence
 
+from dbc.logs import add_verbose_argument, configure_logging
 from simulator import datasets_cli, run_cli
 
 
@@ -13,19 +13,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="engine-sim", description="Mean value engine model of the SI-engine air path."
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    add_verbose_argument(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     datasets_cli.add_parser(sub)
     run_cli.add_parser(sub)
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG
-        if args.verbose > 1
-        else logging.INFO
-        if args.verbose
-        else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    configure_logging(args.verbose)
     return int(args.func(args) or 0)
 
 

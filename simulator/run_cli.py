@@ -9,78 +9,28 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import signal
 import threading
-from collections.abc import Callable
 from types import FrameType
-from typing import Any, TypeVar
+from typing import Any
 
 import can
 import can.cli
 import can.util
 
+from simulator import options
 from simulator.broadcast import SensorBroadcaster, describe_fault
 from simulator.datasets import DEFAULT_NOISE
-from simulator.faults import parse_fault
 from simulator.modes import (
     Profile,
     Scenario,
     load_scenario,
     parse_load,
-    parse_mode,
 )
 from simulator.params import aged
 from simulator.simulation import EngineSimulation
 
 log = logging.getLogger(__name__)
-
-T = TypeVar("T")
-
-
-def _argument_type(parse: Callable[[str], T]) -> Callable[[str], T]:
-    """An argparse ``type`` from a parser that raises ValueError naming what is wrong."""
-
-    def convert(text: str) -> T:
-        try:
-            return parse(text)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-
-    return convert
-
-
-def _number(text: str, what: str, *, allow_zero: bool = False) -> float:
-    try:
-        value = float(text.strip().lower().removesuffix("s"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of {what}") from None
-    if math.isnan(value) or value < 0 or (value == 0 and not allow_zero):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: {what} must be {'>=' if allow_zero else '>'} 0"
-        )
-    return value
-
-
-def _speed(text: str) -> float:
-    if text.strip().lower() in ("max", "inf"):
-        return math.inf
-    return _number(text, "times real time")
-
-
-def _duration(text: str) -> float:
-    value = _number(text, "simulated seconds")
-    if math.isinf(value):
-        raise argparse.ArgumentTypeError(f"{text!r}: leave --duration out to run until stopped")
-    return value
-
-
-def _noise(text: str) -> float:
-    value = _number(text, "fraction of each signal's mean", allow_zero=True)
-    if value > 0.5:
-        raise argparse.ArgumentTypeError(f"{text!r}: the noise is a fraction <= 0.5, e.g. 0.02")
-    return value
-
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
@@ -108,7 +58,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     scenario.add_argument(
         "--mode",
-        type=_argument_type(parse_mode),
+        type=options.mode,
         metavar="PROFILE|pid:PROFILE",
         help=(
             "open-loop throttle profile in deg (30, step:22:38@5, sine:25:35:20, saw:25:35:20, "
@@ -118,7 +68,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     scenario.add_argument(
         "--load",
-        type=_argument_type(parse_load),
+        type=options.argument_type(parse_load),
         metavar="PROFILE",
         help="load-power factor profile on k_b n^3 (1.0, sine:0.8:1.2:30, saw:0.8:1.2:30)",
     )
@@ -131,7 +81,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     scenario.add_argument(
         "--fault",
         action="append",
-        type=_argument_type(parse_fault),
+        type=options.fault,
         default=[],
         metavar="FAMILY:SIZE@TIME|PRESET@TIME",
         help=(
@@ -143,7 +93,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     scenario.add_argument(
         "--noise",
         nargs="?",
-        type=_noise,
+        type=options.noise,
         const=DEFAULT_NOISE,
         metavar="FRACTION",
         help=(
@@ -155,14 +105,14 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     timing = parser.add_argument_group("timing")
     timing.add_argument(
         "--speed",
-        type=_speed,
+        type=options.speed,
         default=1.0,
         metavar="N",
         help="run N times faster than real time (default 1; 'max' = unpaced)",
     )
     timing.add_argument(
         "--duration",
-        type=_duration,
+        type=options.duration,
         metavar="S",
         help="stop after S simulated seconds (default: run until SIGINT/SIGTERM)",
     )

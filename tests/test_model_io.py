@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from dbc.states import STATES
-from service import train_cli
 from service.classifier.model_io import (
     FORMAT_VERSION,
     ModelFileError,
@@ -20,6 +19,7 @@ from service.classifier.model_io import (
     save_model,
 )
 from service.classifier.online import OnlineClassifier
+from service.commands import train as train_cli
 from simulator.datasets import TABLE2_STEPS, build_dataset
 from simulator.modes import Step
 from simulator.simulation import EngineSimulation, OperatingMode
@@ -164,7 +164,7 @@ def test_regenerating_the_default_model_reproduces_it(shipped, tmp_path):
     out = tmp_path / "regenerated.npz"
 
     parser = argparse.ArgumentParser()
-    train_cli.add_parser(parser.add_subparsers())
+    train_cli.add_parser(parser.add_subparsers(), "train")
     argv = ["train", "--build", "sec5", "--period-mean", "0.5", "--hidden", "300"]
     args = parser.parse_args([*argv, "--no-score", "--quiet", "--out", str(out)])
     assert args.func(args) == 0
@@ -180,7 +180,7 @@ def test_regenerating_the_default_model_reproduces_it(shipped, tmp_path):
 
 def test_train_cli_rejects_bad_options(tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="fdi-service")
-    train_cli.add_parser(parser.add_subparsers())
+    train_cli.add_parser(parser.add_subparsers(), "train")
 
     def run(*argv: str) -> tuple[int | str, str]:
         args = parser.parse_args(["train", *argv])

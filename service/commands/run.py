@@ -104,10 +104,10 @@ def settings_from_args(args: argparse.Namespace, **overrides: Any) -> ServiceSet
     return load_settings(args.config, **given)
 
 
-def add_parser(sub: Any) -> argparse.ArgumentParser:
+def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
         "run",
-        help="run the diagnostic service on a CAN bus",
+        help=summary,
         description=(
             "Decode the engine's sensor frames, diagnose and adapt on every sample, keep the "
             "DTC memory, broadcast FdiFaultStatus and answer OBD-II requests (0x7DF/0x7E0 -> "

@@ -33,9 +33,10 @@ from service.diagnostics.memory import DtcEventKind
 from service.obd.mode06 import MONITORS
 from service.runtime import SampleReport, Service
 from service.settings import SettingsError, load_settings
+from simulator import options
 from simulator.broadcast import SensorBroadcaster
 from simulator.faults import parse_fault
-from simulator.modes import OperatingMode, parse_mode
+from simulator.modes import OperatingMode
 from simulator.simulation import EngineSimulation
 
 __all__ = ["add_parser", "run"]
@@ -65,41 +66,10 @@ def _fault(text: str, default_onset_s: float) -> Fault | None:
     return parse_fault(text if "@" in text else f"{text}@{default_onset_s}")
 
 
-def _mode(text: str) -> OperatingMode:
-    try:
-        return parse_mode(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text.strip().lower().removesuffix("s"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number > 0")
-    return value
-
-
-def _speed(text: str) -> float:
-    return math.inf if text.strip().lower() in ("max", "inf") else _positive(text)
-
-
-def _noise(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0 <= value < 0.5:
-        raise argparse.ArgumentTypeError(f"{text!r}: the noise is a fraction in [0, 0.5)")
-    return value
-
-
-def add_parser(sub: Any) -> argparse.ArgumentParser:
+def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
         "demo",
-        help="simulator + service + OBD-II scan tool on a virtual CAN bus, in one process",
+        help=summary,
         description=(
             "Run the engine simulator, the diagnostic service and an OBD-II scan tool on "
             "python-can's virtual bus: inject a fault part-way and watch the classifier's "
@@ -124,21 +94,21 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--at",
-        type=_positive,
+        type=options.duration,
         default=DEFAULT_ONSET_S,
         metavar="S",
         help=f"fault onset [engine s] when --fault has no @TIME (default {DEFAULT_ONSET_S:g})",
     )
     parser.add_argument(
         "--duration",
-        type=_positive,
+        type=options.duration,
         default=DEFAULT_DURATION_S,
         metavar="S",
         help=f"engine seconds to run (default {DEFAULT_DURATION_S:g})",
     )
     parser.add_argument(
         "--mode",
-        type=_mode,
+        type=options.mode,
         default=None,
         metavar="PROFILE|pid:PROFILE",
         help="operating mode: throttle profile (30, step:22:38@5, sine:25:35:20) or a speed "
@@ -146,14 +116,14 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--speed",
-        type=_speed,
+        type=options.speed,
         default=DEFAULT_SPEED,
         metavar="N",
         help=f"times faster than real time, or max (default {DEFAULT_SPEED:g})",
     )
     parser.add_argument(
         "--noise",
-        type=_noise,
+        type=options.noise,
         default=DEFAULT_NOISE,
         metavar="FRACTION",
         help=f"measurement noise, fraction of each signal (Sec. 5.1; default {DEFAULT_NOISE})",

@@ -42,10 +42,10 @@ def paper_test_sets(dataset: Dataset) -> list[int]:
     return [k for k in (TABLE2_STEPS.index(step) for step in PAPER_TEST_STEPS) if k in present]
 
 
-def add_parser(sub: Any) -> argparse.ArgumentParser:
+def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
         "train",
-        help="train the RBF classifier on a data set and save the model",
+        help=summary,
         description="Off-line training of Sec. 3.2/5.2: k-means centres, P-nearest widths, "
         "batch least-squares weights; then the fixed and adaptive classifiers are scored "
         "on the held-out sets.",

@@ -1,0 +1,1 @@
+"""The subcommands of ``fdi-service``, one module each; cli.py imports the one asked for."""
