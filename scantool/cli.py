@@ -7,17 +7,9 @@ import sys
 from collections.abc import Sequence
 
 from dbc.logs import add_verbose_argument, configure_logging
-from scantool import (
-    clear_cli,
-    dtc_cli,
-    freeze_cli,
-    info_cli,
-    live_cli,
-    monitors_cli,
-    sniff_cli,
-)
 from scantool.client import BusWriteError
 from scantool.command import BusUnavailable, ExitCode
+from scantool.commands import clear, dtc, freeze, info, live, monitors, sniff
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -29,7 +21,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     add_verbose_argument(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (info_cli, live_cli, dtc_cli, freeze_cli, monitors_cli, clear_cli, sniff_cli):
+    for module in (info, live, dtc, freeze, monitors, clear, sniff):
         module.add_parser(sub)
     args = parser.parse_args(argv)
     configure_logging(args.verbose)

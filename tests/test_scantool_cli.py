@@ -21,7 +21,7 @@ from dbc import load_engine_database
 from dbc.codec import FrameCodec
 from scantool.cli import main
 from scantool.command import ExitCode
-from scantool.live_cli import InPlaceTable
+from scantool.commands.live import InPlaceTable
 from simulator.broadcast import SensorBroadcaster
 from simulator.simulation import EngineSimulation
 
