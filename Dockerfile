@@ -6,7 +6,7 @@
 # by default) or --interface/--channel. See docker-compose.yml and README.md.
 #
 # The install step is the one the tests run (`pip install ".[...]"`, not editable; see the
-# Makefile), and the commands are the ones tests/test_e2e_processes.py starts as processes.
+# Makefile), and the commands are the ones tests/e2e/test_e2e_processes.py starts as processes.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \

@@ -21,4 +21,4 @@ export MPLCONFIGDIR="$VM_OUT/matplotlib"
 export AIRPATH_E2E_SOCKETCAN=vcan0
 # Temporary files (each process's log) in the shared directory: readable from the host.
 "$python" -m pytest -p no:cacheprovider -v -rs --basetemp "$VM_OUT/pytest" \
-    tests/test_e2e_socketcan.py
+    tests/e2e/test_e2e_socketcan.py

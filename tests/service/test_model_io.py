@@ -14,7 +14,6 @@ from dbc.states import STATES
 from service.classifier.model_io import (
     FORMAT_VERSION,
     ModelFileError,
-    default_model_path,
     load_model,
     save_model,
 )
@@ -25,11 +24,6 @@ from simulator.modes import Step
 from simulator.simulation import EngineSimulation, OperatingMode
 
 ARRAYS = ("centres_", "widths_", "initial_widths_", "weights_", "covariance_", "classes_")
-
-
-@pytest.fixture(scope="module")
-def shipped() -> OnlineClassifier:
-    return load_model(default_model_path())
 
 
 def _samples(n: int = 30) -> np.ndarray:

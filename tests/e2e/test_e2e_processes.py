@@ -5,16 +5,15 @@ engine gets a manifold pressure sensor fault, ``obd-scan dtc --json`` reads the 
 and its size, the service is restarted and must come back with that DTC and its adapted
 model, then with the engine off ``obd-scan clear`` clears it (the permanent DTC stays, as
 OBD-II wants), and the engine runs healthy again without P0106 coming back.
-The same scenario runs on real SocketCAN in tests/test_e2e_socketcan.py (in the VM).
+The same scenario runs on real SocketCAN in tests/e2e/test_e2e_socketcan.py (in the VM).
 """
 
 from __future__ import annotations
 
 import pytest
-from e2e_scenario import Scenario
-from e2e_support import BusConfig, process_group, start_hub
 
-processes = pytest.fixture(process_group, name="processes")
+from tests.e2e.scenario import Scenario
+from tests.e2e.support import BusConfig, start_hub
 
 
 @pytest.fixture

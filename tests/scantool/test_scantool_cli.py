@@ -9,13 +9,6 @@ import threading
 
 import can
 import pytest
-from test_scantool_replay import (  # noqa: F401 (the fixtures channel and replay)
-    CAR,
-    JAGUAR,
-    VW,
-    channel_fixture,
-    replay_fixture,
-)
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
@@ -24,6 +17,7 @@ from scantool.command import ExitCode
 from scantool.commands.live import InPlaceTable
 from simulator.broadcast import SensorBroadcaster
 from simulator.simulation import EngineSimulation
+from tests.scantool.test_scantool_replay import CAR, JAGUAR, VW
 
 # Two ECUs answering 0100 / 0120 / 0140 (an engine ECU on 0x7E8 and a hybrid ECU on 0x7EA),
 # from the ELM327-emulator project's "default" scenario.

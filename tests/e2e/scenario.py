@@ -19,7 +19,8 @@ from typing import Any
 import can
 import cantools
 import pytest
-from e2e_support import (
+
+from tests.e2e.support import (
     REPO,
     BusConfig,
     Process,

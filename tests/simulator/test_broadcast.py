@@ -7,10 +7,8 @@ import sys
 
 import can
 import pytest
-from e2e_support import ProcessGroup, start_hub, wait_for
 
-from dbc import load_engine_database
-from dbc.codec import AliveCounterCheck, FrameCodec
+from dbc.codec import AliveCounterCheck
 from dbc.states import Fault, FaultFamily
 from simulator.broadcast import (
     CyclicFrame,
@@ -23,17 +21,7 @@ from simulator.broadcast import (
 from simulator.cli import main as engine_sim
 from simulator.modes import parse_mode
 from simulator.simulation import EngineSimulation
-
-
-@pytest.fixture(scope="module")
-def database():
-    return load_engine_database()
-
-
-@pytest.fixture(scope="module")
-def codec(database):
-    return FrameCodec(database)
-
+from tests.e2e.support import start_hub, wait_for
 
 # -- the schedule, pure ----------------------------------------------------------------------
 
@@ -343,16 +331,6 @@ def test_cli_run_on_a_virtual_bus_ends_by_duration(tmp_path, database, caplog, n
     assert "t=0.500 s: fault active: pressure-sensor 1.2" in caplog.text
     assert "t=0.700 s: fault active: temp-sensor 0.9" in caplog.text
     assert "stopped at t=1.000 s: 152 frames sent, 0 send errors" in caplog.text
-
-
-@pytest.fixture
-def processes(tmp_path):
-    group = ProcessGroup(tmp_path)
-    try:
-        yield group
-    finally:
-        group.stop_all()
-        group.dump_logs()  # shown by pytest for a failed test only
 
 
 def test_engine_sim_run_process_on_a_remote_hub(processes, database):

@@ -4,20 +4,15 @@ from __future__ import annotations
 
 import sys
 
-import pytest
-from e2e_support import (
+from tests.e2e.support import (
     REPO,
     console_script,
-    process_group,
     run_command,
     start_hub,
     wait_for,
 )
 
 HEALTHCHECK = str(REPO / "docker" / "healthcheck.py")
-
-
-processes = pytest.fixture(process_group, name="processes")
 
 
 def test_healthy_while_the_simulator_broadcasts_unhealthy_for_a_silent_id(processes):

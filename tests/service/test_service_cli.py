@@ -16,7 +16,7 @@ from service.cli import main
 from service.runtime import ADAPTED_MODEL_FILE
 from service.state_store import DTC_MEMORY_FILE
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_run_stops_cleanly_on_sigterm_and_saves_its_state(tmp_path):

@@ -21,7 +21,7 @@ from service.state_store import DTC_MEMORY_FILE, StateFileError, StateStore
 
 P0401 = FAMILY_DTC[FaultFamily.EGR]
 LIVE = LiveValues(0.61, 331.2, 3.42, 30.0, True, True)
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def confirmed_memory() -> DtcMemory:

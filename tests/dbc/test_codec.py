@@ -1,19 +1,12 @@
 import pytest
 
-from dbc import load_engine_database
 from dbc.codec import (
     AliveCounterCheck,
     FrameChecksumError,
-    FrameCodec,
     FrameDecodeError,
     FrameLengthError,
     crc8_sae_j1850,
 )
-
-
-@pytest.fixture(scope="module")
-def codec():
-    return FrameCodec(load_engine_database())
 
 
 def test_crc8_check_value():

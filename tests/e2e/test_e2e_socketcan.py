@@ -23,8 +23,9 @@ from pathlib import Path
 
 import can
 import pytest
-from e2e_scenario import CODE, Scenario, only_lost_communication_besides
-from e2e_support import REPO, BusConfig, ProcessGroup, process_group, run_command, wait_for
+
+from tests.e2e.scenario import CODE, Scenario, only_lost_communication_besides
+from tests.e2e.support import REPO, BusConfig, ProcessGroup, process_group, run_command, wait_for
 
 CHANNEL = os.environ.get("AIRPATH_E2E_SOCKETCAN", "")
 if not CHANNEL:

@@ -10,21 +10,16 @@ import copy
 
 import numpy as np
 import pytest
-from service.classifier.training import train_classifier
 
 from dbc.states import STATES, FaultFamily, state_by_slug
 from service.classifier.model_io import default_model_path, load_model
 from service.classifier.online import NonFiniteInputError, OnlineClassifier, size_estimate_percent
+from service.classifier.training import train_classifier
 from simulator.datasets import build_dataset, period_means
 from simulator.modes import Constant, OperatingMode
 from simulator.simulation import EngineSimulation
 
 PRESSURE_OVER_20 = state_by_slug("pressure-over-20")
-
-
-@pytest.fixture(scope="module")
-def shipped() -> OnlineClassifier:
-    return load_model(default_model_path())
 
 
 @pytest.fixture

@@ -1,0 +1,54 @@
+"""Fixtures shared by the test folders, and the check that every test closes its virtual buses.
+
+python-can's ``virtual`` interface keeps a channel while a bus object on it is open; a channel
+still there after a test is a bus the code under test (or the test) never shut down, which on
+a real interface is a leaked socket. The check fails that test by name.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import cantools
+import pytest
+from can.interfaces import virtual
+
+from dbc import load_engine_database
+from dbc.codec import FrameCodec
+from service.classifier.model_io import default_model_path, load_model
+from service.classifier.online import OnlineClassifier
+from tests.e2e.support import ProcessGroup, process_group
+
+
+@pytest.fixture(autouse=True)
+def every_virtual_channel_closed() -> Iterator[None]:
+    with virtual.channels_lock:
+        before = set(virtual.channels)
+    yield
+    with virtual.channels_lock:
+        left_open = sorted(map(str, set(virtual.channels) - before))
+    assert not left_open, f"virtual CAN channels left open by this test: {left_open}"
+
+
+@pytest.fixture(scope="module")
+def database() -> cantools.database.can.Database:
+    """dbc/engine.dbc, loaded strictly once."""
+    return load_engine_database()
+
+
+@pytest.fixture(scope="module")
+def codec(database: cantools.database.can.Database) -> FrameCodec:
+    return FrameCodec(database)
+
+
+@pytest.fixture(scope="module")
+def shipped() -> OnlineClassifier:
+    """The shipped model, once per test module (tests that adapt it take a copy)."""
+    return load_model(default_model_path())
+
+
+@pytest.fixture
+def processes(tmp_path: Path) -> Iterator[ProcessGroup]:
+    """OS processes of one test: stopped, and their logs printed, at the end."""
+    yield from process_group(tmp_path)
