@@ -46,6 +46,7 @@ from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClas
 from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
+from service.diagnostics.verdict import live_values_of, verdict_for
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
 from service.settings import ServiceSettings, SettingsError
@@ -114,6 +115,17 @@ Observer = Callable[[SampleReport], None]
 
 class _WatchdogExpired:
     """Queue marker: a wall-clock sample period passed without any valid sensor frame."""
+
+
+@dataclass(frozen=True)
+class _Period:
+    """What one sample period gives the DTC memory (``sample`` None: no sample)."""
+
+    end_s: float
+    sample: Sample | None
+    diagnosis: Diagnosis | None
+    verdict: SampleVerdict
+    live: LiveValues
 
 
 def _sha256(path: Path) -> str:
@@ -391,71 +403,92 @@ class Service:
             log.exception("failed to process %r; carrying on", outcome)
 
     def _process(self, outcome: Sample | StaleSignals | _WatchdogExpired) -> None:
-        diagnosis: Diagnosis | None = None
-        sample = outcome if isinstance(outcome, Sample) else None
-        if sample is not None:
-            self.counters.samples += 1
-            try:
-                with self._model_lock:
-                    diagnosis = self.classifier.step(sample.x_raw)
-            except NonFiniteInputError as exc:
-                self._error_log.warning("sample not classified: %s", exc)
+        """One sample period: what it says, the DTC memory's record of it, the frames and
+        files that follow, then the observers."""
+        if isinstance(outcome, Sample):
+            period = self._classify(outcome)
+            if period is None:
                 return
-            self.counters.diagnoses += 1
-            if diagnosis.unknown:
-                self.counters.unknown_inputs += 1
-                verdict = SampleVerdict.unknown()
-            elif diagnosis.family is FaultFamily.NONE:
-                verdict = SampleVerdict.fault_free()
-            else:
-                self.counters.fault_diagnoses += 1
-                verdict = SampleVerdict.fault(diagnosis.family, diagnosis.size_estimate_percent)
-            live = LiveValues(
-                manifold_pressure_bar=sample.manifold_pressure_bar,
-                manifold_temperature_k=sample.manifold_temperature_k,
-                engine_speed_krpm=sample.engine_speed_krpm,
-                throttle_deg=sample.throttle_deg,
-                intake_manifold_valid=True,
-                engine_speed_throttle_valid=True,
-            )
-            end_s = sample.end_s
         else:
-            self.counters.stale_periods += 1
-            verdict = SampleVerdict.lost_communication()
-            live = self.live_values()
-            if isinstance(outcome, StaleSignals):
-                end_s = outcome.end_s
-                if not self.communication_lost:
-                    log.warning(
-                        "t=%.2f s: sensor frames stale (%s): no sample, lost communication",
-                        end_s,
-                        ", ".join(outcome.signals),
-                    )
-            else:
-                end_s = self.last_sample_end_s
-                if not self.communication_lost:
-                    log.warning("no valid sensor frame on the wall clock: lost communication")
+            period = self._without_sample(outcome)
+        events, snapshot, status, send_frame = self._record(period)
+        if snapshot is not None:
+            self._persist_events(events, snapshot, period.end_s)
+        if send_frame:
+            self._send_fault_frame(status)
+        self._publish(
+            SampleReport(
+                period.end_s, period.sample, period.diagnosis, events, period.sample is None
+            )
+        )
+
+    def _classify(self, sample: Sample) -> _Period | None:
+        """Classify (and adapt on) one sample; None when it cannot be classified."""
+        self.counters.samples += 1
+        try:
+            with self._model_lock:
+                diagnosis = self.classifier.step(sample.x_raw)
+        except NonFiniteInputError as exc:
+            self._error_log.warning("sample not classified: %s", exc)
+            return None
+        verdict = verdict_for(diagnosis)
+        self.counters.diagnoses += 1
+        if verdict.family is None:
+            self.counters.unknown_inputs += 1
+        elif verdict.family is not FaultFamily.NONE:
+            self.counters.fault_diagnoses += 1
+        return _Period(sample.end_s, sample, diagnosis, verdict, live_values_of(sample))
+
+    def _without_sample(self, outcome: StaleSignals | _WatchdogExpired) -> _Period:
+        """A period with no sample (stale frames, or none on the wall clock): lost
+        communication, with the latest received values."""
+        self.counters.stale_periods += 1
+        if isinstance(outcome, StaleSignals):
+            end_s = outcome.end_s
+            if not self.communication_lost:
+                log.warning(
+                    "t=%.2f s: sensor frames stale (%s): no sample, lost communication",
+                    end_s,
+                    ", ".join(outcome.signals),
+                )
+        else:
+            end_s = self.last_sample_end_s
+            if not self.communication_lost:
+                log.warning("no valid sensor frame on the wall clock: lost communication")
+        return _Period(end_s, None, None, SampleVerdict.lost_communication(), self.live_values())
+
+    def _record(
+        self, period: _Period
+    ) -> tuple[tuple[DtcEvent, ...], dict[str, Any] | None, FaultStatus, bool]:
+        """Under the lock the OBD server reads with: the DTC memory records the verdict.
+        Returns the events, the memory to save (None when nothing changed), the fault status
+        and whether the fault frame is due."""
         with self._lock:
-            if sample is not None and self.communication_lost:
-                log.info("t=%.2f s: sensor frames back", end_s)
-            self.communication_lost = sample is None
-            if diagnosis is not None:
-                self.last_diagnosis = diagnosis
-            events = tuple(self.memory.record(verdict, live))
+            if period.sample is not None and self.communication_lost:
+                log.info("t=%.2f s: sensor frames back", period.end_s)
+            self.communication_lost = period.sample is None
+            if period.diagnosis is not None:
+                self.last_diagnosis = period.diagnosis
+            events = tuple(self.memory.record(period.verdict, period.live))
             snapshot = self.memory.to_dict() if events else None
             status = self._fault_status()
             send_frame = self.pacer.due(status, time.monotonic())
-        if snapshot is not None:
-            self.counters.dtc_events += len(events)
-            self._save_dtc_snapshot(snapshot)
-            for event in events:
-                log.info("t=%.2f s: DTC %s", end_s, event)
-        if send_frame:
-            self._send_fault_frame(status)
-        report = SampleReport(end_s, sample, diagnosis, events, sample is None)
+        return events, snapshot, status, send_frame
+
+    def _persist_events(
+        self, events: tuple[DtcEvent, ...], snapshot: dict[str, Any], end_s: float
+    ) -> None:
+        """Save the DTC memory on every status change (a kill -9 loses no confirmed DTC)."""
+        self.counters.dtc_events += len(events)
+        self._save_dtc_snapshot(snapshot)
+        for event in events:
+            log.info("t=%.2f s: DTC %s", end_s, event)
+
+    def _publish(self, report: SampleReport) -> None:
+        """Wake ``wait_for_sample`` and tell the observers."""
         with self._progress:
-            if math.isfinite(end_s):
-                self.last_sample_end_s = max(self.last_sample_end_s, end_s)
+            if math.isfinite(report.end_s):
+                self.last_sample_end_s = max(self.last_sample_end_s, report.end_s)
             self._progress.notify_all()
         for observer in self._observers:
             observer(report)
