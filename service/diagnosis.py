@@ -15,9 +15,10 @@ what the benchmarks and the log replay run: the same object, no bus, no threads,
   network's outputs only interpolate between the four trained ones (docs/classifier.md,
   departures).
 
-The verdict for DTC memory (``service.diagnostics.memory``) is *unknown* (the monitors do not
-run) for an input unlike anything trained, and for every sample of the trims' learning phase:
-a production ECU reports its monitors "not complete" until its adaptations are learnt.
+The verdict for DTC memory (``service.diagnostics.verdict.verdict_for``) is *unknown* (the
+monitors do not run) for an input unlike anything trained, and for every sample of the trims'
+learning phase: a production ECU reports its monitors "not complete" until its adaptations
+are learnt. After it, a trim held at its bound fails the adaptation monitor (P1110).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from dbc.states import FaultFamily
 from service.classifier.normalisation import MEASUREMENTS
 from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
 from service.diagnostics.memory import SampleVerdict
+from service.diagnostics.verdict import verdict_for
 from service.features.baseline import BaselineTrims
 from service.features.nominal_engine import NominalEngine
 from service.features.residuals import ResidualFrontEnd
@@ -43,7 +45,6 @@ __all__ = [
     "EngineDiagnosis",
     "check_raw",
     "residual_size_percent",
-    "verdict_for",
 ]
 
 Array = NDArray[np.float64]
@@ -96,16 +97,6 @@ def residual_size_percent(
     return 0.0
 
 
-def verdict_for(diagnosis: Diagnosis, size_percent: float, ready: bool = True) -> SampleVerdict:
-    """What one classified sample tells DTC memory: unknown (monitors do not run) when the
-    input is unlike the training data or the monitors are not ready, else the family."""
-    if diagnosis.unknown or not ready:
-        return SampleVerdict.unknown()
-    if diagnosis.family is FaultFamily.NONE:
-        return SampleVerdict.fault_free()
-    return SampleVerdict.fault(diagnosis.family, size_percent)
-
-
 @dataclass(frozen=True)
 class DiagnosisStep:
     """The outcome of one sample."""
@@ -156,7 +147,7 @@ class EngineDiagnosis:
         """
         if self.front_end is None:
             diagnosis = self.classifier.step(x_raw)
-            size = diagnosis.size_estimate_percent if diagnosis.family else 0.0
+            size = 0.0 if diagnosis.family is FaultFamily.NONE else diagnosis.size_estimate_percent
             return DiagnosisStep(diagnosis, verdict_for(diagnosis, size), size, None, True)
         if residuals is None:
             residuals = self.front_end(check_raw(x_raw))
@@ -172,7 +163,9 @@ class EngineDiagnosis:
             )
             self.trims.learn(r, confident)
         size = self._size(diagnosis.family, trimmed)
-        return DiagnosisStep(diagnosis, verdict_for(diagnosis, size, ready), size, r, ready)
+        at_limit = None if self.trims is None or not ready else bool(self.trims.at_limit.any())
+        verdict = verdict_for(diagnosis, size, ready=ready, adaptation_at_limit=at_limit)
+        return DiagnosisStep(diagnosis, verdict, size, r, ready)
 
     def _size(self, family: FaultFamily, trimmed: Array) -> float:
         if family is not self._size_family:

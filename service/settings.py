@@ -14,7 +14,7 @@ import json
 import os
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cantools
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -28,6 +28,8 @@ from dbc import load_engine_database
 from service.bus.sampling import SampleMode
 from service.bus.signal_map import SignalMap, SignalMapError, build_signal_map
 from service.diagnostics.memory import DebounceConfig
+from service.features.baseline import BaselineConfig
+from service.features.nominal_engine import NominalEngine
 from service.obd.ecu_view import DEFAULT_ECU_NAME, DEFAULT_VIN, EcuIdentity
 
 __all__ = [
@@ -157,6 +159,25 @@ class ServiceSettings(BaseSettings):
         description="wall-clock seconds without any valid sensor frame = lost communication "
         "(0: off, for runs in simulated time)",
     )
+    features: Literal["raw", "residual"] | None = Field(
+        None,
+        description="classifier inputs: 'residual' (against the nominal engine, the default "
+        "model) or 'raw' (the paper's four measurements); default: the model file's",
+    )
+    nominal_engine: NominalEngine = Field(
+        default_factory=NominalEngine,
+        description="the engine the residual front end compares with (a [fdi-service."
+        "nominal_engine] table of engine-sim's EngineParameters names; default: nominal)",
+    )
+    trim_learning_s: float = Field(
+        60.0, gt=0, description="baseline trims: seconds of the unconditional learning phase"
+    )
+    trim_time_constant_s: float = Field(
+        3600.0, gt=0, description="baseline trims: time constant after the learning phase"
+    )
+    trim_bound: float = Field(
+        0.05, gt=0, lt=0.5, description="baseline trims: largest trim of each residual"
+    )
     residual_threshold: float | None = Field(
         None, gt=0, lt=1, description="fault threshold r_t of eq. 11 (default: the model's)"
     )
@@ -246,6 +267,7 @@ class ServiceSettings(BaseSettings):
                 "classifier inputs"
             )
         self.signal_map()
+        self.baseline_config()
         return self
 
     def signal_map(
@@ -278,6 +300,15 @@ class ServiceSettings(BaseSettings):
                 "FdiFaultStatus ID of this service"
             )
         return mapping
+
+    def baseline_config(self) -> BaselineConfig:
+        """The baseline trims' learning, from these settings (times in samples)."""
+        period = self.sample_period_s
+        return BaselineConfig(
+            warmup_samples=max(1, round(self.trim_learning_s / period)),
+            time_constant_samples=max(1.0, self.trim_time_constant_s / period),
+            bound=self.trim_bound,
+        )
 
     def obd_ids(self) -> tuple[int, int]:
         """The physical request ID and the response ID (request + 8, ISO 15765-4)."""

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from dbc.states import STATES
-from service.classifier.normalisation import SteadyStateNormaliser
+from service.classifier.normalisation import Normaliser, ResidualScaler, SteadyStateNormaliser
 from service.classifier.online import OnlineClassifier
 from service.classifier.rbf import RBFClassifier
 
@@ -37,12 +37,19 @@ FORMAT_VERSION = 1
 _ARRAYS = ("classes", "centres", "widths", "initial_widths", "weights", "covariance", "history")
 
 
-DEFAULT_MODEL_NAME = "default_model.npz"
+MODEL_NAMES = {"residual": "residual_model.npz", "raw": "raw_model.npz"}
+"""The shipped models (docs/classifier.md, "The shipped models"): the residual front end's
+4:60:17 trained on the ``envelope`` data set (the service's default), and the paper's raw
+inputs' 4:300:17 trained on ``sec5`` as the service samples it."""
 
 
-def default_model_path() -> Path:
-    """The model shipped in the package (trained on the ``sec5`` data set, docs/classifier.md)."""
-    return Path(str(resources.files("service.classifier") / "data" / DEFAULT_MODEL_NAME))
+def default_model_path(features: str = "residual") -> Path:
+    """The shipped model for ``features`` (``"residual"``, the default, or ``"raw"``)."""
+    try:
+        name = MODEL_NAMES[features]
+    except KeyError:
+        raise ValueError(f"features {features!r} is neither 'raw' nor 'residual'") from None
+    return Path(str(resources.files("service.classifier") / "data" / name))
 
 
 class ModelFileError(ValueError):
@@ -69,6 +76,21 @@ def state_table() -> list[dict[str, Any]]:
     ]
 
 
+def _normalisation_meta(normaliser: Normaliser) -> dict[str, Any]:
+    if isinstance(normaliser, ResidualScaler):
+        return {"names": list(normaliser.names), "scales": list(normaliser.scales)}
+    return {"names": list(normaliser.names), "steady_state": list(normaliser.steady_state)}
+
+
+def _normaliser_from_meta(features: object, norm: dict[str, Any]) -> Normaliser:
+    """The normaliser of a model file's metadata (files before ``features`` are raw)."""
+    if features == "residual":
+        return ResidualScaler(tuple(norm["scales"]), tuple(norm["names"]))
+    if features == "raw":
+        return SteadyStateNormaliser(tuple(norm["steady_state"]), tuple(norm["names"]))
+    raise ValueError(f"features {features!r} is neither 'raw' nor 'residual'")
+
+
 def save_model(
     classifier: OnlineClassifier,
     path: str | os.PathLike[str],
@@ -82,10 +104,8 @@ def save_model(
         "format_version": FORMAT_VERSION,
         "hyper_parameters": network.get_params(),
         "training_radius": network.training_radius_,
-        "normalisation": {
-            "names": list(classifier.normaliser.names),
-            "steady_state": list(classifier.normaliser.steady_state),
-        },
+        "features": classifier.features,
+        "normalisation": _normalisation_meta(classifier.normaliser),
         "online": {
             "residual_window": classifier.residual_window,
             "threshold": classifier.threshold,
@@ -191,8 +211,7 @@ def load_model(path: str | os.PathLike[str]) -> OnlineClassifier:
         network.weights_ = arrays["weights"].astype(np.float64)
         network.covariance_ = arrays["covariance"].astype(np.float64)
         network.training_radius_ = float(meta["training_radius"])
-        norm = meta["normalisation"]
-        normaliser = SteadyStateNormaliser(tuple(norm["steady_state"]), tuple(norm["names"]))
+        normaliser = _normaliser_from_meta(meta.get("features", "raw"), meta["normalisation"])
         online = meta["online"]
         classifier = OnlineClassifier(
             network,

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dbc.states import STATES, EngineState, FaultFamily
-from service.classifier.normalisation import SteadyStateNormaliser
+from service.classifier.normalisation import Normaliser, ResidualScaler
 from service.classifier.rbf import RBFClassifier
 
 __all__ = [
@@ -107,7 +107,9 @@ def _estimate(
 
 class OnlineClassifier:
     """A fitted RBF network run on-line as Fig. 4, on raw measurement vectors
-    ``[throttle_deg, manifold_pressure_bar, manifold_temperature_k, engine_speed_krpm]``.
+    ``[throttle_deg, manifold_pressure_bar, manifold_temperature_k, engine_speed_krpm]``
+    (a :class:`SteadyStateNormaliser`) or on residual vectors (a :class:`ResidualScaler`,
+    ``service.features``); :attr:`features` says which.
 
     ``adapt=False`` keeps the network fixed (the paper's non-adaptive classifier).
     ``residual_window`` is M of eq. 10, ``threshold`` r_t of eq. 11.
@@ -116,7 +118,7 @@ class OnlineClassifier:
     def __init__(
         self,
         network: RBFClassifier,
-        normaliser: SteadyStateNormaliser,
+        normaliser: Normaliser,
         *,
         residual_window: int = 1,
         threshold: float = 0.5,
@@ -131,7 +133,7 @@ class OnlineClassifier:
                 f"the network's classes {network.classes_.tolist()} are not the "
                 f"{len(states)} Table 1 states 0-{len(states) - 1}"
             )
-        if network.centres_.shape[1] != len(normaliser.steady_state):
+        if network.centres_.shape[1] != len(normaliser.names):
             raise ValueError("the network's inputs and the normaliser's measurements differ")
         if not (math.isfinite(threshold) and threshold > 0):
             raise ValueError(f"threshold r_t={threshold} must be a positive number")
@@ -152,6 +154,11 @@ class OnlineClassifier:
         self._no_fault_target = np.zeros(len(states))
         self._no_fault_target[0] = 1.0
         self.residual_window = int(residual_window)  # validates, then reset()
+
+    @property
+    def features(self) -> str:
+        """``"raw"`` or ``"residual"``: what :meth:`step` takes."""
+        return "residual" if isinstance(self.normaliser, ResidualScaler) else "raw"
 
     @property
     def residual_window(self) -> int:

@@ -1,11 +1,14 @@
 """``fdi-service train``: off-line training of the RBF classifier on a simulator data set.
 
+    fdi-service train --build envelope --period-mean 0.5 --features residual \
+        --test-sets none --out service/classifier/data/residual_model.npz
     fdi-service train --build sec5 --period-mean 0.5 --hidden 300 \
-        --out service/classifier/data/default_model.npz
+        --out service/classifier/data/raw_model.npz
 
-regenerates the shipped default model (docs/classifier.md, "The shipped model"): ``--build``
+regenerate the shipped models (docs/classifier.md, "The shipped models"): ``--build``
 simulates the data set in-process (as ``engine-sim dataset`` would), ``--period-mean`` makes
-each row the mean of a service period's frames. ``--data FILE`` trains on a data set file
+each row the mean of a service period's frames, ``--features residual`` trains on the
+residual front end's outputs (``service.features``) instead of the raw measurements. ``--data FILE`` trains on a data set file
 instead. By default the paper's two test sets of ``sec5`` (26 -> 34 and 34 -> 26 deg,
 Sec. 5.2) are held out of training and the fixed and adaptive classifiers are scored on them.
 """
@@ -20,7 +23,8 @@ import numpy as np
 
 from service.classifier.model_io import save_model
 from service.classifier.online import misclassified
-from service.classifier.training import train_classifier
+from service.classifier.training import residual_rows, train_classifier
+from service.features.nominal_engine import NominalEngine
 from simulator.datasets import (
     DEFAULT_NOISE,
     TABLE2_STEPS,
@@ -49,8 +53,10 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
         description="Off-line training of Sec. 3.2/5.2: k-means centres, P-nearest widths, "
         "batch least-squares weights; then the fixed and adaptive classifiers are scored "
         "on the held-out sets.",
-        epilog="the shipped model: fdi-service train --build sec5 --period-mean 0.5 "
-        "--hidden 300 --out service/classifier/data/default_model.npz; from a file: "
+        epilog="the shipped models: fdi-service train --build envelope --period-mean 0.5 "
+        "--features residual --test-sets none --out service/classifier/data/residual_model.npz"
+        " and fdi-service train --build sec5 --period-mean 0.5 --hidden 300 "
+        "--out service/classifier/data/raw_model.npz; from a file: "
         "engine-sim dataset sec5 --out sec5.npz && "
         "fdi-service train --data sec5.npz --out model.npz",
     )
@@ -85,6 +91,20 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
         default="paper",
         help="set ids held out of training, comma-separated, or 'none'; default 'paper': "
         "those of the two test sets of Sec. 5.2 in a sec5 data set, none otherwise",
+    )
+    parser.add_argument(
+        "--features",
+        choices=("raw", "residual"),
+        default="raw",
+        help="the classifier's inputs: the raw measurements (the paper, default) or their "
+        "residuals against the nominal engine (the service's default model)",
+    )
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=8.0,
+        metavar="S",
+        help="with --features residual: seconds left out at the start of each run (8)",
     )
     parser.add_argument("--residual-window", type=int, default=1, help="M of eq. 10 (1)")
     parser.add_argument("--threshold", type=float, default=0.5, help="r_t of eq. 11 (0.5)")
@@ -130,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
         parser.error(f"--p-nearest {args.p_nearest}: must be between 1 and --hidden - 1")
     if args.residual_window < 1:
         parser.error(f"--residual-window {args.residual_window}: must be >= 1")
+    if not args.settle >= 0:
+        parser.error(f"--settle {args.settle}: must be >= 0")
     if not args.threshold > 0:
         parser.error(f"--threshold {args.threshold}: must be > 0")
     try:
@@ -141,6 +163,8 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             residual_window=args.residual_window,
             threshold=args.threshold,
+            features=args.features,
+            settle_s=args.settle,
         )
     except ValueError as exc:
         parser.error(f"cannot train on {source}: {exc}")
@@ -154,11 +178,14 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_score:
         for set_id in test_sets:
             part = dataset.subset([set_id])
-            fixed = misclassified(classifier, part.X, part.state, adapt=False)
-            adaptive = misclassified(classifier, part.X, part.state, adapt=True)
+            inputs, states = part.X, part.state
+            if args.features == "residual":
+                inputs, states, _ = residual_rows(part, NominalEngine(), args.settle)
+            fixed = misclassified(classifier, inputs, states, adapt=False)
+            adaptive = misclassified(classifier, inputs, states, adapt=True)
             print(
-                f"test set {set_id}: misclassified {fixed}/{len(part)} fixed, "
-                f"{adaptive}/{len(part)} adaptive"
+                f"test set {set_id}: misclassified {fixed}/{len(states)} fixed, "
+                f"{adaptive}/{len(states)} adaptive"
             )
     return 0
 

@@ -13,6 +13,7 @@ pressure-sensor    P0106  Manifold Absolute Pressure/Barometric Pressure Circuit
                           Range/Performance
 temp-sensor        P0111  Intake Air Temperature Sensor 1 Circuit Range/Performance
 (stale frames)     U0100  Lost Communication With ECM/PCM "A"
+(trims at limit)   P1110  Air Path Adaptation At Limit (manufacturer-controlled code)
 =================  =====  ============================================================
 """
 
@@ -22,6 +23,7 @@ from dbc.j2012 import Dtc
 from dbc.states import FaultFamily
 
 __all__ = [
+    "ADAPTATION_LIMIT_DTC",
     "FAMILY_DTC",
     "LOST_COMMUNICATION_DTC",
     "dtc_for_family",
@@ -42,6 +44,12 @@ FAMILY_DTC: dict[FaultFamily, Dtc] = {
 # actuator module, would claim a module this network does not have.)
 LOST_COMMUNICATION_DTC = Dtc.parse("U0100")
 
+# The residual front end's baseline trims held at their bound (service/features/baseline.py):
+# the engine drifted further than the adaptation may absorb, as a fuel system's "trim at
+# limit". J2012 has no generic code for an air-path model adaptation; P1xxx codes are
+# manufacturer-controlled, so this ECU defines its own (docs/obd.md).
+ADAPTATION_LIMIT_DTC = Dtc.parse("P1110")
+
 
 def dtc_for_family(family: FaultFamily) -> Dtc:
     """The DTC a fault family sets; ``ValueError`` for ``FaultFamily.NONE``."""
@@ -52,7 +60,7 @@ def dtc_for_family(family: FaultFamily) -> Dtc:
 
 
 def family_for_dtc(dtc: Dtc) -> FaultFamily | None:
-    """The fault family behind a DTC, None for the lost-communication code."""
+    """The fault family behind a DTC, None for the lost-communication and adaptation codes."""
     for family, code in FAMILY_DTC.items():
         if code == dtc:
             return family

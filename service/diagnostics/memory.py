@@ -7,11 +7,12 @@ is service 04. No files, clocks or threads: the caller persists :meth:`to_dict` 
 :meth:`record` reports a change (service/state_store.py).
 
 One monitor per DTC of service/diagnostics/dtc_table.py. For each sample a monitor either
-*fails* (the classifier decides its fault family, or for U0100 the sensor frames are stale),
-*passes* (the sample is classified and decides anything else), or *does not run* (the
-classifier cannot decide: an unknown input, or no sample because communication is lost). The
-rules (docs/obd.md maps them
-onto OBD-II's drive-cycle rules):
+*fails* (the classifier decides its fault family; for U0100 the sensor frames are stale; for
+P1110 a baseline trim is held at its bound), *passes* (the sample is classified and decides
+anything else; for P1110 the trims are within their bounds), or *does not run* (the
+classifier cannot decide: an unknown input, or no sample because communication is lost; P1110
+also with raw features, which have no trims). The rules (docs/obd.md maps them onto OBD-II's
+drive-cycle rules):
 
 - ``pending_after_samples`` consecutive failing samples: the DTC is *pending* (mode 07) and,
   if no freeze frame is held, the freeze frame is stored;
@@ -37,7 +38,12 @@ from typing import Any
 
 from dbc.j2012 import Dtc
 from dbc.states import FaultFamily
-from service.diagnostics.dtc_table import FAMILY_DTC, LOST_COMMUNICATION_DTC, family_for_dtc
+from service.diagnostics.dtc_table import (
+    ADAPTATION_LIMIT_DTC,
+    FAMILY_DTC,
+    LOST_COMMUNICATION_DTC,
+    family_for_dtc,
+)
 from service.diagnostics.live_values import LiveValues
 
 __all__ = [
@@ -57,7 +63,11 @@ __all__ = [
 STATE_VERSION = 1
 """Version of the :meth:`DtcMemory.to_dict` layout; :meth:`DtcMemory.from_dict` refuses others."""
 
-MONITORED_DTCS: tuple[Dtc, ...] = (*FAMILY_DTC.values(), LOST_COMMUNICATION_DTC)
+MONITORED_DTCS: tuple[Dtc, ...] = (
+    *FAMILY_DTC.values(),
+    LOST_COMMUNICATION_DTC,
+    ADAPTATION_LIMIT_DTC,
+)
 
 # Mode 06 limits on the estimated fault size: half the smallest Table 1 fault of each family
 # (leak 5 %, EGR 25 % closed, sensors +/-10 %), so that a size test would pass a healthy
@@ -124,11 +134,14 @@ class SampleVerdict:
 
     ``family`` is the fault family the classifier decides (``FaultFamily.NONE`` = no fault),
     or None when it cannot decide (unknown input) or no sample was classified.
+    ``adaptation_at_limit``: some baseline trim is held at its bound (None: no trims, or not
+    learnt yet).
     """
 
     family: FaultFamily | None
     size_estimate_percent: float = 0.0
     communication_lost: bool = False
+    adaptation_at_limit: bool | None = None
 
     def __post_init__(self) -> None:
         if self.communication_lost and self.family is not None:
@@ -357,8 +370,10 @@ class DtcMemory:
         self.samples_recorded += 1
         for dtc, record in self._records.items():
             family = family_for_dtc(dtc)
-            if family is None:  # the communication monitor runs on every sample
+            if dtc == LOST_COMMUNICATION_DTC:  # runs on every sample
                 failing: bool | None = verdict.communication_lost
+            elif dtc == ADAPTATION_LIMIT_DTC:  # runs where the front end has trims
+                failing = verdict.adaptation_at_limit
             elif verdict.family is None:
                 failing = None
             else:

@@ -18,13 +18,23 @@ from service.diagnostics.memory import SampleVerdict
 __all__ = ["live_values_of", "verdict_for"]
 
 
-def verdict_for(diagnosis: Diagnosis) -> SampleVerdict:
-    """The verdict of one classified sample."""
-    if diagnosis.unknown:
-        return SampleVerdict.unknown()
+def verdict_for(
+    diagnosis: Diagnosis,
+    size_percent: float | None = None,
+    *,
+    ready: bool = True,
+    adaptation_at_limit: bool | None = None,
+) -> SampleVerdict:
+    """The verdict of one classified sample: unknown (no fault monitor runs) for an input
+    unlike the training data or while the monitors are not ready (the baseline trims'
+    learning phase), else its family with ``size_percent`` (default: the classifier's
+    estimate)."""
+    size = diagnosis.size_estimate_percent if size_percent is None else size_percent
+    if diagnosis.unknown or not ready:
+        return SampleVerdict(None, adaptation_at_limit=adaptation_at_limit)
     if diagnosis.family is FaultFamily.NONE:
-        return SampleVerdict.fault_free()
-    return SampleVerdict.fault(diagnosis.family, diagnosis.size_estimate_percent)
+        return SampleVerdict(FaultFamily.NONE, adaptation_at_limit=adaptation_at_limit)
+    return SampleVerdict(diagnosis.family, size, adaptation_at_limit=adaptation_at_limit)
 
 
 def live_values_of(sample: Sample) -> LiveValues:
