@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import math
 import os
 import platform
 import time
@@ -45,6 +44,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from simulator.batch import EngineRun, simulate_frames
+from simulator.engines import production_batch
 
 from dbc import load_engine_database
 from dbc.states import STATES, FaultFamily
@@ -57,9 +58,7 @@ from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEventKind, DtcMemory
 from service.features.baseline import BaselineTrims
 from service.features.residuals import ResidualFrontEnd
-from simulator.batch import EngineRun, simulate_frames
 from simulator.broadcast import SIGNAL_SOURCES
-from simulator.engines import production_batch
 from simulator.faults import Fault
 from simulator.modes import parse_mode
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
@@ -562,7 +561,7 @@ def _summary(cells: Sequence[Cell], slow: Sequence[SlowLeak]) -> list[str]:
         "leak 5 % and EGR 25 % confirmed",
         ">= 90 %",
         [
-            _pct(np.mean([x.confirmed_after_s is not None for x in faulty[c] if x.small]))
+            _pct(float(np.mean([x.confirmed_after_s is not None for x in faulty[c] if x.small])))
             for c in CONFIGS
         ],
     )
@@ -803,8 +802,12 @@ def _train_models(
         raw_path,
         residual_path,
         f"4:60:17 on raw measurements, trained here on `envelope` (seed {seed})",
-        f"`{residual_path.relative_to(ROOT) if residual_path.is_relative_to(ROOT) else residual_path}`",
+        f"`{_shown(residual_path)}`",
     )
+
+
+def _shown(path: Path) -> Path:
+    return path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
 
 
 def main(argv: Sequence[str] | None = None) -> int:

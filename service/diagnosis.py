@@ -61,7 +61,11 @@ def check_raw(x_raw: ArrayLike) -> Array:
     if x.shape != (len(MEASUREMENTS),):
         raise ValueError(f"expected {len(MEASUREMENTS)} measurements, got shape {x.shape}")
     if not np.all(np.isfinite(x)):
-        bad = [f"{n}={v}" for n, v in zip(MEASUREMENTS, x.tolist(), strict=True) if not math.isfinite(v)]
+        bad = [
+            f"{n}={v}"
+            for n, v in zip(MEASUREMENTS, x.tolist(), strict=True)
+            if not math.isfinite(v)
+        ]
         raise NonFiniteInputError(f"non-finite measurement {', '.join(bad)}; sample ignored")
     return x
 

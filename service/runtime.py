@@ -15,8 +15,9 @@ Threads, each with one job:
 
 The classifier's clock is the frames' time stamps (service/bus/sampling.py); the wall clock only
 paces housekeeping. State lives in the state directory: ``dtc-memory.json`` (written on every
-DTC status change, so a kill -9 loses no confirmed DTC) and ``adapted-model.npz`` (the
-classifier as it has adapted, saved every ``save_interval_s`` and at shutdown).
+DTC status change, so a kill -9 loses no confirmed DTC), ``adapted-model.npz`` (the
+classifier as it has adapted) and ``baseline-trims.json`` (the residual front end's learnt
+trims, service/features/baseline.py), both saved every ``save_interval_s`` and at shutdown.
 """
 
 from __future__ import annotations
@@ -43,10 +44,13 @@ from service.bus.sampling import Sample, SampleAssembler, StaleSignals, WallCloc
 from service.bus.signal_map import CLASSIFIER_INPUTS, SignalMap
 from service.classifier.model_io import ModelFileError, default_model_path, load_model, save_model
 from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
+from service.diagnosis import DiagnosisStep, EngineDiagnosis
 from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
-from service.diagnostics.verdict import live_values_of, verdict_for
+from service.diagnostics.verdict import live_values_of
+from service.features.baseline import BaselineTrims
+from service.features.residuals import ResidualFrontEnd
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
 from service.settings import ServiceSettings, SettingsError
@@ -54,6 +58,7 @@ from service.state_store import DTC_MEMORY_FILE, StateStore
 
 __all__ = [
     "ADAPTED_MODEL_FILE",
+    "TRIMS_FILE",
     "Service",
     "ServiceCounters",
     "SampleReport",
@@ -63,6 +68,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 ADAPTED_MODEL_FILE = "adapted-model.npz"
+TRIMS_FILE = "baseline-trims.json"
+# A signal whose frames come this much faster than its DBC cycle is being replayed faster
+# than real time (a simulator at --speed N over a hub that stamps frames on arrival).
+_FAST_FRAMES_FACTOR = 1.5
 # LiveValues holds one validity flag per pair of inputs (the two frames of engine.dbc).
 _VALIDITY_FLAGS = (
     ("engine_speed_throttle_valid", ("engine_speed_krpm", "throttle_deg")),
@@ -139,7 +148,7 @@ def load_classifier(settings: ServiceSettings, store: StateStore) -> tuple[Onlin
     learned from the same base model (same SHA-256); a corrupt one is set aside by name.
     Raises :class:`ModelFileError` when the base model itself cannot be read.
     """
-    base = settings.model or default_model_path()
+    base = settings.model or default_model_path(settings.features or "residual")
     if not base.is_file():
         raise ModelFileError(base, "no such file")
     base_sha = _sha256(base)
@@ -177,7 +186,32 @@ def load_classifier(settings: ServiceSettings, store: StateStore) -> tuple[Onlin
         classifier.threshold = settings.residual_threshold
     elif isinstance(base_threshold, int | float):
         classifier.threshold = float(base_threshold)
+    if settings.features is not None and classifier.features != settings.features:
+        raise SettingsError(
+            f"setting features: {settings.features!r}, but the model {base} takes "
+            f"{classifier.features!r} inputs"
+        )
     return classifier, origin
+
+
+def diagnosis_pipeline(
+    classifier: OnlineClassifier, settings: ServiceSettings, store: StateStore
+) -> EngineDiagnosis:
+    """The per-sample diagnosis for the classifier's inputs; with residual features, the
+    front end on the settings' nominal engine and the trims learnt so far (a corrupt trims
+    file is set aside by name and the learning phase starts again)."""
+    if classifier.features == "raw":
+        return EngineDiagnosis(classifier)
+    front_end = ResidualFrontEnd(settings.nominal_engine, period_s=settings.sample_period_s)
+    config = settings.baseline_config()
+
+    def parse(data: object) -> BaselineTrims:
+        trims = BaselineTrims(config=config)
+        trims.load_dict(data)
+        return trims
+
+    trims = store.load(TRIMS_FILE, parse) or BaselineTrims(config=config)
+    return EngineDiagnosis(classifier, front_end, trims)
 
 
 def sensor_filters(
@@ -233,6 +267,13 @@ class Service:
         self.store = StateStore(settings.state_dir)
         self.memory: DtcMemory = self.store.load_dtc_memory(settings.debounce_config())
         self.classifier, self.model_origin = load_classifier(settings, self.store)
+        self.diagnosis: EngineDiagnosis = diagnosis_pipeline(
+            self.classifier, settings, self.store
+        )
+        self.last_step: DiagnosisStep | None = None
+        self._trims_were_learning = self._trims_learning()
+        self._trims_limit_reported = False
+        self._fast_frames_reported = False
         self.identity = settings.identity()
         self.counters = ServiceCounters()
         self.sampler = SampleAssembler(
@@ -423,15 +464,18 @@ class Service:
         )
 
     def _classify(self, sample: Sample) -> _Period | None:
-        """Classify (and adapt on) one sample; None when it cannot be classified."""
+        """Diagnose (and adapt on) one sample; None when it cannot be classified."""
         self.counters.samples += 1
+        self._check_frame_rate(sample)
         try:
             with self._model_lock:
-                diagnosis = self.classifier.step(sample.x_raw)
+                step = self.diagnosis.step(sample.x_raw)
         except NonFiniteInputError as exc:
             self._error_log.warning("sample not classified: %s", exc)
             return None
-        verdict = verdict_for(diagnosis)
+        self.last_step = step
+        self._report_trims(step, sample.end_s)
+        diagnosis, verdict = step.diagnosis, step.verdict
         self.counters.diagnoses += 1
         if verdict.family is None:
             self.counters.unknown_inputs += 1
@@ -439,10 +483,60 @@ class Service:
             self.counters.fault_diagnoses += 1
         return _Period(sample.end_s, sample, diagnosis, verdict, live_values_of(sample))
 
+    def _trims_learning(self) -> bool:
+        trims = self.diagnosis.trims
+        return trims is not None and bool(trims.learning)
+
+    def _report_trims(self, step: DiagnosisStep, end_s: float) -> None:
+        """Say once when the learning phase ends and once when a trim reaches its bound."""
+        trims = self.diagnosis.trims
+        if trims is None:
+            return
+        if self._trims_were_learning and not trims.learning:
+            log.info(
+                "t=%.2f s: baseline trims learnt (%s); air-path monitors ready",
+                end_s,
+                _trims_text(trims),
+            )
+        self._trims_were_learning = bool(trims.learning)
+        at_limit = bool(step.verdict.adaptation_at_limit)
+        if at_limit and not self._trims_limit_reported:
+            log.warning(
+                "t=%.2f s: baseline trims at their bound +-%.1f %% (%s): the engine has drifted "
+                "further than the adaptation absorbs",
+                end_s,
+                100.0 * trims.config.bound,
+                _trims_text(trims),
+            )
+        self._trims_limit_reported = at_limit
+
+    def _check_frame_rate(self, sample: Sample) -> None:
+        """Warn once when frames arrive faster than their DBC cycle: each sample then
+        averages more engine time than its period (the time base is the frames' stamps)."""
+        if self._fast_frames_reported:
+            return
+        for name, count in zip(CLASSIFIER_INPUTS, sample.frame_counts, strict=True):
+            expected = self.signal_map.expected_frames(name, sample.end_s - sample.start_s)
+            if expected and count > _FAST_FRAMES_FACTOR * expected:
+                self._fast_frames_reported = True
+                log.warning(
+                    "t=%.2f s: %s arrives %.1fx faster than its DBC cycle: each %.2f s sample "
+                    "averages about %.1f s of engine time (a log or simulator replayed faster "
+                    "than real time?); the speed model and the trims assume real time",
+                    sample.end_s,
+                    name,
+                    count / expected,
+                    sample.end_s - sample.start_s,
+                    (sample.end_s - sample.start_s) * count / expected,
+                )
+                return
+
     def _without_sample(self, outcome: StaleSignals | _WatchdogExpired) -> _Period:
         """A period with no sample (stale frames, or none on the wall clock): lost
         communication, with the latest received values."""
         self.counters.stale_periods += 1
+        with self._model_lock:
+            self.diagnosis.reset()  # the speed model restarts from the next measured speed
         if isinstance(outcome, StaleSignals):
             end_s = outcome.end_s
             if not self.communication_lost:
@@ -507,8 +601,12 @@ class Service:
     # --- fault frame ---------------------------------------------------------------------
 
     def _fault_status(self) -> FaultStatus:
+        step = self.last_step
         return fault_status(
-            self.last_diagnosis, self.memory, communication_lost=self.communication_lost
+            self.last_diagnosis,
+            self.memory,
+            communication_lost=self.communication_lost,
+            size_percent=None if step is None else step.size_percent,
         )
 
     def _send_fault_frame(self, status: FaultStatus) -> None:
@@ -644,7 +742,28 @@ class Service:
         try:
             with self._model_lock:
                 save_model(self.classifier, self.store.path(ADAPTED_MODEL_FILE))
+                trims = self.diagnosis.trims
+                trims_state = None if trims is None else trims.to_dict()
         except OSError as exc:
             self._error_log.warning("adapted model not saved to %s: %s", self.store.directory, exc)
         else:
             self.counters.saves += 1
+        if trims_state is not None:
+            try:
+                self.store.write_json(TRIMS_FILE, trims_state)
+            except OSError as exc:
+                self._error_log.warning("trims not saved to %s: %s", self.store.directory, exc)
+
+    def relearn(self) -> None:
+        """Forget the baseline trims (after a repair): the next samples are a new learning
+        phase, during which the air-path monitors do not run."""
+        with self._model_lock:
+            if self.diagnosis.trims is not None:
+                self.diagnosis.trims.reset()
+                self._trims_were_learning = True
+                log.info("baseline trims reset: a new learning phase starts")
+
+
+def _trims_text(trims: BaselineTrims) -> str:
+    names = ("pressure", "temperature", "air flow", "speed")
+    return ", ".join(f"{n} {100.0 * v:+.2f} %" for n, v in zip(names, trims.trims, strict=True))

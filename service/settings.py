@@ -170,7 +170,7 @@ class ServiceSettings(BaseSettings):
         "nominal_engine] table of engine-sim's EngineParameters names; default: nominal)",
     )
     trim_learning_s: float = Field(
-        60.0, gt=0, description="baseline trims: seconds of the unconditional learning phase"
+        10.0, gt=0, description="baseline trims: seconds of the unconditional learning phase"
     )
     trim_time_constant_s: float = Field(
         3600.0, gt=0, description="baseline trims: time constant after the learning phase"

@@ -44,8 +44,15 @@ def codec(database: cantools.database.can.Database) -> FrameCodec:
 
 @pytest.fixture(scope="module")
 def shipped() -> OnlineClassifier:
-    """The shipped model, once per test module (tests that adapt it take a copy)."""
-    return load_model(default_model_path())
+    """The shipped raw-input model (the paper's inputs), once per test module (tests that
+    adapt it take a copy)."""
+    return load_model(default_model_path("raw"))
+
+
+@pytest.fixture(scope="module")
+def shipped_residual() -> OnlineClassifier:
+    """The shipped residual-input model (the service's default)."""
+    return load_model(default_model_path("residual"))
 
 
 @pytest.fixture

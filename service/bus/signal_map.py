@@ -140,6 +140,15 @@ class SignalMap:
             if s.frame_id == frame_id and s.signal in decoded
         }
 
+    def expected_frames(self, input_name: str, period_s: float) -> float | None:
+        """How many frames of the input's message a period holds at the DBC's cycle time
+        (``GenMsgCycleTime``); None when the DBC gives no cycle."""
+        for s in self.sources:
+            if s.input_name == input_name:
+                cycle_ms = self.database.get_message_by_frame_id(s.frame_id).cycle_time
+                return None if not cycle_ms else period_s * 1000.0 / cycle_ms
+        return None
+
     def describe(self) -> str:
         return ", ".join(
             f"{s.input_name}={s.message}.{s.signal} (0x{s.frame_id:03X}, x{s.conversion.scale:g}"

@@ -24,6 +24,7 @@ from typing import Any
 
 import can
 import can.cli
+import pydantic
 
 from service.classifier.model_io import ModelFileError
 from service.runtime import Service
@@ -85,7 +86,11 @@ def add_settings_arguments(parser: argparse.ArgumentParser, *, skip: tuple[str, 
         }
         if isinstance(kind, type) and issubclass(kind, enum.Enum):
             options["choices"] = [member.value for member in kind]
-        elif typing.get_origin(kind) is dict:
+        elif typing.get_origin(kind) is typing.Literal:
+            options["choices"] = list(typing.get_args(kind))
+        elif typing.get_origin(kind) is dict or (
+            isinstance(kind, type) and issubclass(kind, pydantic.BaseModel)
+        ):
             options.update(type=json.loads, metavar="JSON")  # a table of the settings file
         else:
             options["type"] = _integer if kind is int else kind
@@ -118,6 +123,12 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     can.cli.add_bus_arguments(parser)
     add_settings_arguments(parser)
     parser.add_argument("--log-json", action="store_true", help="log one JSON object per line")
+    parser.add_argument(
+        "--relearn",
+        action="store_true",
+        help="forget the learnt baseline trims first (after a repair): a new learning phase, "
+        "during which the air-path monitors do not run",
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -156,6 +167,8 @@ def run(args: argparse.Namespace) -> int:
             stop.set()
 
         previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        if args.relearn:
+            service.relearn()
         service.start()
         try:
             while not stop.wait(0.5):

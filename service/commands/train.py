@@ -8,9 +8,10 @@
 regenerate the shipped models (docs/classifier.md, "The shipped models"): ``--build``
 simulates the data set in-process (as ``engine-sim dataset`` would), ``--period-mean`` makes
 each row the mean of a service period's frames, ``--features residual`` trains on the
-residual front end's outputs (``service.features``) instead of the raw measurements. ``--data FILE`` trains on a data set file
-instead. By default the paper's two test sets of ``sec5`` (26 -> 34 and 34 -> 26 deg,
-Sec. 5.2) are held out of training and the fixed and adaptive classifiers are scored on them.
+residual front end's outputs (``service.features``) instead of the raw measurements.
+``--data FILE`` trains on a data set file instead. By default the paper's two test sets of
+``sec5`` (26 -> 34 and 34 -> 26 deg, Sec. 5.2) are held out of training and the fixed and
+adaptive classifiers are scored on them.
 """
 
 from __future__ import annotations

@@ -100,9 +100,14 @@ class FaultStatus:
 
 
 def fault_status(
-    diagnosis: Diagnosis | None, memory: DtcMemory, *, communication_lost: bool
+    diagnosis: Diagnosis | None,
+    memory: DtcMemory,
+    *,
+    communication_lost: bool,
+    size_percent: float | None = None,
 ) -> FaultStatus:
-    """The frame's content from the latest diagnosis and the DTC memory.
+    """The frame's content from the latest diagnosis and the DTC memory; ``size_percent``
+    is the reported fault size (default: the classifier's estimate).
 
     ``diagnosis`` is None before the first classified sample. While communication is lost the
     classifier's fields say so (type 6, state not available), whatever the last diagnosis was.
@@ -125,7 +130,7 @@ def fault_status(
         return replace(frame, fault_type=FaultType.COMMUNICATION_LOST, sensor_comm_lost=True)
     if diagnosis is None:
         return frame
-    size = diagnosis.size_estimate_percent
+    size = diagnosis.size_estimate_percent if size_percent is None else size_percent
     return replace(
         frame,
         fault_type=FaultType.UNKNOWN if diagnosis.unknown else _FAMILY_FAULT_TYPE[diagnosis.family],

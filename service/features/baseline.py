@@ -44,7 +44,7 @@ STATE_VERSION = 1
 class BaselineConfig:
     """How the trims learn (see the module docstring)."""
 
-    warmup_samples: int = 120
+    warmup_samples: int = 20
     time_constant_samples: float = 7200.0
     bound: float = 0.05
     confidence: float = 0.7

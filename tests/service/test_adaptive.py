@@ -85,7 +85,7 @@ def test_persistent_fault_keeps_being_reported_and_is_not_learned_as_normal(clas
     assert final.outputs[0] < probe.threshold
 
     # without target modification (always learning 'no fault') the fault is learned as normal
-    naive = load_model(default_model_path())
+    naive = load_model(default_model_path("raw"))
     no_fault = np.eye(len(STATES))[0]
     for x in samples:
         naive.network.adapt_one(naive.normaliser.normalise(x), no_fault)

@@ -148,7 +148,7 @@ def test_failed_save_leaves_the_old_file_intact(shipped, tmp_path):
     assert list(tmp_path.iterdir()) == [path]
 
 
-def test_regenerating_the_default_model_reproduces_it(shipped, tmp_path):
+def test_regenerating_the_raw_model_reproduces_it(shipped, tmp_path):
     """The documented command, `fdi-service train --build sec5 --period-mean 0.5 --hidden 300
     --out ...`, simulates sec5 as the service samples it and reproduces the shipped arrays."""
     held_out = [TABLE2_STEPS.index((26, 34)), TABLE2_STEPS.index((34, 26))]
@@ -170,6 +170,29 @@ def test_regenerating_the_default_model_reproduces_it(shipped, tmp_path):
     assert regenerated.network.get_params() == shipped.network.get_params()
     assert regenerated.normaliser == shipped.normaliser
     assert regenerated.provenance == shipped.provenance
+
+
+def test_regenerating_the_residual_model_reproduces_it(shipped_residual, tmp_path):
+    """The documented command for the service's default model, `fdi-service train --build
+    envelope --period-mean 0.5 --features residual --test-sets none --out ...`."""
+    assert shipped_residual.features == "residual"
+    assert shipped_residual.provenance["dataset"] == "envelope"
+    out = tmp_path / "regenerated.npz"
+    parser = argparse.ArgumentParser()
+    train_cli.add_parser(parser.add_subparsers(), "train")
+    argv = ["train", "--build", "envelope", "--period-mean", "0.5", "--features", "residual"]
+    argv += ["--test-sets", "none", "--no-score", "--quiet", "--out", str(out)]
+    args = parser.parse_args(argv)
+    assert args.func(args) == 0
+    regenerated = load_model(out)
+    for name in ARRAYS:
+        np.testing.assert_allclose(
+            getattr(regenerated.network, name),
+            getattr(shipped_residual.network, name),
+            rtol=1e-9,
+        )
+    assert regenerated.normaliser == shipped_residual.normaliser
+    assert regenerated.provenance == shipped_residual.provenance
 
 
 def test_train_cli_rejects_bad_options(tmp_path, capsys):
