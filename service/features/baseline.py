@@ -9,10 +9,13 @@ bound is reached. The trims here do the same for the four residuals of
 ``service.features.residuals``:
 
 1. **Learning phase** (first start, or after a repair when the trims are reset): the first
-   ``warmup_samples`` samples are learnt unconditionally, as their running mean. Gated from
-   the start (learning only what the classifier calls healthy), the trims would never move on
-   exactly the engines that need them: their offsets make the classifier call them faulty.
-   During this phase the air-path monitors are not ready (no DTC is set from them).
+   ``warmup_samples`` samples are learnt whatever the classifier says, as their running
+   mean. Gated from the start (learning only what the classifier calls healthy), the trims
+   would never move on exactly the engines that need them: their offsets make the classifier
+   call them faulty. Only a sample with a residual beyond ``gross_limit`` (twice the bound:
+   no production spread or ageing goes there) is counted but not learnt, so that a gross
+   fault present at first start is not half-learnt away. During this phase the air-path
+   monitors are not ready (no DTC is set from them).
 2. **Tracking**: afterwards only confident no-fault samples are learnt, by an exponentially
    weighted mean with a time constant of ``time_constant_samples`` (an hour by default: a
    leak that grows over minutes is reported long before the trims could follow it; ageing
@@ -50,6 +53,8 @@ class BaselineConfig:
     confidence: float = 0.7
     """The no-fault output a sample needs, besides being decided no-fault and known, to be
     learnt after the learning phase."""
+    gross_factor: float = 2.0
+    """Learning-phase samples with a residual beyond ``gross_factor * bound`` are not learnt."""
 
     def __post_init__(self) -> None:
         if self.warmup_samples < 1:
@@ -60,6 +65,8 @@ class BaselineConfig:
             raise ValueError(f"bound={self.bound} must be > 0")
         if not (math.isfinite(self.confidence) and 0 < self.confidence <= 1):
             raise ValueError(f"confidence={self.confidence} must be in (0, 1]")
+        if not (math.isfinite(self.gross_factor) and self.gross_factor >= 1):
+            raise ValueError(f"gross_factor={self.gross_factor} must be >= 1")
 
 
 @dataclass
@@ -72,6 +79,7 @@ class BaselineTrims:
     config: BaselineConfig = field(default_factory=BaselineConfig)
     trims: Array = field(init=False)
     learnt_samples: NDArray[np.int64] = field(init=False)
+    _learnt_in_phase: NDArray[np.int64] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.reset()
@@ -81,6 +89,7 @@ class BaselineTrims:
         lead = () if self.engines is None else (self.engines,)
         self.trims = np.zeros((*lead, self.n_residuals))
         self.learnt_samples = np.zeros(lead, dtype=np.int64)
+        self._learnt_in_phase = np.zeros(lead, dtype=np.int64)
 
     @property
     def learning(self) -> NDArray[np.bool_]:
@@ -104,14 +113,24 @@ class BaselineTrims:
         """
         r = np.asarray(residuals, dtype=np.float64)
         finite = np.all(np.isfinite(r), axis=-1)
+        bound = self.config.bound
+        plausible = np.all(
+            np.abs(np.where(np.isfinite(r), r, 0.0)) <= self.config.gross_factor * bound, axis=-1
+        )
         warm = self.learning & finite
+        learn_warm = warm & plausible
         track = ~self.learning & finite & np.asarray(confident_healthy, dtype=bool)
         count = self.learnt_samples + 1
+        # The running mean of the learning phase over the samples learnt so far.
+        self._learnt_in_phase = np.where(
+            learn_warm, self._learnt_in_phase + 1, self._learnt_in_phase
+        )
         gain = np.where(
-            warm, 1.0 / count, np.where(track, 1.0 / self.config.time_constant_samples, 0.0)
+            learn_warm,
+            1.0 / np.maximum(self._learnt_in_phase, 1),
+            np.where(track, 1.0 / self.config.time_constant_samples, 0.0),
         )
         step = np.where(np.isfinite(r), r - self.trims, 0.0)
-        bound = self.config.bound
         self.trims = np.clip(self.trims + gain[..., None] * step, -bound, bound)
         self.learnt_samples = np.where(warm | track, count, self.learnt_samples)
 
@@ -143,3 +162,5 @@ class BaselineTrims:
         bound = self.config.bound
         self.trims = np.clip(np.array(trims, dtype=np.float64), -bound, bound)
         self.learnt_samples = np.array(count, dtype=np.int64)
+        # A learning phase cut short by a restart goes on from the trims' mean so far.
+        self._learnt_in_phase = np.array(min(count, self.config.warmup_samples), dtype=np.int64)

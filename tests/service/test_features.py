@@ -151,9 +151,12 @@ def test_after_learning_only_confident_healthy_samples_move_the_trims() -> None:
 
 
 def test_trims_stay_within_their_bound_and_say_so() -> None:
-    trims = BaselineTrims(config=BaselineConfig(warmup_samples=5, bound=0.05))
-    for _ in range(5):
-        trims.learn(np.array([0.2, -0.2, 0.01, 0.0]), confident_healthy=True)
+    config = BaselineConfig(warmup_samples=5, time_constant_samples=1.0, bound=0.05)
+    trims = BaselineTrims(config=config)
+    for _ in range(5):  # in the learning phase, within twice the bound: learnt
+        trims.learn(np.array([0.09, -0.09, 0.01, 0.0]), confident_healthy=False)
+    np.testing.assert_allclose(trims.trims, [0.05, -0.05, 0.01, 0.0])
+    trims.learn(np.array([0.2, -0.2, 0.01, 0.0]), confident_healthy=True)  # tracking
     np.testing.assert_allclose(trims.trims, [0.05, -0.05, 0.01, 0.0])
     assert trims.at_limit.tolist() == [True, True, False, False]
 
@@ -190,3 +193,13 @@ def test_trims_round_trip_and_reject_malformed_state() -> None:
         with pytest.raises(ValueError, match="baseline trims"):
             again.load_dict(bad)
     np.testing.assert_array_equal(again.trims, trims.trims)
+
+
+def test_learning_phase_counts_but_does_not_learn_a_gross_fault() -> None:
+    trims = BaselineTrims(config=BaselineConfig(warmup_samples=4, bound=0.05))
+    trims.learn(np.array([0.01, 0.0, -0.01, 0.0]), confident_healthy=False)
+    trims.learn(np.array([0.20, 0.0, -0.25, 0.0]), confident_healthy=False)  # a 20 % sensor
+    trims.learn(np.array([0.03, 0.0, -0.03, 0.0]), confident_healthy=False)
+    trims.learn(np.array([0.20, 0.0, -0.25, 0.0]), confident_healthy=False)
+    assert not trims.learning
+    np.testing.assert_allclose(trims.trims, [0.02, 0.0, -0.02, 0.0])
