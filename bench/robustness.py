@@ -286,7 +286,10 @@ def _run_config(
 
 
 def run_engines(
-    condition_runs: Sequence[EngineRun], duration_s: float, models: Models
+    condition_runs: Sequence[EngineRun],
+    duration_s: float,
+    models: Models,
+    configs: Sequence[str] = CONFIGS,
 ) -> list[dict[str, Trace]]:
     """Every configuration's trace for each run (the frames simulated once, shared)."""
     traces = simulate_frames(condition_runs, duration_s)
@@ -298,7 +301,7 @@ def run_engines(
     front_end = ResidualFrontEnd()  # all engines at once: the same code, one row each
     residuals = np.stack([front_end(x[:, i, :]) for i in range(length)], axis=1)
     return [
-        {c: _run_config(c, models, x[k], residuals[k], ends) for c in CONFIGS}
+        {c: _run_config(c, models, x[k], residuals[k], ends) for c in configs}
         for k in range(len(condition_runs))
     ]
 
@@ -431,7 +434,8 @@ SLOW_RAMP_S = 600.0
 SLOW_SIZE = 0.20
 
 
-def _init_worker(raw_path: str, residual_path: str) -> None:
+def init_models(raw_path: str, residual_path: str) -> None:
+    """Load the models a worker (or a test) runs the tasks with."""
     global _MODELS
     _MODELS = Models(load_model(raw_path), load_model(residual_path))
 
@@ -442,8 +446,14 @@ def _models() -> Models:
     return _MODELS
 
 
-def grid_task(index: int, condition: Condition) -> list[Cell]:
-    cases = fault_cases()
+def grid_task(
+    index: int,
+    condition: Condition,
+    cases: Sequence[FaultCase] | None = None,
+    configs: Sequence[str] = CONFIGS,
+) -> list[Cell]:
+    """Every fault case (default: all) on one condition, in every configuration."""
+    cases = fault_cases() if cases is None else cases
     runs = [
         EngineRun(
             params=condition.params,
@@ -455,11 +465,11 @@ def grid_task(index: int, condition: Condition) -> list[Cell]:
         for j, case in enumerate(cases)
     ]
     end_s = ONSET_S + FAULT_S
-    traces = run_engines(runs, end_s, _models())
+    traces = run_engines(runs, end_s, _models(), configs)
     return [
         score(condition, case, config, per_config[config], ONSET_S, end_s)
         for case, per_config in zip(cases, traces, strict=True)
-        for config in CONFIGS
+        for config in configs
     ]
 
 
@@ -847,7 +857,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             + [c for c in grid if c.group in ("aged", "batch")][-3:]
         )
         with ProcessPoolExecutor(
-            args.workers, initializer=_init_worker, initargs=(str(raw_path), str(residual_path))
+            args.workers, initializer=init_models, initargs=(str(raw_path), str(residual_path))
         ) as pool:
             futures = [pool.submit(grid_task, k, c) for k, c in enumerate(grid)]
             futures += [
