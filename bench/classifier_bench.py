@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         "The fixed network holds the centres (n_h x 4), widths (n_h) and weights (17 x n_h).",
         "Adapting adds the off-line widths (for the width floor), the RLS covariance",
         "(n_h x n_h, the bulk: it grows with the square of n_h) and the M x 17 residual",
-        "history. The model file (`service/classifier/data/default_model.npz`) stores float64.",
+        "history. The model file (`service/classifier/data/raw_model.npz`, `residual_model.npz`) stores float64.",
         "n_h = 300 is the size of the shipped service model; here it is trained like the",
         "others (2 % noise per row), so its cost is the shipped model's but its misclassified",
         "counts are not (that model is trained on period means: docs/classifier.md).",
