@@ -11,7 +11,8 @@ samples them:
   ``service.bus.sampling.SampleAssembler`` delivers, about 2 % / sqrt(50) = 0.28 % on speed and
   2 % / sqrt(25) = 0.4 % on pressure and temperature (their frame comes every 20 ms).
 
-Both at n_h = 60, 150 and 300. The shipped model (``service/classifier/data/default_model.npz``) is
+Both at n_h = 60, 150 and 300. The shipped models (``service/classifier/data/``: the residual
+model behind its front end and trims, docs/diagnosis.md, and the raw-input model) are
 scored too. Each scenario runs the engine for 40 s with the fault (one of the 16 of Table 1,
 or none) from t = 10 s; the simulator measures every 10 ms tick with 2 % noise, the frames'
 values go through the service's own ``SampleAssembler`` (pressure and temperature at the
@@ -51,7 +52,10 @@ from service.bus.sampling import Sample, SampleAssembler
 from service.classifier.model_io import default_model_path, load_model
 from service.classifier.online import OnlineClassifier
 from service.classifier.training import train_classifier
+from service.diagnosis import EngineDiagnosis
 from service.diagnostics.memory import DebounceConfig
+from service.features.baseline import BaselineTrims
+from service.features.residuals import ResidualFrontEnd
 from simulator.broadcast import SIGNAL_SOURCES
 from simulator.datasets import Dataset, build_dataset, frame_cycles_ms
 from simulator.modes import OperatingMode, parse_mode
@@ -113,10 +117,16 @@ def _longest_run(flags: Sequence[bool]) -> int:
 def score(model: OnlineClassifier, samples: Sequence[Sample], state: int) -> Score:
     online = copy.deepcopy(model)
     online.reset()
+    # As the service runs it: a residual model behind its front end and baseline trims.
+    pipeline = (
+        EngineDiagnosis(online, ResidualFrontEnd(), BaselineTrims())
+        if online.features == "residual"
+        else EngineDiagnosis(online)
+    )
     truth = STATES[state]
     fired, family, states = [], [], []
     for sample in samples:
-        diagnosis = online.step(sample.x_raw)
+        diagnosis = pipeline.step(sample.x_raw).diagnosis
         if sample.end_s > ONSET_S + SETTLE_S:
             fired.append(diagnosis.fired)
             family.append(diagnosis.family)
@@ -212,7 +222,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "paper": build_dataset("sec5", noise=NOISE, set_ids=training),
         "service": build_dataset("sec5", noise=NOISE, set_ids=training, period_mean_s=PERIOD_S),
     }
-    models: dict[str, OnlineClassifier] = {"shipped": load_model(default_model_path())}
+    models: dict[str, OnlineClassifier] = {
+        "shipped-residual": load_model(default_model_path("residual")),
+        "shipped-raw": load_model(default_model_path("raw")),
+    }
     for kind, dataset in data.items():
         for n_hidden in sizes:
             models[f"{kind}-{n_hidden}"] = _train(dataset, n_hidden)
@@ -236,7 +249,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"scenario {scenario}: {time.perf_counter() - started:.0f} s", flush=True)
 
     names = list(models)
-    shipped = models["shipped"]
+    shipped = models["shipped-raw"]
     lines = [
         "# Model quality as the service sees the engine",
         "",
@@ -244,7 +257,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "`paper-N` trained on sec5 rows of one measurement with 2 % noise (the paper's data, "
         "and before this the shipped model's, as `paper-60`); `service-N` on sec5 rows that are "
         "the mean of a 0.5 s period of 10 ms frames each with 2 % noise, as the service samples; "
-        "`shipped` is `service/classifier/data/default_model.npz` "
+        "`shipped-residual` is the service's default model (`residual_model.npz`, 4:60:17 on "
+        "the residual front end's inputs, trained on the `envelope` data set, run behind its "
+        "front end and baseline trims, docs/diagnosis.md); `shipped-raw` is `raw_model.npz` "
         f"(4:{shipped.network.n_hidden}:17, "
         f"provenance {shipped.provenance.get('dataset')}, period mean "
         f"{shipped.provenance.get('dataset_period_mean_s')} s). All trained on the 18 training "
@@ -298,7 +313,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "scenarios: " + ", ".join(f"{n} {v:.0%}" for n, v in detect.items()) + ".",
         "",
         "What this means for the service and why the shipped model is what it is: "
-        'docs/classifier.md, "The shipped model".',
+        'docs/classifier.md, "The shipped models"; across the whole envelope: '
+        "docs/robustness.md.",
         "",
         f"Run: {time.strftime('%Y-%m-%d')}, {platform.python_version()}, "
         f"{time.perf_counter() - started:.0f} s{' (--quick)' if args.quick else ''}.",

@@ -157,8 +157,9 @@ class EngineDiagnosis:
             residuals = self.front_end(check_raw(x_raw))
         r = np.asarray(residuals, dtype=np.float64)
         trimmed = r if self.trims is None else self.trims.correct(r)
-        diagnosis = self.classifier.step(trimmed)
         ready = self.trims is None or not bool(self.trims.learning)
+        # The network adapts (Fig. 4) only on trimmed inputs: not in the learning phase.
+        diagnosis = self.classifier.step(trimmed, learn=ready)
         if self.trims is not None and self.learn_trims:
             confident = (
                 diagnosis.family is FaultFamily.NONE

@@ -182,8 +182,9 @@ class OnlineClassifier:
         """Normalised distance from the nearest centre beyond which an input is unknown."""
         return self.novelty_factor * self.network.training_radius_
 
-    def step(self, x_raw: ArrayLike) -> Diagnosis:
-        """Diagnose one raw measurement vector and (if ``adapt``) adapt to it (Fig. 4)."""
+    def step(self, x_raw: ArrayLike, *, learn: bool = True) -> Diagnosis:
+        """Diagnose one raw measurement vector and (if ``adapt`` and ``learn``) adapt to it
+        (Fig. 4)."""
         x = np.asarray(x_raw, dtype=np.float64)
         names = self.normaliser.names
         if x.shape != (len(names),):
@@ -215,7 +216,7 @@ class OnlineClassifier:
         distance = math.sqrt(float(np.min(np.sum((network.centres_ - z) ** 2, axis=1))))
         unknown = distance > self.novelty_radius
 
-        learn = self.adapt and not unknown
+        learn = learn and self.adapt and not unknown
         if learn and self.confident_learning:
             learn = bool(outputs[state] >= self.threshold)
         if learn:
