@@ -49,6 +49,7 @@ __all__ = [
     "SensorFrameEncoder",
     "SensorBroadcaster",
     "describe_fault",
+    "frame_cycles_ms",
 ]
 
 log = logging.getLogger(__name__)
@@ -58,11 +59,12 @@ ENGINE_NODE = "ENGINE"
 
 
 def describe_fault(fault: Fault) -> str:
-    """``leak 0.1 (+10.0 %) from t=20.000 s``, for the log."""
-    return (
+    """``leak 0.1 (+10.0 %) from t=20.000 s`` (``, reached over 600 s`` if it grows)."""
+    text = (
         f"{fault.family.value} {fault.magnitude:g} ({fault.size_percent:+.1f} %) "
         f"from t={fault.onset_s:.3f} s"
     )
+    return f"{text}, reached over {fault.ramp_s:g} s" if fault.ramp_s > 0.0 else text
 
 
 @dataclass(frozen=True)
@@ -130,6 +132,23 @@ def cyclic_frames(
     if not frames:
         raise ValueError(f"the database has no cyclic frames sent by {sender}")
     return tuple(frames)
+
+
+def frame_cycles_ms(database: cantools.database.can.Database | None = None) -> dict[str, int]:
+    """Per measurement column, the cycle time [ms] of the DBC frame that carries it."""
+    database = database or load_engine_database()
+    cycles: dict[str, int] = {}
+    for frame in cyclic_frames(database):
+        for signal in database.get_message_by_name(frame.name).signals:
+            source = SIGNAL_SOURCES.get(signal.name)
+            if source is not None:
+                cycles[source.attribute] = frame.cycle_ms
+    from simulator.simulation import Measurement
+
+    missing = [c for c in Measurement.COLUMNS if c not in cycles]
+    if missing:
+        raise ValueError(f"no DBC frame carries {missing}")
+    return cycles
 
 
 @dataclass(frozen=True)

@@ -330,20 +330,9 @@ def _load_csv(p: Path) -> Dataset:
 
 def frame_cycles_ms() -> dict[str, int]:
     """Per measurement column, the cycle time of the DBC frame that carries it (ms)."""
-    from dbc import load_engine_database
-    from simulator.broadcast import SIGNAL_SOURCES, cyclic_frames
+    from simulator.broadcast import frame_cycles_ms as cycles  # python-can only when needed
 
-    database = load_engine_database()
-    cycles: dict[str, int] = {}
-    for frame in cyclic_frames(database):
-        for signal in database.get_message_by_name(frame.name).signals:
-            source = SIGNAL_SOURCES.get(signal.name)
-            if source is not None:
-                cycles[source.attribute] = frame.cycle_ms
-    missing = [c for c in Measurement.COLUMNS if c not in cycles]
-    if missing:
-        raise ValueError(f"no DBC frame carries {missing}")
-    return cycles
+    return cycles()
 
 
 def period_means(

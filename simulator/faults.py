@@ -64,11 +64,16 @@ class FaultFamily(enum.StrEnum):
 
 @dataclass(frozen=True)
 class Fault:
-    """One fault of a family with a continuous magnitude, active from ``onset_s`` on."""
+    """One fault of a family with a continuous magnitude, active from ``onset_s`` on.
+
+    ``ramp_s`` > 0 makes a fault that grows: it goes linearly from the healthy magnitude at
+    ``onset_s`` to ``magnitude`` at ``onset_s + ramp_s`` and stays there (:meth:`magnitude_at`).
+    """
 
     family: FaultFamily
     magnitude: float
     onset_s: float = 0.0
+    ramp_s: float = 0.0
 
     def __post_init__(self) -> None:
         lo, hi = self.family.valid_range
@@ -80,6 +85,8 @@ class Fault:
             )
         if not (math.isfinite(self.onset_s) and self.onset_s >= 0.0):
             raise ValueError(f"fault onset {self.onset_s!r} s must be a finite time >= 0")
+        if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0.0):
+            raise ValueError(f"fault ramp {self.ramp_s!r} s must be a finite time >= 0")
 
     @property
     def size_percent(self) -> float:
@@ -95,6 +102,14 @@ class Fault:
     def active(self, t_s: float) -> bool:
         return self.family is not FaultFamily.NONE and t_s >= self.onset_s
 
+    def magnitude_at(self, t_s: float) -> float:
+        """The magnitude at ``t_s`` once active: ``magnitude``, or on its ramp towards it."""
+        if self.ramp_s <= 0.0 or t_s >= self.onset_s + self.ramp_s:
+            return self.magnitude
+        healthy = self.family.healthy_magnitude
+        progress = max(t_s - self.onset_s, 0.0) / self.ramp_s
+        return healthy + (self.magnitude - healthy) * progress
+
 
 @dataclass(frozen=True)
 class EngineState:
@@ -106,8 +121,8 @@ class EngineState:
     family: FaultFamily
     magnitude: float
 
-    def fault(self, onset_s: float = 0.0) -> Fault:
-        return Fault(self.family, self.magnitude, onset_s)
+    def fault(self, onset_s: float = 0.0, ramp_s: float = 0.0) -> Fault:
+        return Fault(self.family, self.magnitude, onset_s, ramp_s)
 
     @property
     def size_percent(self) -> float:
@@ -152,25 +167,33 @@ def state_by_slug(slug: str) -> EngineState:
     raise ValueError(f"unknown engine state {slug!r}; known: {names}")
 
 
-def _parse_time_s(text: str) -> float:
+def _parse_time_s(text: str, what: str = "onset") -> float:
     text = text.strip().lower()
     text = text[:-1] if text.endswith("s") else text
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"bad fault onset time {text!r}: expected seconds, e.g. 20s") from None
+        raise ValueError(f"bad fault {what} time {text!r}: expected seconds, e.g. 20s") from None
     if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"bad fault onset time {text!r}: must be >= 0")
+        raise ValueError(f"bad fault {what} time {text!r}: must be >= 0")
     return value
 
 
 def parse_fault(text: str) -> Fault:
     """Parse ``FAMILY:SIZE@TIME`` (``leak:0.10@20s``) or ``PRESET@TIME`` (``egr-50-closed@5``).
 
-    ``@TIME`` is optional (onset at 0 s). Raises ``ValueError`` naming what is wrong.
+    ``@TIME`` is optional (onset at 0 s). ``@TIME/RAMP`` makes the fault grow from nothing at
+    TIME to SIZE at TIME + RAMP (``leak:0.20@60s/600s``). Raises ``ValueError`` naming what
+    is wrong.
     """
     spec, _, when = text.partition("@")
+    when, slash, ramp_text = when.partition("/")
     onset = _parse_time_s(when) if when else 0.0
+    ramp = _parse_time_s(ramp_text, "ramp") if slash else 0.0
+    return _parse_spec(spec, onset, ramp)
+
+
+def _parse_spec(spec: str, onset: float, ramp: float) -> Fault:
     if ":" in spec:
         family_text, _, size_text = spec.partition(":")
         try:
@@ -184,5 +207,5 @@ def parse_fault(text: str) -> Fault:
             magnitude = float(size_text)
         except ValueError:
             raise ValueError(f"bad fault size {size_text!r}: expected a number") from None
-        return Fault(family, magnitude, onset)
-    return state_by_slug(spec).fault(onset)
+        return Fault(family, magnitude, onset, ramp)
+    return state_by_slug(spec).fault(onset, ramp)

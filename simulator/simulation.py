@@ -82,7 +82,7 @@ class FaultMagnitudes:
 
         def size(family: FaultFamily) -> float:
             fault = latest.get(family)
-            return fault.magnitude if fault is not None else family.healthy_magnitude
+            return fault.magnitude_at(t_s) if fault is not None else family.healthy_magnitude
 
         return cls(
             leak_fraction=size(FaultFamily.LEAK),

@@ -1,0 +1,618 @@
+"""N engines at once: the model of simulator.model (eq. 1-4) integrated as numpy arrays.
+
+:class:`BatchSimulation` runs N engines in lockstep on one time grid (the 5 ms RK4 step of
+:class:`~simulator.simulation.EngineSimulation`), each engine with its own
+:class:`~simulator.params.EngineParameters`, operating mode (open-loop throttle profile, or a
+speed reference with its own PID state), load profile, faults (onsets, sizes, ramps) and
+noise seed. It evaluates the same equations with the same held inputs, delayed fuel, PID and
+noise draws as the single-engine simulation, so engine k of a batch agrees with an
+``EngineSimulation`` of the same run to rounding (``tests/test_batch.py`` checks 1e-9 on every
+state), and engine k's trace is identical whatever the batch around it.
+
+Two differences from the single-engine simulation, both documented in docs/engine-model.md:
+times are multiples of the step (``advance_to`` takes grid times; the frames' 10 ms ticks and
+the data sets' sample times are), and a component fault whose onset falls between two steps
+starts at the next step (the single engine cuts that step at the onset).
+
+:func:`simulate_frames` is the batch API the benchmarks use: per-engine arrays of the sensor
+signals at the broadcaster's frame times (``dbc/engine.dbc``: 0x120 throttle and speed every
+10 ms, 0x121 pressure and temperature every 20 ms), with one noise draw per 10 ms tick as the
+broadcaster measures, and the true fault magnitudes at every tick.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from simulator import model
+from simulator.faults import Fault, FaultFamily
+from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, PidGains
+from simulator.params import DEFAULT_PARAMETERS, EngineParameters
+from simulator.profile_arrays import ProfileArray
+from simulator.simulation import DEFAULT_STEP_S, Measurement, reference_measurement
+
+__all__ = [
+    "EngineRun",
+    "BatchSimulation",
+    "FrameTraces",
+    "simulate_frames",
+    "FAMILY_CODES",
+]
+
+_EDGE = 1.0 - model._LINEAR_BAND
+_BETA2_SCALE = 1.0 / 0.7404
+# Seconds of fuel history kept for m_f(t - dtau_d), as the single-engine simulation keeps.
+_FUEL_HISTORY_S = 1.0
+# Measurements whose noise is drawn ahead per engine (one generator call per block).
+_NOISE_BLOCK = 256
+_COMPONENT = (FaultFamily.LEAK, FaultFamily.EGR)
+_SENSOR = (FaultFamily.TEMP_SENSOR, FaultFamily.PRESSURE_SENSOR)
+
+FAMILY_CODES: dict[FaultFamily, int] = {
+    FaultFamily.NONE: 0,
+    FaultFamily.LEAK: 1,
+    FaultFamily.EGR: 2,
+    FaultFamily.TEMP_SENSOR: 3,
+    FaultFamily.PRESSURE_SENSOR: 4,
+}
+"""Codes of :attr:`FrameTraces.fault_family`: the DBC's ``FaultType`` values."""
+
+
+@dataclass(frozen=True)
+class EngineRun:
+    """One engine of a batch: what an ``EngineSimulation`` is given, as data."""
+
+    params: EngineParameters = DEFAULT_PARAMETERS
+    mode: OperatingMode = field(
+        default_factory=lambda: OperatingMode(throttle=Constant(value=NOMINAL_THROTTLE_DEG))
+    )
+    faults: tuple[Fault, ...] = ()
+    noise_fraction: float = 0.0
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.noise_fraction) and 0.0 <= self.noise_fraction <= 0.5):
+            raise ValueError(f"noise fraction {self.noise_fraction!r} must be in [0, 0.5]")
+        object.__setattr__(self, "faults", tuple(self.faults))
+
+
+# --- initial conditions (scalar model, cached: a batch often repeats them) ----------------------
+
+
+@lru_cache(maxsize=4096)
+def _start(
+    params: EngineParameters,
+    start_input: float,
+    pid: PidGains | None,
+    leak_fraction: float,
+    egr_closed_fraction: float,
+    load_factor: float,
+) -> tuple[float, float, float, float, float]:
+    """(p, T, n, throttle, fuel) of the starting steady state, as EngineSimulation starts."""
+    conditions = {
+        "leak_fraction": leak_fraction,
+        "egr_closed_fraction": egr_closed_fraction,
+        "load_factor": load_factor,
+    }
+    if pid is not None:
+        ss = model.steady_throttle_for_speed(
+            params,
+            start_input,
+            throttle_range_deg=(pid.throttle_min_deg, pid.throttle_max_deg),
+            **conditions,
+        )
+    else:
+        ss = model.steady_state(params, start_input, **conditions)
+    s = ss.state
+    fuel = model.fuel_flow_kg_s(params, ss.flows)
+    return (
+        s.manifold_pressure_bar,
+        s.manifold_temperature_k,
+        s.engine_speed_krpm,
+        ss.throttle_deg,
+        fuel,
+    )
+
+
+@lru_cache(maxsize=4096)
+def _noise_reference(params: EngineParameters) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.abs(reference_measurement(params).as_array()))
+
+
+# --- faults as arrays ------------------------------------------------------------------------
+
+
+class _FamilyArray:
+    """The faults of one family for N engines: (N, K) onsets, sizes and ramps, by onset."""
+
+    def __init__(self, family: FaultFamily, per_engine: Sequence[Sequence[Fault]]) -> None:
+        self.family = family
+        self.healthy = family.healthy_magnitude
+        count = max((len(f) for f in per_engine), default=0)
+        n = len(per_engine)
+        self.present = count > 0
+        self.onset = np.full((n, max(count, 1)), np.inf)
+        self.size = np.full((n, max(count, 1)), self.healthy)
+        self.ramp = np.zeros((n, max(count, 1)))
+        for j, faults in enumerate(per_engine):
+            # Stable by onset: among equal onsets the later one in the list wins, as in
+            # FaultMagnitudes.at.
+            for i, fault in enumerate(sorted(faults, key=lambda f: f.onset_s)):
+                self.onset[j, i] = fault.onset_s
+                self.size[j, i] = fault.magnitude
+                self.ramp[j, i] = fault.ramp_s
+        self.ramp_end = self.onset + self.ramp
+        self.ramp_safe = np.where(self.ramp > 0.0, self.ramp, 1.0)
+        self._healthy_row = np.full(n, self.healthy)
+        self._row = np.arange(n)
+
+    def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(magnitude, onset of the winning fault or -inf) of every engine at ``t_s``."""
+        if not self.present:
+            return self._healthy_row, np.full(self._row.size, -np.inf)
+        progress = np.maximum(t_s - self.onset, 0.0) / self.ramp_safe
+        value = np.where(
+            t_s >= self.ramp_end, self.size, self.healthy + (self.size - self.healthy) * progress
+        )
+        active = t_s >= self.onset
+        if self.onset.shape[1] == 1:
+            return (
+                np.where(active[:, 0], value[:, 0], self.healthy),
+                np.where(active[:, 0], self.onset[:, 0], -np.inf),
+            )
+        latest = active.sum(axis=1) - 1
+        pick = np.maximum(latest, 0)
+        return (
+            np.where(latest >= 0, value[self._row, pick], self.healthy),
+            np.where(latest >= 0, self.onset[self._row, pick], -np.inf),
+        )
+
+
+# --- the batch ---------------------------------------------------------------------------------
+
+
+class BatchSimulation:
+    """N engines integrated together (module docstring). Rows of every array are engines."""
+
+    def __init__(self, runs: Sequence[EngineRun], *, step_s: float = DEFAULT_STEP_S) -> None:
+        if not runs:
+            raise ValueError("a batch needs at least one engine run")
+        if not (math.isfinite(step_s) and 0.0 < step_s <= 0.05):
+            raise ValueError(f"integration step {step_s!r} s must be in (0, 0.05]")
+        self.runs = tuple(runs)
+        self.step_s = step_s
+        self.size = n = len(self.runs)
+        self._k = 0
+        self._constants([r.params for r in self.runs])
+        self._families = {
+            family: _FamilyArray(
+                family, [[f for f in r.faults if f.family is family] for r in self.runs]
+            )
+            for family in (*_COMPONENT, *_SENSOR)
+        }
+        modes = [r.mode for r in self.runs]
+        self._loads = ProfileArray([m.load for m in modes])
+        closed = np.array([m.closed_loop for m in modes])
+        self._closed = np.nonzero(closed)[0]
+        self._open = np.nonzero(~closed)[0]
+        self._throttles = ProfileArray([modes[k].throttle for k in self._open])  # type: ignore[misc]
+        self._references = ProfileArray(
+            [modes[k].speed_reference for k in self._closed]  # type: ignore[misc]
+        )
+        gains = [modes[k].pid for k in self._closed]
+        self._kp = np.array([g.kp_deg_per_krpm for g in gains])
+        self._ki = np.array([g.ki_deg_per_krpm_s for g in gains])
+        self._kd = np.array([g.kd_deg_s_per_krpm for g in gains])
+        self._kd_any = bool(np.any(self._kd != 0.0))
+        self._throttle_min = np.array([g.throttle_min_deg for g in gains])
+        self._throttle_max = np.array([g.throttle_max_deg for g in gains])
+        self._previous_error = np.full(self._closed.size, np.nan)
+
+        start = self._start_values(modes)
+        self._y = np.array([start[:, 0], start[:, 1], start[:, 2]])
+        self._throttle = start[:, 3].copy()
+        self._integral = self._throttle[self._closed].copy()
+        self._fuel_start = start[:, 4].copy()
+        slots = int(math.ceil(_FUEL_HISTORY_S / step_s)) + 2
+        self._fuel_history = np.empty((slots, n))
+        self._columns = np.arange(n)
+
+        self._noise_std = np.array(
+            [
+                np.array(_noise_reference(r.params)) * r.noise_fraction
+                if r.noise_fraction > 0.0
+                else np.zeros(4)
+                for r in self.runs
+            ]
+        )
+        self._noise_std[:, 0] = 0.0
+        self._noisy = [k for k, r in enumerate(self.runs) if r.noise_fraction > 0.0]
+        self._rngs = {k: np.random.default_rng(self.runs[k].seed) for k in self._noisy}
+        self._noise = np.zeros((n, _NOISE_BLOCK, 4))
+        self._noise_used = _NOISE_BLOCK
+
+    def _constants(self, params: Sequence[EngineParameters]) -> None:
+        def column(values: Iterator[float]) -> np.ndarray:
+            return np.fromiter(values, dtype=np.float64, count=len(params))
+
+        self._inv_pa = column(1.0 / p.ambient_pressure_bar for p in params)
+        self._pa = column(p.ambient_pressure_bar for p in params)
+        self._pc = column(p.critical_pressure_ratio for p in params)
+        self._throttle_k = column(
+            p.throttle_flow_coefficient
+            * p.ambient_pressure_bar
+            / math.sqrt(p.ambient_temperature_k)
+            for p in params
+        )
+        self._throttle_leak = column(p.throttle_leakage_kg_s for p in params)
+        self._throttle_leak_any = bool(np.any(self._throttle_leak != 0.0))
+        self._slope = column(p.port_flow_slope for p in params)
+        self._offset = column(p.port_flow_offset_bar for p in params)
+        self._port_k = column(p.displacement_m3 * 1000.0 / (120.0 * p.gas_constant) for p in params)
+        self._egr_ratio = column(model.healthy_egr_ratio(p) for p in params)
+        self._t_ambient = column(p.ambient_temperature_k for p in params)
+        self._t_egr = column(p.egr_temperature_k for p in params)
+        self._kappa = column(p.heat_capacity_ratio for p in params)
+        self._kappa_r_v = column(
+            p.heat_capacity_ratio * p.gas_constant / p.manifold_volume_m3 for p in params
+        )
+        self._r_v = column(p.gas_constant / p.manifold_volume_m3 for p in params)
+        self._inv_afr = column(
+            1.0 / (p.stoichiometric_air_fuel_ratio * p.air_fuel_lambda) for p in params
+        )
+        lam = column(min(p.air_fuel_lambda, 1.0) for p in params)
+        eta_lambda = -1.299 + 3.599 * lam - 1.332 * lam * lam
+        self._hu_eta_lambda = column(p.fuel_heating_value_kj_kg for p in params) * eta_lambda
+        displacement_l = column(p.displacement_l for p in params)
+        self._friction_k = displacement_l / 1.27
+        self._pumping_k = displacement_l / 1.2
+        self._load_k = column(p.load_coefficient_kw_krpm3 for p in params)
+        self._inertia = column(p.inertia_kw_s_krpm2 for p in params)
+        self._delay_k = column(60.0 * p.torque_delay_revolutions / 1000.0 for p in params)
+        self._undelayed = self._delay_k == 0.0
+        self._undelayed_any = bool(np.any(self._undelayed))
+
+    def _start_values(self, modes: Sequence[OperatingMode]) -> np.ndarray:
+        leak0, _ = self._families[FaultFamily.LEAK].at(0.0)
+        egr0, _ = self._families[FaultFamily.EGR].at(0.0)
+        loads0 = self._loads.start_values()
+        rows = []
+        for k, (run, mode) in enumerate(zip(self.runs, modes, strict=True)):
+            profile = mode.speed_reference if mode.closed_loop else mode.throttle
+            assert profile is not None
+            rows.append(
+                _start(
+                    run.params,
+                    float(profile.start_value),
+                    mode.pid if mode.closed_loop else None,
+                    float(leak0[k]),
+                    float(egr0[k]),
+                    float(loads0[k]),
+                )
+            )
+        return np.array(rows)
+
+    # --- clock and state ---------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        return self._k * self.step_s
+
+    @property
+    def throttle_deg(self) -> np.ndarray:
+        """The throttle applied over the last step (the PID's output in closed loop)."""
+        return self._throttle
+
+    def states(self) -> np.ndarray:
+        """(N, 3): p_i [bar], T_i [K], n [krpm] of every engine now."""
+        return self._y.T.copy()
+
+    def _grid_index(self, t_s: float) -> int:
+        k = round(t_s / self.step_s)
+        if not (math.isfinite(t_s) and abs(k * self.step_s - t_s) <= 1e-9):
+            raise ValueError(
+                f"batch time {t_s!r} s is not a multiple of the {self.step_s:g} s step"
+            )
+        return int(k)
+
+    def advance_to(self, t_s: float) -> None:
+        """Integrate every engine up to ``t_s`` (a multiple of the step; no-op if past)."""
+        target = self._grid_index(t_s)
+        while self._k < target:
+            self._step()
+
+    # --- one RK4 step of eq. 1-3 for every engine ------------------------------------------
+    def _throttle_now(self, t_s: float, h: float) -> None:
+        if self._open.size:
+            self._throttle[self._open] = self._throttles.at(t_s)
+        if self._closed.size:
+            # SpeedController.update, vectorised (conditional-integration anti-windup).
+            error = self._references.at(t_s) - self._y[2, self._closed]
+            candidate = self._integral + self._ki * error * h
+            unclamped = candidate + self._kp * error
+            if self._kd_any:
+                derivative = np.where(
+                    np.isnan(self._previous_error), 0.0, (error - self._previous_error) / h
+                )
+                unclamped = unclamped + self._kd * derivative
+            self._previous_error = error
+            throttle = np.minimum(np.maximum(unclamped, self._throttle_min), self._throttle_max)
+            integrate = (throttle == unclamped) | ((unclamped > throttle) != (error > 0.0))
+            self._integral = np.where(integrate, candidate, self._integral)
+            self._throttle[self._closed] = throttle
+
+    def _step(self) -> None:
+        h = self.step_s
+        k = self._k
+        t = k * h
+        leak, _ = self._families[FaultFamily.LEAK].at(t)
+        closed, _ = self._families[FaultFamily.EGR].at(t)
+        self._throttle_now(t, h)
+        c = np.cos(np.radians(self._throttle))
+        throttle_coef = self._throttle_k * (1.0 - 1.4073 * c + 0.4087 * c * c)
+        egr_ratio = self._egr_ratio * (1.0 - closed)
+        inflow_coef = 1.0 + egr_ratio
+        enthalpy_coef = self._t_ambient + egr_ratio * self._t_egr
+        fuel_coef = self._inv_afr / inflow_coef
+        load_coef = self._loads.at(t) * self._load_k
+        stage = _Stage(self, throttle_coef, inflow_coef, enthalpy_coef, leak, load_coef)
+
+        y0 = self._y
+        port0 = stage.port(y0)
+        present_fuel = port0 * fuel_coef
+        self._fuel_history[k % self._fuel_history.shape[0]] = present_fuel
+        fuel = self._delayed_fuel(t, k, y0[2], present_fuel)
+        stage.fuel = fuel
+        if self._undelayed_any:
+            stage.fuel_coef = fuel_coef
+        half = 0.5 * h
+        k1 = stage.rates(y0, port0)
+        k2 = stage.rates(y0 + half * k1)
+        k3 = stage.rates(y0 + half * k2)
+        k4 = stage.rates(y0 + h * k3)
+        self._y = y0 + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        self._k = k + 1
+
+    def _delayed_fuel(
+        self, t: float, k: int, speed: np.ndarray, present_fuel: np.ndarray
+    ) -> np.ndarray:
+        """m_f(t - dtau_d): the step-start fuel history, interpolated (as EngineSimulation)."""
+        h = self.step_s
+        slots = self._fuel_history.shape[0]
+        delay = self._delay_k / np.maximum(speed, 0.3)
+        when = np.maximum(t - delay, t - (slots - 2) * h)
+        index = np.minimum(np.floor(when / h), k - 1)
+        weight = (when - index * h) / h
+        j = index.astype(np.intp)
+        flat = self._fuel_history.ravel()
+        n = self.size
+        earlier = flat[(j % slots) * n + self._columns]
+        later = flat[((j + 1) % slots) * n + self._columns]
+        fuel = earlier + weight * (later - earlier)
+        before = j < 0
+        if before.any():
+            # Before t = 0 the engine ran at its starting steady state: the history holds
+            # (-1 s, that fuel) and (0 s, the fuel of the first step), as EngineSimulation's.
+            first = self._fuel_history[0]
+            w0 = np.clip(when + 1.0, 0.0, 1.0)
+            fuel = np.where(before, self._fuel_start + w0 * (first - self._fuel_start), fuel)
+        if self._undelayed_any:
+            fuel = np.where(self._undelayed, present_fuel, fuel)
+        return fuel
+
+    # --- sensors -----------------------------------------------------------------------------
+    def magnitudes(self) -> dict[FaultFamily, np.ndarray]:
+        """Every family's magnitude for every engine now (healthy where no fault)."""
+        t = self.t_s
+        return {family: self._families[family].at(t)[0].copy() for family in self._families}
+
+    def fault_truth(self) -> tuple[np.ndarray, np.ndarray]:
+        """(family code, size in percent) of every engine now: the latest-onset active fault
+        that is not healthy at this instant (code 0 and size 0 when none)."""
+        t = self.t_s
+        code = np.zeros(self.size, dtype=np.int8)
+        size = np.zeros(self.size)
+        latest = np.full(self.size, -np.inf)
+        for family, array in self._families.items():
+            magnitude, onset = array.at(t)
+            faulty = (magnitude != array.healthy) & (onset >= latest)
+            code = np.where(faulty, FAMILY_CODES[family], code)
+            percent = (magnitude - 1.0) * 100.0 if family.is_sensor else magnitude * 100.0
+            size = np.where(faulty, percent, size)
+            latest = np.where(faulty, onset, latest)
+        return code, size
+
+    def true_values(self) -> np.ndarray:
+        """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
+        return np.column_stack([self._throttle, self._y[0], self._y[1], self._y[2]])
+
+    def measure(self) -> np.ndarray:
+        """(N, 4): sensor-fault factors active now, then one noise draw per engine (as
+        EngineSimulation.measure, from each engine's own seeded generator)."""
+        t = self.t_s
+        pressure, _ = self._families[FaultFamily.PRESSURE_SENSOR].at(t)
+        temperature, _ = self._families[FaultFamily.TEMP_SENSOR].at(t)
+        values = np.column_stack(
+            [self._throttle, self._y[0] * pressure, self._y[1] * temperature, self._y[2]]
+        )
+        if self._noisy:
+            if self._noise_used == _NOISE_BLOCK:
+                for j in self._noisy:
+                    self._noise[j] = self._rngs[j].normal(0.0, 1.0, (_NOISE_BLOCK, 4))
+                self._noise_used = 0
+            values = values + self._noise[:, self._noise_used, :] * self._noise_std
+            self._noise_used += 1
+        return values
+
+
+class _Stage:
+    """eq. 1-3 for every engine with the inputs held over one step."""
+
+    def __init__(
+        self,
+        sim: BatchSimulation,
+        throttle_coef: np.ndarray,
+        inflow_coef: np.ndarray,
+        enthalpy_coef: np.ndarray,
+        leak: np.ndarray,
+        load_coef: np.ndarray,
+    ) -> None:
+        self.sim = sim
+        self.throttle_coef = throttle_coef
+        self.inflow_coef = inflow_coef
+        self.enthalpy_coef = enthalpy_coef
+        self.leak = leak
+        self.load_coef = load_coef
+        self.fuel: np.ndarray = np.zeros(0)
+        self.fuel_coef: np.ndarray | None = None
+
+    def port(self, y: np.ndarray) -> np.ndarray:
+        """Speed-density port flow (model.port_flow_kg_s)."""
+        s = self.sim
+        charge = np.maximum(s._slope * y[0] - s._offset, 0.0)
+        return s._port_k * np.maximum(y[2], 0.0) / y[1] * charge
+
+    def rates(self, y: np.ndarray, port: np.ndarray | None = None) -> np.ndarray:
+        """(3, N) dp_i/dt (eq. 1 and 4), dT_i/dt (eq. 2), dn/dt (eq. 3)."""
+        s = self.sim
+        p, temp, n = y[0], y[1], y[2]
+        if port is None:
+            port = self.port(y)
+        ratio = p * s._inv_pa
+        # beta2 (model.pressure_ratio_coefficient): the square-root law on the ratio clipped
+        # into its band, then the choked and near-ambient branches where any engine is there.
+        log_ratio = np.log(np.minimum(np.maximum(ratio, s._pc), _EDGE))
+        beta2 = (
+            np.sqrt(np.maximum(np.exp(0.4404 * log_ratio) - np.exp(2.3143 * log_ratio), 0.0))
+            * _BETA2_SCALE
+        )
+        near_ambient = ratio > _EDGE
+        if near_ambient.any():
+            chord = beta2 * (np.maximum(1.0 - ratio, 0.0) / model._LINEAR_BAND)
+            beta2 = np.where(near_ambient, chord, beta2)
+        choked = ratio <= s._pc
+        if choked.any():
+            beta2 = np.where(choked, 1.0, beta2)
+        throttle = self.throttle_coef * beta2
+        if s._throttle_leak_any:
+            throttle = throttle + s._throttle_leak
+        inflow = throttle * self.inflow_coef
+        enthalpy = throttle * self.enthalpy_coef
+        outflow = port + self.leak * inflow
+        out = np.empty_like(y)
+        # eq. 1 / eq. 4 (the leak leaves at T_i like the port flow).
+        out[0] = s._kappa_r_v * (enthalpy - outflow * temp)
+        # eq. 2: -out (k-1) T + m_at (k T_a - T) + m_egr (k T_egr - T), regrouped.
+        out[1] = (
+            s._r_v * temp / p * (s._kappa * enthalpy - temp * (outflow * (s._kappa - 1.0) + inflow))
+        )
+        fuel = self.fuel
+        if self.fuel_coef is not None:
+            fuel = np.where(s._undelayed, port * self.fuel_coef, fuel)
+        # eq. 3: I n dn/dt = H_u eta_i m_f(t - dtau) - (P_f + P_p + P_b).
+        slow = np.maximum(n, 0.05)
+        eta_n = 0.558 * (1.0 - 0.392 * np.exp(-0.36 * np.log(slow)))
+        eta_p = 0.9301 + 0.2154 * p - 0.1657 * p * p
+        indicated = s._hu_eta_lambda * eta_n * eta_p * fuel
+        friction = n * (1.673 + 0.272 * n + 0.0135 * n * n) * s._friction_k
+        pumping = s._pumping_k * (s._pa - p) * n
+        load = self.load_coef * n * n * n
+        out[2] = (indicated - (friction + pumping + load)) / (s._inertia * slow)
+        return out
+
+
+# --- the frame-time API --------------------------------------------------------------------------
+
+
+@dataclass
+class FrameTraces:
+    """Per-engine sensor signals at the broadcaster's frame times, and the true faults.
+
+    ``values[column]`` is (N, len(times_s[column])) for each column of
+    :attr:`Measurement.COLUMNS` (throttle_deg, manifold_pressure_bar, manifold_temperature_k,
+    engine_speed_krpm), at the ticks its frame is sent (``times_s[column]``, seconds from 0).
+    ``tick_s`` (the 10 ms tick) is the time base of ``fault_family`` (codes of
+    :data:`FAMILY_CODES`), ``fault_size_percent`` and ``magnitudes`` (per family), all
+    (N, len(tick_times_s)). ``true_values`` (N, ticks, 4) when asked for.
+    """
+
+    runs: tuple[EngineRun, ...]
+    tick_times_s: np.ndarray
+    times_s: dict[str, np.ndarray]
+    values: dict[str, np.ndarray]
+    fault_family: np.ndarray
+    fault_size_percent: np.ndarray
+    magnitudes: dict[FaultFamily, np.ndarray]
+    cycles_ms: dict[str, int]
+    true_values: np.ndarray | None = None
+
+    def engine(self, k: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Engine k's signals: column -> (frame times, values)."""
+        return {c: (self.times_s[c], self.values[c][k]) for c in self.values}
+
+
+def simulate_frames(
+    runs: Sequence[EngineRun],
+    duration_s: float,
+    *,
+    cycles_ms: dict[str, int] | None = None,
+    true_values: bool = False,
+    chunk: int = 2048,
+    step_s: float = DEFAULT_STEP_S,
+) -> FrameTraces:
+    """Simulate every run for ``duration_s`` and return its frames (:class:`FrameTraces`).
+
+    At every tick t = 0, 10 ms, ... <= ``duration_s`` each engine is advanced to t and
+    measured once (sensor-fault factors, then noise from its own generator seeded by its
+    run's ``seed``), as :class:`~simulator.broadcast.SensorBroadcaster` does; each signal is
+    kept at the ticks its frame is due (``cycles_ms``: column -> cycle; by default the DBC's
+    ``GenMsgCycleTime``). Runs are integrated ``chunk`` engines at a time: engine k's trace
+    is the same whatever the batch or the chunk it is in.
+    """
+    if not (math.isfinite(duration_s) and duration_s >= 0.0):
+        raise ValueError(f"duration {duration_s!r} s must be a finite time >= 0")
+    if chunk < 1:
+        raise ValueError(f"chunk {chunk!r} must be >= 1")
+    if cycles_ms is None:
+        from simulator.broadcast import frame_cycles_ms
+
+        cycles_ms = frame_cycles_ms()
+    tick_ms = math.gcd(*cycles_ms.values())
+    ticks_ms = np.arange(0, int(math.floor(duration_s * 1000.0 + 1e-6)) + 1, tick_ms)
+    columns = Measurement.COLUMNS
+    due = {c: ticks_ms % cycles_ms[c] == 0 for c in columns}
+    n, count = len(runs), ticks_ms.size
+    values = {c: np.empty((n, int(due[c].sum()))) for c in columns}
+    family = np.zeros((n, count), dtype=np.int8)
+    size = np.zeros((n, count))
+    magnitudes = {f: np.empty((n, count)) for f in (*_COMPONENT, *_SENSOR)}
+    truth = np.empty((n, count, 4)) if true_values else None
+    for first in range(0, n, chunk):
+        rows = slice(first, min(first + chunk, n))
+        sim = BatchSimulation(runs[rows], step_s=step_s)
+        measured = np.empty((sim.size, count, 4))
+        for i, t_ms in enumerate(ticks_ms):
+            sim.advance_to(t_ms / 1000.0)
+            measured[:, i, :] = sim.measure()
+            family[rows, i], size[rows, i] = sim.fault_truth()
+            for f, m in sim.magnitudes().items():
+                magnitudes[f][rows, i] = m
+            if truth is not None:
+                truth[rows, i, :] = sim.true_values()
+        for j, c in enumerate(columns):
+            values[c][rows] = measured[:, due[c], j]
+    return FrameTraces(
+        runs=tuple(runs),
+        tick_times_s=ticks_ms / 1000.0,
+        times_s={c: ticks_ms[due[c]] / 1000.0 for c in columns},
+        values=values,
+        fault_family=family,
+        fault_size_percent=size,
+        magnitudes=magnitudes,
+        cycles_ms=dict(cycles_ms),
+        true_values=truth,
+    )

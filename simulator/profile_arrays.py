@@ -1,0 +1,95 @@
+"""The profiles of simulator.modes evaluated for many engines at one time, as arrays.
+
+:class:`ProfileArray` holds one profile per engine and returns all their values at a time
+``t`` with a few numpy operations per profile kind (no Python call per engine), with the same
+arithmetic as each profile's ``__call__`` so that a batch and a single engine agree.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from simulator.modes import Constant, RandomSteps, Sawtooth, Sine, Step
+
+__all__ = ["ProfileArray"]
+
+AnyProfile = Constant | Step | Sine | Sawtooth | RandomSteps
+
+
+def _column(profiles: Sequence[AnyProfile], name: str) -> np.ndarray:
+    return np.array([float(getattr(p, name)) for p in profiles])
+
+
+class ProfileArray:
+    """Values of N profiles (one per engine) at a common time."""
+
+    def __init__(self, profiles: Sequence[AnyProfile]) -> None:
+        self.size = len(profiles)
+        self._base = np.zeros(self.size)
+        by_kind: dict[type, list[int]] = {}
+        for k, profile in enumerate(profiles):
+            by_kind.setdefault(type(profile), []).append(k)
+        self._constant = set(by_kind) <= {Constant}
+        for k in by_kind.get(Constant, []):
+            self._base[k] = profiles[k](0.0)
+        self._steps = self._group(profiles, by_kind.get(Step), ("initial", "final", "at_s"))
+        self._sines = self._group(profiles, by_kind.get(Sine), ("low", "high", "period_s"))
+        self._saws = self._group(profiles, by_kind.get(Sawtooth), ("low", "high", "period_s"))
+        self._random_index = np.array(by_kind.get(RandomSteps, []), dtype=np.intp)
+        self._random = [p for p in profiles if isinstance(p, RandomSteps)]
+        self._random_hold = np.array([p.hold_s for p in self._random])
+        self._random_interval = np.full(len(self._random), -1, dtype=np.int64)
+        self._random_value = np.zeros(len(self._random))
+
+    @staticmethod
+    def _group(
+        profiles: Sequence[AnyProfile], index: list[int] | None, names: tuple[str, ...]
+    ) -> tuple[np.ndarray, ...] | None:
+        if not index:
+            return None
+        members = [profiles[k] for k in index]
+        return (np.array(index, dtype=np.intp), *(_column(members, n) for n in names))
+
+    @property
+    def constant(self) -> bool:
+        """True when every profile is a constant (the values never change)."""
+        return self._constant
+
+    def start_values(self) -> np.ndarray:
+        """Each profile's ``start_value``."""
+        values = self.at(0.0).copy()
+        if self._steps is not None:
+            index, initial, _final, _at = self._steps
+            values[index] = initial
+        return values
+
+    def at(self, t_s: float) -> np.ndarray:
+        """The N values at ``t_s`` (an array owned by this object: copy it to keep it)."""
+        if self._constant:
+            return self._base
+        values = self._base
+        if self._steps is not None:
+            index, initial, final, at = self._steps
+            values[index] = np.where(t_s >= at, final, initial)
+        if self._sines is not None:
+            index, low, high, period = self._sines
+            mid = 0.5 * (low + high)
+            values[index] = mid + 0.5 * (high - low) * np.sin(2.0 * math.pi * t_s / period)
+        if self._saws is not None:
+            index, low, high, period = self._saws
+            values[index] = low + (high - low) * ((t_s / period) % 1.0)
+        if self._random:
+            self._update_random(t_s)
+            values[self._random_index] = self._random_value
+        return values
+
+    def _update_random(self, t_s: float) -> None:
+        intervals = np.maximum(np.floor_divide(t_s, self._random_hold), 0).astype(np.int64)
+        for j in np.nonzero(intervals != self._random_interval)[0]:
+            profile = self._random[j]
+            # The same pure function of t as RandomSteps.__call__, evaluated once per interval.
+            self._random_value[j] = profile(t_s)
+            self._random_interval[j] = intervals[j]
