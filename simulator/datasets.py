@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from simulator.batch import BatchSimulation, EngineRun
 from simulator.faults import STATES, EngineState
 from simulator.modes import Constant, OperatingMode, Profile, Sawtooth, Sine, Step
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
@@ -55,6 +56,7 @@ __all__ = [
     "dataset_names",
     "get_spec",
     "build_dataset",
+    "build_datasets",
     "load_dataset",
     "frame_cycles_ms",
     "period_means",
@@ -342,30 +344,62 @@ def period_means(
     ``[t - period_s, t)`` as the service samples them (module docstring); rows x 4."""
     by_column = frame_cycles_ms()
     cycles = [by_column[c] for c in Measurement.COLUMNS]
-    return _period_means(sim, times_s, int(round(period_s * 1000.0)), cycles)
+    ticks, ends = _period_ticks(times_s, int(round(period_s * 1000.0)), cycles)
+    rows = np.empty((len(ticks), 4))
+    for k, t_ms in enumerate(ticks):
+        sim.advance_to(max(float(t_ms), 0.0) / 1000.0)
+        rows[k] = sim.measure().as_array()
+    return _window_means(rows, ticks, ends, int(round(period_s * 1000.0)), cycles)
 
 
-def _period_means(
-    sim: EngineSimulation, times_s: Sequence[float], period_ms: int, cycles_ms: Sequence[int]
-) -> np.ndarray:
-    """Rows of period means of the frames (see the module docstring), one per sample time."""
+def _period_ticks(
+    times_s: Sequence[float], period_ms: int, cycles_ms: Sequence[int]
+) -> tuple[np.ndarray, list[int]]:
+    """The frame ticks [ms] that the periods ending at ``times_s`` cover, and those ends."""
     tick_ms = int(np.gcd.reduce(np.asarray(cycles_ms)))
     if period_ms % tick_ms:
         raise ValueError(f"period {period_ms} ms is not a multiple of the {tick_ms} ms tick")
     ends = [int(round(t * 1000.0)) for t in times_s]
     first = min(ends) - period_ms
-    ticks = np.arange(first - first % tick_ms, max(ends), tick_ms)
-    rows = np.empty((len(ticks), 4))
-    for k, t_ms in enumerate(ticks):
-        sim.advance_to(max(float(t_ms), 0.0) / 1000.0)
-        rows[k] = sim.measure().as_array()
+    return np.arange(first - first % tick_ms, max(ends), tick_ms), ends
+
+
+def _window_means(
+    rows: np.ndarray,
+    ticks: np.ndarray,
+    ends: Sequence[int],
+    period_ms: int,
+    cycles_ms: Sequence[int],
+) -> np.ndarray:
+    """Per end, each column's mean over the ticks of ``[end - period, end)`` at which its
+    frame is due; ``rows`` is (..., ticks, 4), the result (..., ends, 4)."""
     due = np.stack([ticks % c == 0 for c in cycles_ms], axis=1)  # ticks x columns
-    out = np.empty((len(ends), 4))
+    out = np.empty((*rows.shape[:-2], len(ends), 4))
     for i, end in enumerate(ends):
         window = (ticks >= end - period_ms) & (ticks < end)
         for j in range(4):
-            out[i, j] = rows[window & due[:, j], j].mean()
+            out[..., i, j] = rows[..., window & due[:, j], j].mean(axis=-1)
     return out
+
+
+def _measure_batch(
+    runs: Sequence[EngineRun], times_s: Sequence[float], period_ms: int, cycles: Sequence[int]
+) -> np.ndarray:
+    """(runs, samples, 4): each run measured at the sample times (one noise draw each), or
+    with ``period_ms`` the period means of its frames, all runs integrated as one batch."""
+    sim = BatchSimulation(runs)
+    if period_ms:
+        ticks, ends = _period_ticks(times_s, period_ms, cycles)
+        grid = [max(float(t), 0.0) / 1000.0 for t in ticks]
+    else:
+        grid = list(times_s)
+    rows = np.empty((len(runs), len(grid), 4))
+    for k, t in enumerate(grid):
+        sim.advance_to(t)
+        rows[:, k, :] = sim.measure()
+    if period_ms:
+        return _window_means(rows, ticks, ends, period_ms, cycles)
+    return rows
 
 
 def _run_seed(seed: int, name: str, set_id: int, state: int) -> int:
@@ -384,14 +418,40 @@ def build_dataset(
     params: EngineParameters | None = None,
     period_mean_s: float | None = None,
 ) -> Dataset:
-    """Simulate the named data set; ``progress(1)`` is called after each run.
+    """Simulate the named data set; ``progress(k)`` is called as each batch of k runs ends.
 
     ``set_ids`` and ``states`` restrict the build to some sets / Table 1 states (rows keep
-    the full build's order). ``period_mean_s`` gives each row as the service samples it,
-    the mean of the frames of that period (module docstring). The same arguments give the
-    same data.
+    the full build's order). ``params`` is the nominal engine (the aged sets age it).
+    ``period_mean_s`` gives each row as the service samples it, the mean of the frames of
+    that period (module docstring). The same arguments give the same data.
     """
-    spec = get_spec(name)
+    selection = {name: (set_ids, states)}
+    return build_datasets(
+        [name],
+        seed,
+        noise,
+        progress,
+        params=params,
+        period_mean_s=period_mean_s,
+        selection=selection,
+    )[0]
+
+
+def build_datasets(
+    names: Sequence[str],
+    seed: int = 0,
+    noise: float = DEFAULT_NOISE,
+    progress: Callable[[int], object] | None = None,
+    *,
+    params: EngineParameters | None = None,
+    period_mean_s: float | None = None,
+    selection: dict[str, tuple[Iterable[int] | None, Iterable[int] | None]] | None = None,
+) -> list[Dataset]:
+    """Several data sets at once: every run of every set that shares a sample-time grid is
+    one engine of one batch (simulator.batch), so the Sec. 6 sets cost little more together
+    than one of them. Each data set is the one :func:`build_dataset` builds with the same
+    arguments; ``selection`` maps a name to its (set_ids, states) restriction."""
+    specs = [get_spec(n) for n in names]
     if not (np.isfinite(noise) and 0.0 <= noise <= 0.5):
         raise ValueError(f"noise {noise!r} must be a fraction in [0, 0.5]")
     period_ms = 0
@@ -403,33 +463,61 @@ def build_dataset(
         by_column = frame_cycles_ms()
         cycles = [by_column[c] for c in Measurement.COLUMNS]
     nominal = params or DEFAULT_PARAMETERS
-    sets = spec._pick_sets(set_ids)
-    picked_states = _pick_states(states)
+    picked: list[tuple[DatasetSpec, list[SetSpec], list[EngineState]]] = []
+    for spec in specs:
+        set_ids, states = (selection or {}).get(spec.name, (None, None))
+        picked.append((spec, spec._pick_sets(set_ids), _pick_states(states)))
+    # One batch per distinct sample-time grid (every registered data set has one of two).
+    groups: dict[tuple[float, ...], list[tuple[str, SetSpec, EngineState]]] = {}
+    for spec, sets, picked_states in picked:
+        for set_spec in sets:
+            for state in picked_states:
+                groups.setdefault(set_spec.sample_times_s, []).append((spec.name, set_spec, state))
+    measured: dict[tuple[str, int, int], np.ndarray] = {}
+    for sample_times, members in groups.items():
+        runs = [
+            EngineRun(
+                params=nominal.aged() if set_spec.aged else nominal,
+                mode=set_spec.mode,
+                faults=() if state.index == 0 else (state.fault(0.0),),
+                noise_fraction=noise,
+                seed=_run_seed(seed, name, set_spec.set_id, state.index),
+            )
+            for name, set_spec, state in members
+        ]
+        rows = _measure_batch(runs, sample_times, period_ms, cycles)
+        for (name, set_spec, state), block in zip(members, rows, strict=True):
+            measured[(name, set_spec.set_id, state.index)] = block
+        if progress is not None:
+            progress(len(runs))
+    return [
+        _assemble(spec, sets, picked_states, measured, seed, noise, nominal, period_mean_s, cycles)
+        for spec, sets, picked_states in picked
+    ]
+
+
+def _assemble(
+    spec: DatasetSpec,
+    sets: list[SetSpec],
+    picked_states: list[EngineState],
+    measured: dict[tuple[str, int, int], np.ndarray],
+    seed: int,
+    noise: float,
+    nominal: EngineParameters,
+    period_mean_s: float | None,
+    cycles: list[int],
+) -> Dataset:
     blocks: list[np.ndarray] = []
     labels: list[np.ndarray] = []
     set_col: list[np.ndarray] = []
     times: list[np.ndarray] = []
     for set_spec in sets:
-        engine = nominal.aged() if set_spec.aged else nominal
         for state in picked_states:
-            faults = [] if state.index == 0 else [state.fault(0.0)]
-            sim = EngineSimulation(
-                engine,
-                mode=set_spec.mode,
-                faults=faults,
-                noise_fraction=noise,
-                seed=_run_seed(seed, name, set_spec.set_id, state.index),
-            )
             count = len(set_spec.sample_times_s)
-            if period_ms:
-                blocks.append(_period_means(sim, set_spec.sample_times_s, period_ms, cycles))
-            else:
-                blocks.append(sim.sample(set_spec.sample_times_s))
+            blocks.append(measured[(spec.name, set_spec.set_id, state.index)])
             labels.append(np.full(count, state.index))
             set_col.append(np.full(count, set_spec.set_id))
             times.append(np.array(set_spec.sample_times_s))
-            if progress is not None:
-                progress(1)
     reference = reference_measurement(nominal)
     meta: dict[str, Any] = {
         "format_version": FORMAT_VERSION,

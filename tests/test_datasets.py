@@ -11,12 +11,15 @@ from simulator.datasets import (
     DATASETS,
     TABLE2_STEPS,
     Dataset,
+    _run_seed,
     build_dataset,
+    build_datasets,
     get_spec,
     load_dataset,
 )
 from simulator.faults import STATES, state_by_slug
 from simulator.params import DEFAULT_PARAMETERS
+from simulator.simulation import EngineSimulation
 
 SEC6 = [
     "ref-2.5",
@@ -218,3 +221,35 @@ def test_period_mean_rows_are_what_the_service_samples():
         assert 0.7 < spread[column] / (0.02 / np.sqrt(frames)) < 1.35  # 60 rows: a loose band
     with pytest.raises(ValueError, match="period"):
         build_dataset("sec5", set_ids=[0], states=[0], period_mean_s=0.005)
+
+
+@pytest.mark.parametrize(
+    ("name", "set_id", "slug"), [("sec5", 3, "leak-10"), ("combined", 0, "egr-50-closed")]
+)
+def test_batch_built_rows_are_a_single_engine_run(name, set_id, slug):
+    """The builder integrates all runs as one batch; each block is still the run of one
+    engine (EngineSimulation, same seed) to rounding."""
+    state = state_by_slug(slug)
+    built = build_dataset(name, seed=5, set_ids=[set_id], states=[state.index])
+    set_spec = get_spec(name)._pick_sets([set_id])[0]
+    engine = DEFAULT_PARAMETERS.aged() if set_spec.aged else DEFAULT_PARAMETERS
+    sim = EngineSimulation(
+        engine,
+        mode=set_spec.mode,
+        faults=[state.fault(0.0)],
+        noise_fraction=0.02,
+        seed=_run_seed(5, name, set_id, state.index),
+    )
+    np.testing.assert_allclose(built.X, sim.sample(set_spec.sample_times_s), rtol=1e-9)
+
+
+def test_several_data_sets_at_once_are_each_the_single_build():
+    together = build_datasets(["ref-3.0", "aged", "sec5"], seed=2, selection={"sec5": ([1], None)})
+    alone = [
+        build_dataset("ref-3.0", seed=2),
+        build_dataset("aged", seed=2),
+        build_dataset("sec5", seed=2, set_ids=[1]),
+    ]
+    for a, b in zip(together, alone, strict=True):
+        np.testing.assert_array_equal(a.X, b.X)
+        assert a.meta == b.meta
