@@ -6,7 +6,7 @@ import argparse
 import logging
 from collections.abc import Sequence
 
-from simulator import datasets_cli, run_cli
+from simulator import datasets_cli, engines_cli, run_cli
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -16,6 +16,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     datasets_cli.add_parser(sub)
+    engines_cli.add_parser(sub)
     run_cli.add_parser(sub)
     args = parser.parse_args(argv)
     logging.basicConfig(

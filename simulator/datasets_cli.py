@@ -8,6 +8,8 @@ import sys
 from tqdm import tqdm
 
 from simulator.datasets import DATASETS, DEFAULT_NOISE, Dataset, build_dataset, get_spec
+from simulator.engines import load_engine_file
+from simulator.params import EngineParameters
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -40,6 +42,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="each row the mean of the sensor frames of an S-second period ending at the "
         "sample time, as the diagnostic service samples (default: one measurement a row)",
     )
+    parser.add_argument(
+        "--engine",
+        metavar="FILE",
+        help="the nominal engine: a JSON/TOML table of EngineParameters fields (the aged sets "
+        "age it); default the calibrated engine",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run, parser=parser)
     return parser
@@ -55,6 +63,7 @@ def simulate(
     period_mean_s: float | None,
     set_ids: list[int] | None = None,
     quiet: bool = False,
+    params: EngineParameters | None = None,
 ) -> Dataset:
     """Check the data set options, then build it with a progress bar.
 
@@ -82,6 +91,7 @@ def simulate(
                 progress=bar.update,
                 set_ids=set_ids,
                 period_mean_s=period_mean_s,
+                params=params,
             )
         except ValueError as exc:
             parser.error(f"{option} {name}: {exc}")
@@ -104,6 +114,12 @@ def run(args: argparse.Namespace) -> int:
             set_ids = [int(v) for v in args.sets.split(",")]
         except ValueError:
             parser.error(f"--sets {args.sets!r}: expected comma-separated integers")
+    params = None
+    if args.engine is not None:
+        try:
+            params = load_engine_file(args.engine)
+        except ValueError as exc:
+            parser.error(f"--engine: {exc}")
     dataset = simulate(
         parser,
         "NAME",
@@ -113,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         period_mean_s=args.period_mean,
         set_ids=set_ids,
         quiet=args.quiet,
+        params=params,
     )
     try:
         if args.csv:

@@ -38,6 +38,7 @@ from pydantic import (
 )
 
 from simulator.faults import Fault, parse_fault
+from simulator.params import AGED_DEFAULT, DEFAULT_PARAMETERS, EngineParameters
 
 __all__ = [
     "Constant",
@@ -273,22 +274,45 @@ def parse_load(text: str) -> Constant | Step | Sine | Sawtooth | RandomSteps:
 
 
 class Scenario(BaseModel):
-    """What a run does: operating mode, faults (``parse_fault`` texts), noise, ageing.
+    """What a run does: operating mode, faults (``parse_fault`` texts), noise, the engine.
 
-    JSON example::
+    ``engine`` holds :class:`EngineParameters` fields that differ from the nominal engine;
+    ``aged`` is the displacement increase of Sec. 6.3 as a fraction (``true`` = 0.01), applied
+    on top of ``engine``. JSON example::
 
         {"mode": {"speed_reference": {"kind": "sine", "low": 2.5, "high": 3.5,
                                       "period_s": 30}},
-         "faults": ["leak:0.10@20s", "pressure-over-20@60"],
-         "noise_fraction": 0.02, "aged": false, "seed": 1}
+         "faults": ["leak:0.10@20s", "leak:0.20@60s/600s", "pressure-over-20@60"],
+         "engine": {"displacement_l": 1.29, "egr_temperature_k": 515},
+         "noise_fraction": 0.02, "aged": 0.02, "seed": 1}
     """
 
     model_config = _FROZEN
     mode: OperatingMode = OperatingMode(throttle=Constant(value=NOMINAL_THROTTLE_DEG))
     faults: tuple[str, ...] = ()
     noise_fraction: float = Field(default=0.0, ge=0, le=0.5)
-    aged: bool = False
+    engine: EngineParameters | None = None
+    aged: bool | float = False
     seed: int | None = None
+
+    @field_validator("aged")
+    @classmethod
+    def _aged_fraction(cls, value: bool | float) -> bool | float:
+        if not isinstance(value, bool) and not (math.isfinite(value) and 0.0 <= value <= 0.5):
+            raise ValueError(f"aged {value!r}: a displacement increase in [0, 0.5], e.g. 0.03")
+        return value
+
+    @property
+    def aged_fraction(self) -> float:
+        """The displacement increase: 0.01 for ``true``, 0 for ``false``."""
+        if isinstance(self.aged, bool):
+            return AGED_DEFAULT if self.aged else 0.0
+        return float(self.aged)
+
+    def parameters(self) -> EngineParameters:
+        """The engine of this scenario: ``engine`` (or the nominal one), aged by ``aged``."""
+        base = self.engine or DEFAULT_PARAMETERS
+        return base.aged(self.aged_fraction) if self.aged_fraction else base
 
     @field_validator("faults")
     @classmethod

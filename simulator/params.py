@@ -12,7 +12,10 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-__all__ = ["EngineParameters", "DEFAULT_PARAMETERS", "aged"]
+__all__ = ["EngineParameters", "DEFAULT_PARAMETERS", "AGED_DEFAULT", "aged"]
+
+AGED_DEFAULT = 0.01
+"""Sec. 6.3's ageing: displacement +1 %."""
 
 
 class EngineParameters(BaseModel):
@@ -94,8 +97,8 @@ class EngineParameters(BaseModel):
     def displacement_m3(self) -> float:
         return self.displacement_l * 1e-3
 
-    def aged(self, displacement_increase: float = 0.01) -> EngineParameters:
-        """A copy with the displacement increased (Sec. 6.3: +1 % as ageing)."""
+    def aged(self, displacement_increase: float = AGED_DEFAULT) -> EngineParameters:
+        """A copy with the displacement increased by a fraction (Sec. 6.3: +1 % as ageing)."""
         return self.model_copy(
             update={"displacement_l": self.displacement_l * (1.0 + displacement_increase)}
         )
@@ -105,6 +108,9 @@ DEFAULT_PARAMETERS = EngineParameters()
 """The calibrated parameter set of docs/engine-model.md."""
 
 
-def aged(params: EngineParameters | None = None) -> EngineParameters:
-    """The Sec. 6.3 aged engine: ``params`` (default: DEFAULT_PARAMETERS) with V_d + 1 %."""
-    return (params or DEFAULT_PARAMETERS).aged()
+def aged(
+    params: EngineParameters | None = None, displacement_increase: float = AGED_DEFAULT
+) -> EngineParameters:
+    """An aged engine: ``params`` (default: DEFAULT_PARAMETERS) with V_d increased by a
+    fraction (Sec. 6.3: + 1 %)."""
+    return (params or DEFAULT_PARAMETERS).aged(displacement_increase)

@@ -22,6 +22,7 @@ import can.util
 
 from simulator.broadcast import SensorBroadcaster, describe_fault
 from simulator.datasets import DEFAULT_NOISE
+from simulator.engines import deviations, load_engine_file
 from simulator.faults import parse_fault
 from simulator.modes import (
     Profile,
@@ -30,7 +31,7 @@ from simulator.modes import (
     parse_load,
     parse_mode,
 )
-from simulator.params import aged
+from simulator.params import AGED_DEFAULT, DEFAULT_PARAMETERS
 from simulator.simulation import EngineSimulation
 
 log = logging.getLogger(__name__)
@@ -75,6 +76,14 @@ def _duration(text: str) -> float:
     return value
 
 
+def aged_fraction(text: str) -> float:
+    """``--aged`` FRACTION: a displacement increase in [0, 0.5]."""
+    value = _number(text, "displacement increase (a fraction)", allow_zero=True)
+    if value > 0.5:
+        raise argparse.ArgumentTypeError(f"{text!r}: the ageing is a fraction <= 0.5, e.g. 0.03")
+    return value
+
+
 def _noise(text: str) -> float:
     value = _number(text, "fraction of each signal's mean", allow_zero=True)
     if value > 0.5:
@@ -104,7 +113,8 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     scenario.add_argument(
         "--scenario",
         metavar="FILE",
-        help="a JSON scenario (mode, faults, noise_fraction, aged, seed; see simulator/modes.py)",
+        help="a JSON scenario (mode, faults, noise_fraction, engine, aged, seed; see "
+        "simulator/modes.py)",
     )
     scenario.add_argument(
         "--mode",
@@ -123,10 +133,20 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         help="load-power factor profile on k_b n^3 (1.0, sine:0.8:1.2:30, saw:0.8:1.2:30)",
     )
     scenario.add_argument(
+        "--engine",
+        type=_argument_type(load_engine_file),
+        metavar="FILE",
+        help="the engine: a JSON (.json) or TOML table of EngineParameters fields, the rest "
+        "nominal (e.g. a file of 'engine-sim engines'); replaces the scenario's engine",
+    )
+    scenario.add_argument(
         "--aged",
-        action="store_true",
-        default=None,
-        help="engine displacement +1 %% (the ageing of Sec. 6.3)",
+        nargs="?",
+        type=aged_fraction,
+        const=AGED_DEFAULT,
+        metavar="FRACTION",
+        help="age the engine: displacement + FRACTION (0.03 = +3 %%; without a value +1 %%, "
+        "the ageing of Sec. 6.3)",
     )
     scenario.add_argument(
         "--fault",
@@ -136,7 +156,8 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         metavar="FAMILY:SIZE@TIME|PRESET@TIME",
         help=(
             "inject a fault at a simulated time, e.g. leak:0.10@20s, egr:0.5@20s, "
-            "pressure-sensor:1.2@20s, or a Table 1 preset such as temp-over-10@5s "
+            "pressure-sensor:1.2@20s, or a Table 1 preset such as temp-over-10@5s; "
+            "@TIME/RAMP grows it from nothing to SIZE over RAMP s (leak:0.20@60s/600s) "
             "(repeatable)"
         ),
     )
@@ -206,7 +227,9 @@ def simulation_from_args(
         mode = mode.model_copy(update={"load": args.load})
     noise = scenario.noise_fraction if args.noise is None else args.noise
     seed = scenario.seed if args.seed is None else args.seed
-    params = aged() if (scenario.aged if args.aged is None else args.aged) else None
+    engine = args.engine if args.engine is not None else scenario.engine or DEFAULT_PARAMETERS
+    ageing = scenario.aged_fraction if args.aged is None else args.aged
+    params = engine.aged(ageing) if ageing else engine
     faults = [*scenario.fault_list(), *args.fault]
     simulation = EngineSimulation(params, mode=mode, faults=faults, noise_fraction=noise, seed=seed)
     log.info(
@@ -217,8 +240,14 @@ def simulation_from_args(
         _describe(mode.load, "factor"),
         noise,
         seed,
-        "; aged engine (V_d +1 %)" if params is not None else "",
+        f"; aged engine (V_d {ageing:+.1%})" if ageing else "",
     )
+    changed = deviations(params)
+    if changed:
+        log.info(
+            "engine differs from the nominal one: %s",
+            ", ".join(f"{name} {dev:+.2%}" for name, dev in changed.items()),
+        )
     for fault in faults:
         log.info("scheduled fault %s", describe_fault(fault))
     return simulation
