@@ -1,8 +1,15 @@
 """Simulator benchmark (``python -m bench.simulator_bench``): writes docs/simulator-bench.md.
 
-Measures the wall time to build ``sec5`` and each Sec. 6 data set (default noise, seed 0),
-and the model's speed as a multiple of real time: open and closed loop integrated in long
-strides, and the broadcaster's pattern (advance 10 ms, measure) tick by tick.
+Measures, in one run:
+
+- the batch simulator's aggregate speed (engine-seconds per wall-second) against the batch
+  size N = 1, 10, 100, 1,000, 10,000, in the broadcaster's pattern (advance 10 ms, measure
+  every engine), and the same through ``simulate_frames`` (which also records the true
+  faults) at N = 1,000; the single-engine ``EngineSimulation`` beside them;
+- the wall and CPU time to build ``sec5`` and all the paper's data sets together.
+
+Targets (issue 13): >= 50,000 x real time aggregate at N >= 1,000; sec5 <= 2 s; all data
+sets <= 10 s.
 """
 
 from __future__ import annotations
@@ -15,10 +22,14 @@ from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 
-from simulator.datasets import DATASETS, build_dataset
-from simulator.faults import state_by_slug
+from simulator.batch import BatchSimulation, EngineRun, simulate_frames
+from simulator.datasets import DATASETS, build_dataset, build_datasets
+from simulator.faults import Fault, FaultFamily
 from simulator.modes import parse_mode
 from simulator.simulation import DEFAULT_STEP_S, EngineSimulation
+
+SIZES = (1, 10, 100, 1_000, 10_000)
+MODES = ("pid:sine:2.5:3.5:30", "step:24:36@1", "pid:3.0")
 
 
 def _timed(action: Callable[[], object]) -> tuple[float, float]:
@@ -28,80 +39,145 @@ def _timed(action: Callable[[], object]) -> tuple[float, float]:
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
-def dataset_times(names: list[str]) -> list[tuple[str, int, float, float]]:
-    rows = []
-    for name in names:
-        size = 0
-
-        def build(name: str = name) -> None:
-            nonlocal size
-            size = len(build_dataset(name, seed=0))
-
-        wall, cpu = _timed(build)
-        rows.append((name, size, wall, cpu))
-        print(f"{name:<14} {size:>5} rows  {wall:6.2f} s wall  {cpu:6.2f} s CPU")
-    return rows
-
-
-def realtime_factors(sim_seconds: float) -> list[tuple[str, float, float]]:
-    cases: list[tuple[str, str, float]] = [
-        ("open loop, constant 30 deg, strides of 1 s", "constant:30", 1.0),
-        ("closed loop, PID sine reference, strides of 1 s", "pid:sine:2.5:3.5:30", 1.0),
-        ("broadcaster pattern: advance 10 ms + measure", "pid:sine:2.5:3.5:30", 0.01),
-    ]
-    rows = []
-    for label, mode_text, stride in cases:
-        sim = EngineSimulation(
-            mode=parse_mode(mode_text),
-            faults=[state_by_slug("leak-10").fault(sim_seconds / 2)],
+def bench_runs(count: int) -> list[EngineRun]:
+    """A mixed batch: three modes (PID sine, throttle step, fixed PID reference), a leak of
+    a different size starting at 1 s in every other engine, 2 % noise, one seed each."""
+    load = "sine:0.8:1.2:20"
+    return [
+        EngineRun(
+            mode=parse_mode(MODES[k % 3], load=load if k % 2 else None),
+            faults=(Fault(FaultFamily.LEAK, 0.05 + 0.01 * (k % 16), 1.0),) if k % 2 else (),
             noise_fraction=0.02,
-            seed=0,
+            seed=k,
         )
-        ticks = round(sim_seconds / stride)
+        for k in range(count)
+    ]
 
-        def run(sim: EngineSimulation = sim, stride: float = stride, ticks: int = ticks) -> None:
+
+def _sim_seconds(count: int) -> float:
+    """Enough engine time for a second or more of wall time at every N."""
+    return max(2.0, min(60.0, 20_000.0 / count))
+
+
+def batch_speeds(sizes: tuple[int, ...]) -> list[tuple[int, float, float, float, float]]:
+    """Per N: (N, simulated s, setup wall s, x real time wall, x real time CPU)."""
+    rows = []
+    for count in sizes:
+        runs = bench_runs(count)
+        seconds = _sim_seconds(count)
+        started = time.perf_counter()
+        sim = BatchSimulation(runs)
+        setup = time.perf_counter() - started
+        ticks = round(seconds / 0.01)
+
+        def run(sim: BatchSimulation = sim, ticks: int = ticks) -> None:
             for k in range(1, ticks + 1):
-                sim.advance_to(k * stride)
+                sim.advance_to(k * 0.01)
                 sim.measure()
 
         wall, cpu = _timed(run)
-        rows.append((label, sim_seconds / wall, sim_seconds / cpu))
-        print(f"{label:<50} {sim_seconds / wall:7.1f} x (wall) {sim_seconds / cpu:7.1f} x (CPU)")
+        engine_seconds = count * seconds
+        rows.append((count, seconds, setup, engine_seconds / wall, engine_seconds / cpu))
+        print(
+            f"N={count:>6}: {seconds:5.1f} s simulated, setup {setup:5.2f} s, "
+            f"{engine_seconds / wall:9.0f} x real time (wall), {engine_seconds / cpu:9.0f} x (CPU)"
+        )
+    return rows
+
+
+def frames_speed(count: int, seconds: float) -> tuple[float, float]:
+    runs = bench_runs(count)
+    wall, cpu = _timed(lambda: simulate_frames(runs, seconds))
+    print(f"simulate_frames N={count}: {count * seconds / wall:9.0f} x real time (wall)")
+    return count * seconds / wall, count * seconds / cpu
+
+
+def scalar_speed(seconds: float) -> tuple[float, float]:
+    sim = EngineSimulation(
+        mode=parse_mode(MODES[0]),
+        faults=[Fault(FaultFamily.LEAK, 0.1, 1.0)],
+        noise_fraction=0.02,
+        seed=0,
+    )
+    ticks = round(seconds / 0.01)
+
+    def run() -> None:
+        for k in range(1, ticks + 1):
+            sim.advance_to(k * 0.01)
+            sim.measure()
+
+    wall, cpu = _timed(run)
+    print(f"EngineSimulation (one engine): {seconds / wall:7.0f} x real time (wall)")
+    return seconds / wall, seconds / cpu
+
+
+def dataset_times() -> list[tuple[str, int, float, float]]:
+    rows = []
+    sizes: list[int] = []
+
+    def sec5() -> None:
+        sizes.append(len(build_dataset("sec5", seed=0)))
+
+    wall, cpu = _timed(sec5)
+    rows.append(("sec5", sizes[-1], wall, cpu))
+    print(f"sec5: {wall:.2f} s wall, {cpu:.2f} s CPU")
+
+    def everything() -> None:
+        sizes.append(sum(len(d) for d in build_datasets(list(DATASETS), seed=0)))
+
+    wall, cpu = _timed(everything)
+    rows.append((f"all {len(DATASETS)} paper data sets together", sizes[-1], wall, cpu))
+    print(f"all data sets: {wall:.2f} s wall, {cpu:.2f} s CPU")
     return rows
 
 
 def write_report(
     path: Path,
+    speeds: list[tuple[int, float, float, float, float]],
+    frames: tuple[int, float, float, float],
+    scalar: tuple[float, float],
     datasets: list[tuple[str, int, float, float]],
-    factors: list[tuple[str, float, float]],
-    sim_seconds: float,
 ) -> None:
     lines = [
         "# Simulator benchmark",
         "",
         "Written by `python -m bench.simulator_bench` "
         f"({datetime.now(UTC):%Y-%m-%d %H:%M} UTC; Python {platform.python_version()}, "
-        f"{os.cpu_count()} CPUs shared with other jobs, so the figures are indicative).",
+        f"{os.cpu_count()} CPUs shared with other jobs, so the figures are indicative; "
+        "one process, one thread).",
         "",
-        f"Fixed-step RK4, {DEFAULT_STEP_S * 1000:g} ms step, pure-Python scalar model "
-        "(simulator/model.py).",
+        f"Fixed-step RK4, {DEFAULT_STEP_S * 1000:g} ms step. The batch simulator "
+        "(simulator/batch.py) integrates N engines as numpy arrays; each engine has its own "
+        "mode, load, fault and noise seed (a third PID sine reference, a third 24 -> 36 deg "
+        "throttle steps, a third a fixed 3.0 krpm PID reference; every other engine a leak "
+        "of 5-20 % from 1 s and a load sine; 2 % noise). Pattern: advance every engine 10 ms, "
+        "measure every engine (one noise draw each), as the broadcaster does.",
         "",
-        "## Data set generation (default noise 2 %, seed 0, one process)",
+        "## Aggregate speed against the batch size",
         "",
-        "| data set | rows | wall time [s] | CPU time [s] |",
+        "| N | simulated [s] | setup [s] | x real time (wall) | x real time (CPU) |",
+        "| ---: | ---: | ---: | ---: | ---: |",
+        *(
+            f"| {n:,} | {sec:g} | {setup:.2f} | {wall:,.0f} | {cpu:,.0f} |"
+            for n, sec, setup, wall, cpu in speeds
+        ),
+        f"| 1 (`EngineSimulation`, floats) | {frames[1]:g} | - | {scalar[0]:,.0f} "
+        f"| {scalar[1]:,.0f} |",
+        "",
+        f"`simulate_frames` (the benchmarks' API, also recording the true faults per tick) at "
+        f"N = {frames[0]:,}: {frames[2]:,.0f} x real time (wall), {frames[3]:,.0f} x (CPU).",
+        "",
+        "Setup is the starting steady states (Brent searches of simulator/model.py, cached "
+        "per distinct engine, start input and fault) and the per-engine constants.",
+        "",
+        "## Data set generation (default noise 2 %, seed 0)",
+        "",
+        "| build | rows | wall time [s] | CPU time [s] |",
         "| --- | ---: | ---: | ---: |",
-        *(f"| `{n}` | {rows} | {wall:.2f} | {cpu:.2f} |" for n, rows, wall, cpu in datasets),
-        f"| all | {sum(d[1] for d in datasets)} | {sum(d[2] for d in datasets):.2f} "
-        f"| {sum(d[3] for d in datasets):.2f} |",
+        *(f"| {n} | {rows} | {wall:.2f} | {cpu:.2f} |" for n, rows, wall, cpu in datasets),
         "",
-        f"## Model speed ({sim_seconds:g} s simulated, 10 % leak half-way, noise on)",
-        "",
-        "| case | x real time (wall) | x real time (CPU) |",
-        "| --- | ---: | ---: |",
-        *(f"| {label} | {wall:.0f} x | {cpu:.0f} x |" for label, wall, cpu in factors),
-        "",
-        "The broadcaster needs 1 x (or `--speed N` times that); a 10 ms tick costs "
-        f"about {1000 * 0.01 / factors[-1][2]:.2f} ms of CPU.",
+        "Targets (issue 13): at least 50,000 x real time aggregate at N >= 1,000; `sec5` in "
+        "at most 2 s; every paper data set in at most 10 s together.",
         "",
     ]
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -113,15 +189,18 @@ def write_report(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("docs/simulator-bench.md"))
-    parser.add_argument("--sets", nargs="*", default=list(DATASETS), help="data set names")
-    parser.add_argument("--sim-seconds", type=float, default=60.0, help="simulated time")
+    parser.add_argument(
+        "--sizes", type=int, nargs="*", default=list(SIZES), help="batch sizes N to time"
+    )
     args = parser.parse_args(argv)
-    unknown = [n for n in args.sets if n not in DATASETS]
-    if unknown:
-        parser.error(f"--sets: unknown data sets {unknown}; known: {', '.join(DATASETS)}")
-    datasets = dataset_times(args.sets)
-    factors = realtime_factors(args.sim_seconds)
-    write_report(args.out, datasets, factors, args.sim_seconds)
+    if not args.sizes or min(args.sizes) < 1:
+        parser.error("--sizes: give batch sizes >= 1")
+    speeds = batch_speeds(tuple(args.sizes))
+    frames_n, frames_s = 1_000, 5.0
+    frames = (frames_n, frames_s, *frames_speed(frames_n, frames_s))
+    scalar = scalar_speed(frames_s)
+    datasets = dataset_times()
+    write_report(args.out, speeds, frames, scalar, datasets)
     print(f"wrote {args.out}")
     return 0
 
