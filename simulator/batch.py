@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -149,12 +150,35 @@ class _FamilyArray:
         self.ramp_end = self.onset + self.ramp
         self.ramp_safe = np.where(self.ramp > 0.0, self.ramp, 1.0)
         self._healthy_row = np.full(n, self.healthy)
+        self._no_onset = np.full(n, -np.inf)
         self._row = np.arange(n)
+        # Between two events (onsets, ramp ends) the magnitudes are constant unless a ramp
+        # is under way: those intervals' results are computed once.
+        finite = np.isfinite(self.onset)
+        self._events = np.unique(np.concatenate([self.onset[finite], self.ramp_end[finite]]))
+        starts = np.concatenate([[-np.inf], self._events])
+        growing = finite & (self.ramp > 0.0)
+        self._ramping = [
+            bool(np.any(growing & (self.onset <= t0) & (self.ramp_end > t0))) for t0 in starts
+        ]
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """(magnitude, onset of the winning fault or -inf) of every engine at ``t_s``."""
+        """(magnitude, onset of the winning fault or -inf) of every engine at ``t_s``.
+
+        The arrays returned are shared: do not write to them.
+        """
         if not self.present:
-            return self._healthy_row, np.full(self._row.size, -np.inf)
+            return self._healthy_row, self._no_onset
+        interval = int(np.searchsorted(self._events, t_s, side="right"))
+        if self._ramping[interval]:
+            return self._compute(t_s)
+        cached = self._cache.get(interval)
+        if cached is None:
+            cached = self._cache[interval] = self._compute(t_s)
+        return cached
+
+    def _compute(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         progress = np.maximum(t_s - self.onset, 0.0) / self.ramp_safe
         value = np.where(
             t_s >= self.ramp_end, self.size, self.healthy + (self.size - self.healthy) * progress
@@ -221,6 +245,10 @@ class BatchSimulation:
         slots = int(math.ceil(_FUEL_HISTORY_S / step_s)) + 2
         self._fuel_history = np.empty((slots, n))
         self._columns = np.arange(n)
+        self._delay_steps = self._delay_k / step_s
+        self._max_delay_s = float(self._delay_k.max()) / 0.3
+        self._delay_capped = self._max_delay_s / step_s > slots - 2
+        self._stage = _Stage(self)
 
         self._noise_std = np.array(
             [
@@ -233,6 +261,7 @@ class BatchSimulation:
         self._noise_std[:, 0] = 0.0
         self._noisy = [k for k, r in enumerate(self.runs) if r.noise_fraction > 0.0]
         self._rngs = {k: np.random.default_rng(self.runs[k].seed) for k in self._noisy}
+        # (engine, block, 4): one generator call fills an engine's next block of draws
         self._noise = np.zeros((n, _NOISE_BLOCK, 4))
         self._noise_used = _NOISE_BLOCK
 
@@ -349,32 +378,40 @@ class BatchSimulation:
         h = self.step_s
         k = self._k
         t = k * h
+        stage = self._stage
         leak, _ = self._families[FaultFamily.LEAK].at(t)
         closed, _ = self._families[FaultFamily.EGR].at(t)
+        if leak is not stage.leak or closed is not stage.egr_closed:
+            stage.set_faults(leak, closed)
         self._throttle_now(t, h)
-        c = np.cos(np.radians(self._throttle))
-        throttle_coef = self._throttle_k * (1.0 - 1.4073 * c + 0.4087 * c * c)
-        egr_ratio = self._egr_ratio * (1.0 - closed)
-        inflow_coef = 1.0 + egr_ratio
-        enthalpy_coef = self._t_ambient + egr_ratio * self._t_egr
-        fuel_coef = self._inv_afr / inflow_coef
-        load_coef = self._loads.at(t) * self._load_k
-        stage = _Stage(self, throttle_coef, inflow_coef, enthalpy_coef, leak, load_coef)
+        stage.set_throttle(self._throttle)
+        stage.set_load(self._loads.at(t))
 
         y0 = self._y
         port0 = stage.port(y0)
-        present_fuel = port0 * fuel_coef
+        present_fuel = port0 * stage.fuel_coef
         self._fuel_history[k % self._fuel_history.shape[0]] = present_fuel
-        fuel = self._delayed_fuel(t, k, y0[2], present_fuel)
-        stage.fuel = fuel
-        if self._undelayed_any:
-            stage.fuel_coef = fuel_coef
+        stage.set_fuel(self._delayed_fuel(t, k, y0[2], present_fuel))
         half = 0.5 * h
-        k1 = stage.rates(y0, port0)
-        k2 = stage.rates(y0 + half * k1)
-        k3 = stage.rates(y0 + half * k2)
-        k4 = stage.rates(y0 + h * k3)
-        self._y = y0 + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        k1, k2, k3, k4 = stage.k
+        y = stage.y
+        stage.rates(y0, k1, port0)
+        np.multiply(k1, half, out=y)
+        y += y0
+        stage.rates(y, k2)
+        np.multiply(k2, half, out=y)
+        y += y0
+        stage.rates(y, k3)
+        np.multiply(k3, h, out=y)
+        y += y0
+        stage.rates(y, k4)
+        # y0 + h/6 (k1 + 2 (k2 + k3) + k4)
+        k2 += k3
+        k2 *= 2.0
+        k2 += k1
+        k2 += k4
+        k2 *= h / 6.0
+        self._y = y0 + k2
         self._k = k + 1
 
     def _delayed_fuel(
@@ -383,23 +420,32 @@ class BatchSimulation:
         """m_f(t - dtau_d): the step-start fuel history, interpolated (as EngineSimulation)."""
         h = self.step_s
         slots = self._fuel_history.shape[0]
-        delay = self._delay_k / np.maximum(speed, 0.3)
-        when = np.maximum(t - delay, t - (slots - 2) * h)
-        index = np.minimum(np.floor(when / h), k - 1)
-        weight = (when - index * h) / h
-        j = index.astype(np.intp)
+        # In steps: when = t - delay = (k - q) h lies between history entries k - c and
+        # k - c + 1 with c = ceil(q), at the weight c - q from the earlier one.
+        steps = self._delay_steps / np.maximum(speed, 0.3)
+        if self._delay_capped:
+            steps = np.minimum(steps, slots - 2)
+        back = np.ceil(steps)
+        weight = back - steps
+        back = np.maximum(back, 1.0)  # no delay (zero revolutions): overwritten below
+        index = k - back.astype(np.intp)
         flat = self._fuel_history.ravel()
         n = self.size
-        earlier = flat[(j % slots) * n + self._columns]
-        later = flat[((j + 1) % slots) * n + self._columns]
-        fuel = earlier + weight * (later - earlier)
-        before = j < 0
-        if before.any():
-            # Before t = 0 the engine ran at its starting steady state: the history holds
-            # (-1 s, that fuel) and (0 s, the fuel of the first step), as EngineSimulation's.
-            first = self._fuel_history[0]
-            w0 = np.clip(when + 1.0, 0.0, 1.0)
-            fuel = np.where(before, self._fuel_start + w0 * (first - self._fuel_start), fuel)
+        earlier = flat[(index % slots) * n + self._columns]
+        later = flat[((index + 1) % slots) * n + self._columns]
+        later -= earlier
+        later *= weight
+        fuel = earlier + later
+        if t < self._max_delay_s:
+            before = index < 0
+            if before.any():
+                # Before t = 0 the engine ran at its starting steady state: the history
+                # holds (-1 s, that fuel) and (0 s, the fuel of the first step), as
+                # EngineSimulation's does.
+                when = t - steps * h
+                first = self._fuel_history[0]
+                w0 = np.clip(when + 1.0, 0.0, 1.0)
+                fuel = np.where(before, self._fuel_start + w0 * (first - self._fuel_start), fuel)
         if self._undelayed_any:
             fuel = np.where(self._undelayed, present_fuel, fuel)
         return fuel
@@ -436,93 +482,164 @@ class BatchSimulation:
         t = self.t_s
         pressure, _ = self._families[FaultFamily.PRESSURE_SENSOR].at(t)
         temperature, _ = self._families[FaultFamily.TEMP_SENSOR].at(t)
-        values = np.column_stack(
-            [self._throttle, self._y[0] * pressure, self._y[1] * temperature, self._y[2]]
-        )
+        values = np.empty((self.size, 4))
+        values[:, 0] = self._throttle
+        np.multiply(self._y[0], pressure, out=values[:, 1])
+        np.multiply(self._y[1], temperature, out=values[:, 2])
+        values[:, 3] = self._y[2]
         if self._noisy:
             if self._noise_used == _NOISE_BLOCK:
                 for j in self._noisy:
-                    self._noise[j] = self._rngs[j].normal(0.0, 1.0, (_NOISE_BLOCK, 4))
+                    self._rngs[j].standard_normal(out=self._noise[j])
                 self._noise_used = 0
-            values = values + self._noise[:, self._noise_used, :] * self._noise_std
+            values += self._noise[:, self._noise_used, :] * self._noise_std
             self._noise_used += 1
         return values
 
 
 class _Stage:
-    """eq. 1-3 for every engine with the inputs held over one step."""
+    """eq. 1-3 for every engine with the inputs held over one step, on reused arrays.
 
-    def __init__(
-        self,
-        sim: BatchSimulation,
-        throttle_coef: np.ndarray,
-        inflow_coef: np.ndarray,
-        enthalpy_coef: np.ndarray,
-        leak: np.ndarray,
-        load_coef: np.ndarray,
-    ) -> None:
+    The per-step coefficients fold the sub-models of simulator.model into a few products
+    (m_at = c_t beta2, inflow = m_at (1 + e), enthalpy in = m_at (T_a + e T_EGR) with e the
+    EGR ratio left by the valve, the losses of eq. 3 as one cubic in n), so that a stage is
+    about fifty array operations.
+    """
+
+    def __init__(self, sim: BatchSimulation) -> None:
+        n = sim.size
         self.sim = sim
-        self.throttle_coef = throttle_coef
-        self.inflow_coef = inflow_coef
-        self.enthalpy_coef = enthalpy_coef
-        self.leak = leak
-        self.load_coef = load_coef
-        self.fuel: np.ndarray = np.zeros(0)
-        self.fuel_coef: np.ndarray | None = None
+        self.k = tuple(np.empty((3, n)) for _ in range(4))
+        self.y = np.empty((3, n))
+        self._w = [np.empty(n) for _ in range(6)]
+        self._ratio = np.empty(n)
+        self._pc_max = float(sim._pc.max())
+        # per engine, constant
+        self._throttle_k = sim._throttle_k * _BETA2_SCALE
+        self._km1 = sim._kappa - 1.0
+        self._c1 = 0.272 * sim._friction_k
+        self._c2 = 0.0135 * sim._friction_k
+        self._c0 = 1.673 * sim._friction_k + sim._pumping_k * sim._pa
+        self._inv_inertia = 1.0 / sim._inertia
+        # per step
+        self.leak: np.ndarray | None = None
+        self.egr_closed: np.ndarray | None = None
+        self.throttle_coef = np.empty(n)
+        self.cubic = np.empty(n)
+        self.fuel_power = np.empty(n)
+        self.fuel_coef = np.empty(n)
 
-    def port(self, y: np.ndarray) -> np.ndarray:
+    def set_faults(self, leak: np.ndarray, egr_closed: np.ndarray) -> None:
+        s = self.sim
+        self.leak, self.egr_closed = leak, egr_closed
+        ratio = s._egr_ratio * (1.0 - egr_closed)
+        self.inflow_coef = 1.0 + ratio
+        self.enthalpy_coef = s._t_ambient + ratio * s._t_egr
+        self.leak_coef = leak * self.inflow_coef
+        self.fuel_coef = s._inv_afr / self.inflow_coef
+
+    def set_throttle(self, throttle_deg: np.ndarray) -> None:
+        """beta1 of the throttle angle (model.throttle_angle_coefficient) into c_t."""
+        c = np.cos(np.radians(throttle_deg))
+        beta1 = c * (0.4087 * c - 1.4073)
+        beta1 += 1.0
+        np.multiply(beta1, self._throttle_k, out=self.throttle_coef)
+
+    def set_load(self, load_factor: np.ndarray) -> None:
+        np.multiply(load_factor, self.sim._load_k, out=self.cubic)
+        self.cubic += self._c2
+
+    def set_fuel(self, fuel: np.ndarray) -> None:
+        np.multiply(fuel, self.sim._hu_eta_lambda, out=self.fuel_power)
+
+    def port(self, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Speed-density port flow (model.port_flow_kg_s)."""
         s = self.sim
-        charge = np.maximum(s._slope * y[0] - s._offset, 0.0)
-        return s._port_k * np.maximum(y[2], 0.0) / y[1] * charge
+        charge = np.multiply(s._slope, y[0], out=out)
+        charge -= s._offset
+        np.maximum(charge, 0.0, out=charge)
+        charge *= s._port_k
+        charge *= np.maximum(y[2], 0.0)
+        charge /= y[1]
+        return charge
 
-    def rates(self, y: np.ndarray, port: np.ndarray | None = None) -> np.ndarray:
-        """(3, N) dp_i/dt (eq. 1 and 4), dT_i/dt (eq. 2), dn/dt (eq. 3)."""
+    def rates(self, y: np.ndarray, out: np.ndarray, port: np.ndarray | None = None) -> None:
+        """``out`` (3, N) = dp_i/dt (eq. 1 and 4), dT_i/dt (eq. 2), dn/dt (eq. 3)."""
         s = self.sim
         p, temp, n = y[0], y[1], y[2]
+        w0, w1, w2, w3, w4, w5 = self._w
         if port is None:
-            port = self.port(y)
-        ratio = p * s._inv_pa
-        # beta2 (model.pressure_ratio_coefficient): the square-root law on the ratio clipped
-        # into its band, then the choked and near-ambient branches where any engine is there.
-        log_ratio = np.log(np.minimum(np.maximum(ratio, s._pc), _EDGE))
-        beta2 = (
-            np.sqrt(np.maximum(np.exp(0.4404 * log_ratio) - np.exp(2.3143 * log_ratio), 0.0))
-            * _BETA2_SCALE
-        )
-        near_ambient = ratio > _EDGE
-        if near_ambient.any():
+            port = self.port(y, out=w5)
+        ratio = np.multiply(p, s._inv_pa, out=self._ratio)
+        # beta2 * 0.7404 (model.pressure_ratio_coefficient; the 1/0.7404 is in c_t): the
+        # square-root law on the ratio clipped into its band, then the choked and the
+        # near-ambient branches only where an engine is there.
+        np.maximum(ratio, s._pc, out=w0)
+        np.minimum(w0, _EDGE, out=w0)
+        np.log(w0, out=w0)
+        np.multiply(w0, 0.4404, out=w1)
+        np.exp(w1, out=w1)
+        w0 *= 2.3143
+        np.exp(w0, out=w0)
+        w1 -= w0
+        beta2 = np.sqrt(w1, out=w1)
+        if ratio.max() > _EDGE:
             chord = beta2 * (np.maximum(1.0 - ratio, 0.0) / model._LINEAR_BAND)
-            beta2 = np.where(near_ambient, chord, beta2)
-        choked = ratio <= s._pc
-        if choked.any():
-            beta2 = np.where(choked, 1.0, beta2)
-        throttle = self.throttle_coef * beta2
+            beta2 = np.where(ratio > _EDGE, chord, beta2)
+        if ratio.min() <= self._pc_max:
+            beta2 = np.where(ratio <= s._pc, 0.7404, beta2)
+        throttle = np.multiply(beta2, self.throttle_coef, out=w0)
         if s._throttle_leak_any:
-            throttle = throttle + s._throttle_leak
-        inflow = throttle * self.inflow_coef
-        enthalpy = throttle * self.enthalpy_coef
-        outflow = port + self.leak * inflow
-        out = np.empty_like(y)
+            throttle += s._throttle_leak
+        enthalpy = np.multiply(throttle, self.enthalpy_coef, out=w1)
+        outflow = np.multiply(throttle, self.leak_coef, out=w2)
+        outflow += port
         # eq. 1 / eq. 4 (the leak leaves at T_i like the port flow).
-        out[0] = s._kappa_r_v * (enthalpy - outflow * temp)
-        # eq. 2: -out (k-1) T + m_at (k T_a - T) + m_egr (k T_egr - T), regrouped.
-        out[1] = (
-            s._r_v * temp / p * (s._kappa * enthalpy - temp * (outflow * (s._kappa - 1.0) + inflow))
-        )
-        fuel = self.fuel
-        if self.fuel_coef is not None:
-            fuel = np.where(s._undelayed, port * self.fuel_coef, fuel)
+        np.multiply(outflow, temp, out=w3)
+        np.subtract(enthalpy, w3, out=w3)
+        np.multiply(w3, s._kappa_r_v, out=out[0])
+        # eq. 2: -out (k-1) T + m_at (k T_a - T) + m_egr (k T_egr - T), regrouped as
+        # R T / (p V) (k enthalpy in - T ((k-1) out + in)).
+        outflow *= self._km1
+        np.multiply(throttle, self.inflow_coef, out=w3)
+        outflow += w3
+        outflow *= temp
+        enthalpy *= s._kappa
+        enthalpy -= outflow
+        np.multiply(temp, s._r_v, out=w3)
+        w3 /= p
+        np.multiply(w3, enthalpy, out=out[1])
         # eq. 3: I n dn/dt = H_u eta_i m_f(t - dtau) - (P_f + P_p + P_b).
-        slow = np.maximum(n, 0.05)
-        eta_n = 0.558 * (1.0 - 0.392 * np.exp(-0.36 * np.log(slow)))
-        eta_p = 0.9301 + 0.2154 * p - 0.1657 * p * p
-        indicated = s._hu_eta_lambda * eta_n * eta_p * fuel
-        friction = n * (1.673 + 0.272 * n + 0.0135 * n * n) * s._friction_k
-        pumping = s._pumping_k * (s._pa - p) * n
-        load = self.load_coef * n * n * n
-        out[2] = (indicated - (friction + pumping + load)) / (s._inertia * slow)
-        return out
+        slow = np.maximum(n, 0.05, out=w0)
+        eta = np.log(slow, out=w1)
+        eta *= -0.36
+        np.exp(eta, out=eta)
+        eta *= -0.558 * 0.392
+        eta += 0.558
+        eta_p = np.multiply(p, -0.1657, out=w2)
+        eta_p += 0.2154
+        eta_p *= p
+        eta_p += 0.9301
+        eta *= eta_p
+        if s._undelayed_any:
+            # no torque delay: the fuel follows the stage's own port flow
+            fuel_power = np.where(
+                s._undelayed, port * self.fuel_coef * s._hu_eta_lambda, self.fuel_power
+            )
+            eta *= fuel_power
+        else:
+            eta *= self.fuel_power
+        # losses: n (1.673 k_f + k_p p_a - k_p p_i + n (0.272 k_f + n (0.0135 k_f + k_b)))
+        loss = np.multiply(n, self.cubic, out=w2)
+        loss += self._c1
+        loss *= n
+        np.multiply(p, s._pumping_k, out=w3)
+        loss -= w3
+        loss += self._c0
+        loss *= n
+        eta -= loss
+        eta *= self._inv_inertia
+        np.divide(eta, slow, out=out[2])
 
 
 # --- the frame-time API --------------------------------------------------------------------------
@@ -562,6 +679,7 @@ def simulate_frames(
     cycles_ms: dict[str, int] | None = None,
     true_values: bool = False,
     chunk: int = 2048,
+    workers: int = 1,
     step_s: float = DEFAULT_STEP_S,
 ) -> FrameTraces:
     """Simulate every run for ``duration_s`` and return its frames (:class:`FrameTraces`).
@@ -570,13 +688,14 @@ def simulate_frames(
     measured once (sensor-fault factors, then noise from its own generator seeded by its
     run's ``seed``), as :class:`~simulator.broadcast.SensorBroadcaster` does; each signal is
     kept at the ticks its frame is due (``cycles_ms``: column -> cycle; by default the DBC's
-    ``GenMsgCycleTime``). Runs are integrated ``chunk`` engines at a time: engine k's trace
-    is the same whatever the batch or the chunk it is in.
+    ``GenMsgCycleTime``). Runs are integrated ``chunk`` engines at a time, the chunks on
+    ``workers`` threads: engine k's trace is the same whatever the batch, the chunk or the
+    number of workers.
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration {duration_s!r} s must be a finite time >= 0")
-    if chunk < 1:
-        raise ValueError(f"chunk {chunk!r} must be >= 1")
+    if chunk < 1 or workers < 1:
+        raise ValueError(f"chunk {chunk!r} and workers {workers!r} must be >= 1")
     if cycles_ms is None:
         from simulator.broadcast import frame_cycles_ms
 
@@ -591,20 +710,50 @@ def simulate_frames(
     size = np.zeros((n, count))
     magnitudes = {f: np.empty((n, count)) for f in (*_COMPONENT, *_SENSOR)}
     truth = np.empty((n, count, 4)) if true_values else None
-    for first in range(0, n, chunk):
-        rows = slice(first, min(first + chunk, n))
+
+    def run_chunk(rows: slice) -> None:
         sim = BatchSimulation(runs[rows], step_s=step_s)
-        measured = np.empty((sim.size, count, 4))
+        # tick-major while running (each tick writes contiguous rows), engine-major after
+        measured = np.empty((count, sim.size, 4))
+        codes = np.empty((count, sim.size), dtype=np.int8)
+        sizes = np.empty((count, sim.size))
+        by_family = {f: np.empty((count, sim.size)) for f in magnitudes}
+        physics = np.empty((count, sim.size, 4)) if truth is not None else None
+        previous: list[np.ndarray] = []
         for i, t_ms in enumerate(ticks_ms):
             sim.advance_to(t_ms / 1000.0)
-            measured[:, i, :] = sim.measure()
-            family[rows, i], size[rows, i] = sim.fault_truth()
-            for f, m in sim.magnitudes().items():
-                magnitudes[f][rows, i] = m
-            if truth is not None:
-                truth[rows, i, :] = sim.true_values()
+            measured[i] = sim.measure()
+            now = [sim._families[f].at(sim.t_s)[0] for f in magnitudes]
+            if i and all(a is b for a, b in zip(now, previous, strict=True)):
+                # piecewise constant between onsets (ramps recompute): as the last tick
+                codes[i], sizes[i] = codes[i - 1], sizes[i - 1]
+                for f in magnitudes:
+                    by_family[f][i] = by_family[f][i - 1]
+            else:
+                codes[i], sizes[i] = sim.fault_truth()
+                for f, m in zip(magnitudes, now, strict=True):
+                    by_family[f][i] = m
+            previous = now
+            if physics is not None:
+                physics[i] = sim.true_values()
         for j, c in enumerate(columns):
-            values[c][rows] = measured[:, due[c], j]
+            values[c][rows] = measured[due[c], :, j].T
+        family[rows] = codes.T
+        size[rows] = sizes.T
+        for f in magnitudes:
+            magnitudes[f][rows] = by_family[f].T
+        if truth is not None and physics is not None:
+            truth[rows] = physics.transpose(1, 0, 2)
+
+    chunks = [slice(first, min(first + chunk, n)) for first in range(0, n, chunk)]
+    if workers > 1 and len(chunks) > 1:
+        # numpy releases the GIL inside its array loops: chunks overlap on several cores.
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for done in pool.map(run_chunk, chunks):
+                del done
+    else:
+        for rows in chunks:
+            run_chunk(rows)
     return FrameTraces(
         runs=tuple(runs),
         tick_times_s=ticks_ms / 1000.0,
