@@ -110,6 +110,9 @@ def test_engine_trace_is_identical_alone_and_in_a_batch_of_100():
         for k in range(100)
     ]
     together = simulate_frames(runs, 3.0, chunk=37)
+    on_threads = simulate_frames(runs, 3.0, chunk=16, workers=2)
+    for column in Measurement.COLUMNS:
+        assert np.array_equal(on_threads.values[column], together.values[column])
     for k in (0, 41, 99):
         alone = simulate_frames([runs[k]], 3.0)
         for column in Measurement.COLUMNS:
@@ -176,6 +179,14 @@ def test_fault_truth_follows_onsets_and_ramps():
     assert set(codes[t >= 1.5]) == {FAMILY_CODES[FaultFamily.TEMP_SENSOR]}
     assert traces.fault_size_percent[1][t >= 1.5] == pytest.approx(-10.0)
     assert traces.fault_family[2].max() == 0
+
+
+def test_component_fault_between_steps_starts_at_the_next_step():
+    between = BatchSimulation([EngineRun(faults=(parse_fault("leak:0.1@1.0025"),))])
+    on_step = BatchSimulation([EngineRun(faults=(parse_fault("leak:0.1@1.005"),))])
+    for sim in (between, on_step):
+        sim.advance_to(3.0)
+    assert np.array_equal(between.states(), on_step.states())
 
 
 def test_bad_batch_input_is_a_clear_error():
