@@ -5,7 +5,8 @@ Measures, in one run:
 - the batch simulator's aggregate speed (engine-seconds per wall-second) against the batch
   size N = 1, 10, 100, 1,000, 10,000, in the broadcaster's pattern (advance 10 ms, measure
   every engine), and the same through ``simulate_frames`` (which also records the true
-  faults) at N = 1,000; the single-engine ``EngineSimulation`` beside them;
+  faults) at N = 4,000 on one and two threads; the single-engine ``EngineSimulation``
+  beside them, and where the time of a step goes;
 - the wall and CPU time to build ``sec5`` and all the paper's data sets together.
 
 Targets (issue 13): >= 50,000 x real time aggregate at N >= 1,000; sec5 <= 2 s; all data
@@ -22,6 +23,8 @@ from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
+
 from simulator.batch import BatchSimulation, EngineRun, simulate_frames
 from simulator.datasets import DATASETS, build_dataset, build_datasets
 from simulator.faults import Fault, FaultFamily
@@ -29,6 +32,7 @@ from simulator.modes import parse_mode
 from simulator.simulation import DEFAULT_STEP_S, EngineSimulation
 
 SIZES = (1, 10, 100, 1_000, 10_000)
+SCALAR_SECONDS = 20.0
 MODES = ("pid:sine:2.5:3.5:30", "step:24:36@1", "pid:3.0")
 
 
@@ -85,11 +89,46 @@ def batch_speeds(sizes: tuple[int, ...]) -> list[tuple[int, float, float, float,
     return rows
 
 
-def frames_speed(count: int, seconds: float) -> tuple[float, float]:
+def step_profile(count: int, repeats: int = 200) -> list[tuple[str, float]]:
+    """CPU microseconds per call of the parts of one step and one measurement at N engines
+    (timed in place on a running batch: what the aggregate speed is made of)."""
+    sim = BatchSimulation(bench_runs(count))
+    sim.advance_to(1.0)
+    stage = sim._stage
+    y = sim._y.copy()
+    out = np.empty_like(y)
+    fuel = np.full(count, 1e-3)
+    t, k = sim.t_s, sim._k
+    parts: list[tuple[str, Callable[[], object]]] = [
+        ("one RK4 stage (eq. 1-3 for every engine)", lambda: stage.rates(y, out)),
+        ("throttle input (profiles and PID)", lambda: sim._throttle_now(t, DEFAULT_STEP_S)),
+        ("throttle coefficient beta1", lambda: stage.set_throttle(sim._throttle)),
+        ("load profile", lambda: stage.set_load(sim._loads.at(t))),
+        ("delayed fuel m_f(t - dtau)", lambda: sim._delayed_fuel(t, k, y[2], fuel)),
+        ("whole step (4 stages and the above)", sim._step),
+        ("measurement (factors, noise drawn per engine)", sim.measure),
+    ]
+    rows = []
+    for label, action in parts:
+        started = time.process_time()
+        for _ in range(repeats):
+            action()
+        rows.append((label, (time.process_time() - started) / repeats * 1e6))
+        print(f"N={count} {label}: {rows[-1][1]:.0f} us")
+    return rows
+
+
+def frames_speed(
+    count: int, seconds: float, workers: int
+) -> tuple[int, float, int, float, float]:
+    """simulate_frames in chunks of 2,000 engines on ``workers`` threads."""
     runs = bench_runs(count)
-    wall, cpu = _timed(lambda: simulate_frames(runs, seconds))
-    print(f"simulate_frames N={count}: {count * seconds / wall:9.0f} x real time (wall)")
-    return count * seconds / wall, count * seconds / cpu
+    wall, cpu = _timed(lambda: simulate_frames(runs, seconds, chunk=2_000, workers=workers))
+    print(
+        f"simulate_frames N={count}, {workers} thread(s): "
+        f"{count * seconds / wall:9.0f} x real time (wall)"
+    )
+    return count, seconds, workers, count * seconds / wall, count * seconds / cpu
 
 
 def scalar_speed(seconds: float) -> tuple[float, float]:
@@ -134,10 +173,15 @@ def dataset_times() -> list[tuple[str, int, float, float]]:
 def write_report(
     path: Path,
     speeds: list[tuple[int, float, float, float, float]],
-    frames: tuple[int, float, float, float],
+    frames: list[tuple[int, float, int, float, float]],
     scalar: tuple[float, float],
     datasets: list[tuple[str, int, float, float]],
+    profile: list[tuple[str, float]],
+    profile_n: int,
 ) -> None:
+    step_us = dict(profile)["whole step (4 stages and the above)"]
+    measure_us = dict(profile)["measurement (factors, noise drawn per engine)"]
+    per_engine_ns = (2 * step_us + measure_us) / profile_n * 1000.0 / 2
     lines = [
         "# Simulator benchmark",
         "",
@@ -161,14 +205,36 @@ def write_report(
             f"| {n:,} | {sec:g} | {setup:.2f} | {wall:,.0f} | {cpu:,.0f} |"
             for n, sec, setup, wall, cpu in speeds
         ),
-        f"| 1 (`EngineSimulation`, floats) | {frames[1]:g} | - | {scalar[0]:,.0f} "
+        f"| 1 (`EngineSimulation`, floats) | {SCALAR_SECONDS:g} | - | {scalar[0]:,.0f} "
         f"| {scalar[1]:,.0f} |",
         "",
-        f"`simulate_frames` (the benchmarks' API, also recording the true faults per tick) at "
-        f"N = {frames[0]:,}: {frames[2]:,.0f} x real time (wall), {frames[3]:,.0f} x (CPU).",
+        "`simulate_frames` (the benchmarks' API: also stores every frame and the true faults "
+        "per tick), chunks of 2,000 engines:",
+        "",
+        "| N | simulated [s] | threads | x real time (wall) | x real time (CPU, all threads) |",
+        "| ---: | ---: | ---: | ---: | ---: |",
+        *(
+            f"| {n:,} | {sec:g} | {workers} | {wall:,.0f} | {cpu:,.0f} |"
+            for n, sec, workers, wall, cpu in frames
+        ),
         "",
         "Setup is the starting steady states (Brent searches of simulator/model.py, cached "
         "per distinct engine, start input and fault) and the per-engine constants.",
+        "",
+        f"## Where the time goes (N = {profile_n:,}, CPU time per call)",
+        "",
+        "| part | us per call | ns per engine |",
+        "| --- | ---: | ---: |",
+        *(f"| {label} | {us:,.0f} | {us / profile_n * 1000:.0f} |" for label, us in profile),
+        "",
+        f"A 5 ms step and half a measurement cost {per_engine_ns:.0f} ns per engine, i.e. "
+        f"{DEFAULT_STEP_S * 1e9 / per_engine_ns:,.0f} x real time for one core; 50,000 x "
+        "needs 100 ns. An RK4 stage is about fifty numpy operations (six of them "
+        "transcendental) on N-long arrays, each costing a fixed ~0.3-1 us of dispatch plus "
+        "0.5-1 ns per element; at N of a few thousand (the arrays in L2) that is the floor "
+        "of this formulation on one core. The noise is four normal draws per engine and tick "
+        "from each engine's own generator (the stream EngineSimulation uses, so the data sets "
+        "are unchanged), a generator call per engine every 256 ticks.",
         "",
         "## Data set generation (default noise 2 %, seed 0)",
         "",
@@ -196,11 +262,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.sizes or min(args.sizes) < 1:
         parser.error("--sizes: give batch sizes >= 1")
     speeds = batch_speeds(tuple(args.sizes))
-    frames_n, frames_s = 1_000, 5.0
-    frames = (frames_n, frames_s, *frames_speed(frames_n, frames_s))
-    scalar = scalar_speed(frames_s)
+    frames = [frames_speed(4_000, 5.0, workers) for workers in (1, 2)]
+    scalar = scalar_speed(SCALAR_SECONDS)
     datasets = dataset_times()
-    write_report(args.out, speeds, frames, scalar, datasets)
+    profile_n = 2_000
+    profile = step_profile(profile_n)
+    write_report(args.out, speeds, frames, scalar, datasets, profile, profile_n)
     print(f"wrote {args.out}")
     return 0
 

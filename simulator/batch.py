@@ -243,7 +243,8 @@ class BatchSimulation:
         self._integral = self._throttle[self._closed].copy()
         self._fuel_start = start[:, 4].copy()
         slots = int(math.ceil(_FUEL_HISTORY_S / step_s)) + 2
-        self._fuel_history = np.empty((slots, n))
+        # filled with the starting fuel so that no read before t = 0 meets garbage
+        self._fuel_history = np.tile(self._fuel_start, (slots, 1))
         self._columns = np.arange(n)
         self._delay_steps = self._delay_k / step_s
         self._max_delay_s = float(self._delay_k.max()) / 0.3
