@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dbc.states import Fault, FaultFamily
 from simulator.batch import BatchSimulation, EngineRun, simulate_frames
 from simulator.datasets import DATASETS, build_dataset, build_datasets
-from simulator.faults import Fault, FaultFamily
 from simulator.modes import parse_mode
 from simulator.simulation import DEFAULT_STEP_S, EngineSimulation
 

@@ -30,8 +30,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from dbc.states import Fault, FaultFamily
 from simulator import model
-from simulator.faults import Fault, FaultFamily
 from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, PidGains
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.profile_arrays import ProfileArray

@@ -22,7 +22,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from service.dtc_memory import MonitorResult
+from dbc.states import FaultFamily
+from service.diagnostics.memory import MonitorResult
 from service.obd.ecu_view import EcuView
 from service.obd.responses import (
     NRC_SUBFUNCTION_NOT_SUPPORTED,
@@ -31,7 +32,6 @@ from service.obd.responses import (
     is_bitmap_id,
     supported_bitmap,
 )
-from simulator.faults import FaultFamily
 
 __all__ = [
     "SID",
