@@ -68,11 +68,16 @@ class FaultFamily(enum.StrEnum):
 
 @dataclass(frozen=True)
 class Fault:
-    """One fault of a family with a continuous magnitude, active from ``onset_s`` on."""
+    """One fault of a family with a continuous magnitude, active from ``onset_s`` on.
+
+    ``ramp_s`` > 0 makes a fault that grows: it goes linearly from the healthy magnitude at
+    ``onset_s`` to ``magnitude`` at ``onset_s + ramp_s`` and stays there (:meth:`magnitude_at`).
+    """
 
     family: FaultFamily
     magnitude: float
     onset_s: float = 0.0
+    ramp_s: float = 0.0
 
     def __post_init__(self) -> None:
         lo, hi = self.family.valid_range
@@ -84,6 +89,8 @@ class Fault:
             )
         if not (math.isfinite(self.onset_s) and self.onset_s >= 0.0):
             raise ValueError(f"fault onset {self.onset_s!r} s must be a finite time >= 0")
+        if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0.0):
+            raise ValueError(f"fault ramp {self.ramp_s!r} s must be a finite time >= 0")
 
     @property
     def size_percent(self) -> float:
@@ -99,6 +106,14 @@ class Fault:
     def active(self, t_s: float) -> bool:
         return self.family is not FaultFamily.NONE and t_s >= self.onset_s
 
+    def magnitude_at(self, t_s: float) -> float:
+        """The magnitude at ``t_s`` once active: ``magnitude``, or on its ramp towards it."""
+        if self.ramp_s <= 0.0 or t_s >= self.onset_s + self.ramp_s:
+            return self.magnitude
+        healthy = self.family.healthy_magnitude
+        progress = max(t_s - self.onset_s, 0.0) / self.ramp_s
+        return healthy + (self.magnitude - healthy) * progress
+
 
 @dataclass(frozen=True)
 class EngineState:
@@ -110,8 +125,8 @@ class EngineState:
     family: FaultFamily
     magnitude: float
 
-    def fault(self, onset_s: float = 0.0) -> Fault:
-        return Fault(self.family, self.magnitude, onset_s)
+    def fault(self, onset_s: float = 0.0, ramp_s: float = 0.0) -> Fault:
+        return Fault(self.family, self.magnitude, onset_s, ramp_s)
 
     @property
     def size_percent(self) -> float:

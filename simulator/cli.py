@@ -6,7 +6,7 @@ import argparse
 from collections.abc import Sequence
 
 from dbc.logs import add_verbose_argument, configure_logging
-from simulator import datasets_cli, run_cli
+from simulator import datasets_cli, engines_cli, run_cli
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -16,6 +16,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_verbose_argument(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     datasets_cli.add_parser(sub)
+    engines_cli.add_parser(sub)
     run_cli.add_parser(sub)
     args = parser.parse_args(argv)
     configure_logging(args.verbose)

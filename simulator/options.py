@@ -14,7 +14,7 @@ from typing import TypeVar
 from simulator.faults import parse_fault
 from simulator.modes import parse_mode
 
-__all__ = ["argument_type", "duration", "fault", "mode", "noise", "number", "speed"]
+__all__ = ["aged", "argument_type", "duration", "fault", "mode", "noise", "number", "speed"]
 
 T = TypeVar("T")
 
@@ -68,6 +68,14 @@ def noise(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f"{text!r}: the noise is a fraction <= {MAX_NOISE_FRACTION:g}, e.g. 0.02"
         )
+    return value
+
+
+def aged(text: str) -> float:
+    """The ageing as a displacement increase, a fraction in [0, 0.5]."""
+    value = number(text, "displacement increase (a fraction)", allow_zero=True)
+    if value > 0.5:
+        raise argparse.ArgumentTypeError(f"{text!r}: the ageing is a fraction <= 0.5, e.g. 0.03")
     return value
 
 
