@@ -38,14 +38,12 @@ import copy
 import os
 import platform
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from simulator.batch import EngineRun, simulate_frames
-from simulator.engines import production_batch
 
 from dbc import load_engine_database
 from dbc.states import STATES, FaultFamily
@@ -58,7 +56,9 @@ from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEventKind, DtcMemory
 from service.features.baseline import BaselineTrims
 from service.features.residuals import ResidualFrontEnd
+from simulator.batch import EngineRun, FrameTraces, simulate_frames
 from simulator.broadcast import SIGNAL_SOURCES
+from simulator.engines import production_batch
 from simulator.faults import Fault
 from simulator.modes import parse_mode
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
@@ -181,7 +181,7 @@ def fault_free_drives(quick: bool) -> tuple[list[Condition], float]:
     """Random PID driving with random load changes on the nominal, aged and batch engines."""
     engines = [DEFAULT_PARAMETERS, *(DEFAULT_PARAMETERS.aged(p / 100) for p in (1, 2, 3))]
     engines += production_batch(5, seed=BATCH_SEED)
-    count, minutes = (4, 4.0) if quick else (40, 15.0)
+    count, minutes = (8, 3.0) if quick else (150, 6.0)
     drives = [
         Condition(
             f"drive {k + 1}",
@@ -230,19 +230,19 @@ def _quantiser() -> dict[str, tuple[float, float]]:
 
 
 def service_samples(
-    traces: object, k: int, quantise: dict[str, tuple[float, float]]
+    traces: FrameTraces, k: int, quantise: dict[str, tuple[float, float]]
 ) -> list[Sample]:
-    """Engine k's frames through the service's SampleAssembler, tick by tick."""
-    engine = traces.engine(k)  # type: ignore[attr-defined]
+    """Engine k's frames through the service's own SampleAssembler, tick by tick (the
+    reference that :func:`period_samples` is checked against)."""
+    engine = traces.engine(k)
     by_tick: dict[int, dict[str, float]] = {}
     for column in COLUMNS:
         times, values = engine[column]
-        scale, offset = quantise[column]
-        values = np.round((values - offset) / scale) * scale + offset
         source_name, factor = _SIGNAL_OF[column]
+        quantised = _quantised(values, quantise[column])
         for t, v in zip(
             np.rint(times * 1000.0).astype(np.int64).tolist(),
-            (values * factor).tolist(),
+            (quantised * factor).tolist(),
             strict=True,
         ):
             by_tick.setdefault(t, {})[source_name] = v
@@ -253,7 +253,59 @@ def service_samples(
     return samples
 
 
+def _quantised(values: np.ndarray, scale_offset: tuple[float, float]) -> np.ndarray:
+    scale, offset = scale_offset
+    return np.round((values - offset) / scale) * scale + offset
+
+
 _SIGNAL_OF = {source.attribute: (name, source.scale) for name, source in SIGNAL_SOURCES.items()}
+
+
+def period_samples(
+    traces: FrameTraces, quantise: dict[str, tuple[float, float]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every engine's samples at once: (N, S, 4) period means of its quantised frames, and
+    the S period ends. The same arithmetic as ``SampleAssembler`` in mode ``mean`` (each
+    period [k T, (k + 1) T) closed by the first frame at or after its end), vectorised;
+    :func:`check_sampler` compares the two on real engines."""
+    period_ms = int(round(PERIOD_S * 1000))
+    last_ms = min(int(round(traces.times_s[c][-1] * 1000)) for c in COLUMNS)
+    count = last_ms // period_ms  # periods closed by a later frame
+    columns = []
+    for column in COLUMNS:
+        times_ms = np.rint(traces.times_s[column] * 1000).astype(np.int64)
+        index = times_ms // period_ms
+        used = index < count
+        starts = np.searchsorted(index[used], np.arange(count))
+        values = _quantised(traces.values[column][:, used], quantise[column])
+        sums = np.add.reduceat(values, starts, axis=1)
+        frames = np.diff(np.r_[starts, used.sum()])
+        columns.append(sums / frames)
+    ends = (np.arange(count) + 1) * PERIOD_S
+    return np.stack(columns, axis=-1), ends
+
+
+def check_sampler(
+    traces: FrameTraces, quantise: dict[str, tuple[float, float]], x: np.ndarray, k: int
+) -> None:
+    """Engine k's vectorised samples equal the service's SampleAssembler's (to rounding)."""
+    reference = service_samples(traces, k, quantise)
+    expected = np.array([s.x_raw for s in reference])
+    got = x[k, : len(expected)]
+    if len(expected) != x.shape[1] or not np.allclose(got, expected, rtol=1e-12, atol=1e-12):
+        raise AssertionError(f"vectorised samples differ from SampleAssembler's on engine {k}")
+
+
+def engine_traces(
+    configs: Sequence[str], x: np.ndarray, residuals: np.ndarray, ends: np.ndarray
+) -> dict[str, Trace]:
+    """One engine's samples through every configuration (in a worker: models loaded)."""
+    models = _models()
+    return {c: _run_config(c, models, x, residuals, ends) for c in configs}
+
+
+def _engine_job(job: tuple[Sequence[str], np.ndarray, np.ndarray, np.ndarray]) -> dict[str, Trace]:
+    return engine_traces(*job)
 
 
 def _run_config(
@@ -285,25 +337,36 @@ def _run_config(
     return trace
 
 
+BATCH = 512  # engines simulated together: the batch simulator's speed, in bounded memory
+
+
 def run_engines(
-    condition_runs: Sequence[EngineRun],
+    runs: Sequence[EngineRun],
     duration_s: float,
-    models: Models,
     configs: Sequence[str] = CONFIGS,
+    pool: ProcessPoolExecutor | None = None,
+    progress: Callable[[int], object] | None = None,
 ) -> list[dict[str, Trace]]:
-    """Every configuration's trace for each run (the frames simulated once, shared)."""
-    traces = simulate_frames(condition_runs, duration_s)
+    """Every configuration's trace for each run: the frames simulated in batches, sampled,
+    the residuals computed for the whole batch (the front end's own code, one row per
+    engine), then each engine through the pipeline (in ``pool``'s workers if given)."""
     quantise = _quantiser()
-    per_engine = [service_samples(traces, k, quantise) for k in range(len(condition_runs))]
-    length = min(len(s) for s in per_engine)
-    x = np.array([[s.x_raw for s in samples[:length]] for samples in per_engine])
-    ends = np.array([s.end_s for s in per_engine[0][:length]])
-    front_end = ResidualFrontEnd()  # all engines at once: the same code, one row each
-    residuals = np.stack([front_end(x[:, i, :]) for i in range(length)], axis=1)
-    return [
-        {c: _run_config(c, models, x[k], residuals[k], ends) for c in configs}
-        for k in range(len(condition_runs))
-    ]
+    out: list[dict[str, Trace]] = []
+    for first in range(0, len(runs), BATCH):
+        traces = simulate_frames(runs[first : first + BATCH], duration_s)
+        x, ends = period_samples(traces, quantise)
+        check_sampler(traces, quantise, x, 0)
+        check_sampler(traces, quantise, x, len(x) - 1)
+        front_end = ResidualFrontEnd()
+        residuals = np.stack([front_end(x[:, i, :]) for i in range(len(ends))], axis=1)
+        jobs = [(tuple(configs), x[k], residuals[k], ends) for k in range(len(x))]
+        if pool is None:
+            out += [_engine_job(job) for job in jobs]
+        else:
+            out += list(pool.map(_engine_job, jobs, chunksize=8))
+        if progress is not None:
+            progress(len(jobs))
+    return out
 
 
 def _seed(*keys: int) -> int:
@@ -446,44 +509,62 @@ def _models() -> Models:
     return _MODELS
 
 
-def grid_task(
-    index: int,
-    condition: Condition,
-    cases: Sequence[FaultCase] | None = None,
-    configs: Sequence[str] = CONFIGS,
-) -> list[Cell]:
-    """Every fault case (default: all) on one condition, in every configuration."""
-    cases = fault_cases() if cases is None else cases
-    runs = [
-        EngineRun(
-            params=condition.params,
-            mode=parse_mode(condition.mode, condition.load),
-            faults=() if case.family is FaultFamily.NONE else (case.fault(ONSET_S),),
-            noise_fraction=NOISE,
-            seed=_seed(1, index, j),
+def _run(condition: Condition, faults: tuple[Fault, ...], seed: int) -> EngineRun:
+    return EngineRun(
+        params=condition.params,
+        mode=parse_mode(condition.mode, condition.load),
+        faults=faults,
+        noise_fraction=NOISE,
+        seed=seed,
+    )
+
+
+def grid_runs(
+    grid: Sequence[Condition], cases: Sequence[FaultCase]
+) -> list[tuple[Condition, FaultCase, EngineRun]]:
+    """Every (condition, case) cell: the fault at ``ONSET_S``, seeded by its place."""
+    return [
+        (
+            condition,
+            case,
+            _run(
+                condition,
+                () if case.family is FaultFamily.NONE else (case.fault(ONSET_S),),
+                _seed(1, i, j),
+            ),
         )
+        for i, condition in enumerate(grid)
         for j, case in enumerate(cases)
     ]
+
+
+def grid_cells(
+    grid: Sequence[Condition],
+    cases: Sequence[FaultCase] | None = None,
+    configs: Sequence[str] = CONFIGS,
+    pool: ProcessPoolExecutor | None = None,
+    progress: Callable[[int], object] | None = None,
+) -> list[Cell]:
+    """Every fault case (default: all) on every condition, in every configuration."""
+    cells = grid_runs(grid, fault_cases() if cases is None else cases)
     end_s = ONSET_S + FAULT_S
-    traces = run_engines(runs, end_s, _models(), configs)
+    traces = run_engines([r for _, _, r in cells], end_s, configs, pool, progress)
     return [
         score(condition, case, config, per_config[config], ONSET_S, end_s)
-        for case, per_config in zip(cases, traces, strict=True)
+        for (condition, case, _), per_config in zip(cells, traces, strict=True)
         for config in configs
     ]
 
 
-def drive_task(index: int, drives: Sequence[Condition], duration_s: float) -> list[Cell]:
-    runs = [
-        EngineRun(
-            params=d.params,
-            mode=parse_mode(d.mode, d.load),
-            noise_fraction=NOISE,
-            seed=_seed(2, index, j),
-        )
-        for j, d in enumerate(drives)
-    ]
-    traces = run_engines(runs, duration_s, _models())
+def drive_cells(
+    drives: Sequence[Condition],
+    duration_s: float,
+    pool: ProcessPoolExecutor | None = None,
+    progress: Callable[[int], object] | None = None,
+) -> list[Cell]:
+    """The fault-free drives (counted after the learning phase, ``ONSET_S``)."""
+    runs = [_run(d, (), _seed(2, j)) for j, d in enumerate(drives)]
+    traces = run_engines(runs, duration_s, CONFIGS, pool, progress)
     none = fault_cases()[0]
     return [
         score(d, none, config, per_config[config], ONSET_S, duration_s)
@@ -492,19 +573,16 @@ def drive_task(index: int, drives: Sequence[Condition], duration_s: float) -> li
     ]
 
 
-def slow_leak_task(index: int, slow: Sequence[Condition]) -> list[SlowLeak]:
+def slow_leaks(
+    slow: Sequence[Condition],
+    pool: ProcessPoolExecutor | None = None,
+    progress: Callable[[int], object] | None = None,
+) -> list[SlowLeak]:
+    """A leak growing from 0 to 20 % over 10 minutes from ``ONSET_S``: its size when its
+    DTC goes pending and confirmed."""
     fault = Fault(FaultFamily.LEAK, SLOW_SIZE, ONSET_S, SLOW_RAMP_S)
-    runs = [
-        EngineRun(
-            params=c.params,
-            mode=parse_mode(c.mode, c.load),
-            faults=(fault,),
-            noise_fraction=NOISE,
-            seed=_seed(3, index, j),
-        )
-        for j, c in enumerate(slow)
-    ]
-    traces = run_engines(runs, ONSET_S + SLOW_RAMP_S + 60.0, _models())
+    runs = [_run(c, (fault,), _seed(3, j)) for j, c in enumerate(slow)]
+    traces = run_engines(runs, ONSET_S + SLOW_RAMP_S + 60.0, CONFIGS, pool, progress)
     dtc = str(FAMILY_DTC[FaultFamily.LEAK])
     out = []
     for c, per_config in zip(slow, traces, strict=True):
@@ -825,50 +903,45 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="python -m bench.robustness", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--quick", action="store_true", help="a reduced grid, printed only")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="training data seed (0)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--residual-model", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=None, help=f"report file (default {OUT})")
     args = parser.parse_args(argv)
+    if args.workers < 1:
+        parser.error(f"--workers {args.workers}: need at least 1")
     start = time.perf_counter()
     import tempfile
 
     from tqdm import tqdm
 
+    grid = conditions(args.quick)
+    drives, drive_s = fault_free_drives(args.quick)
+    slow = (
+        [grid[0], grid[-1]]
+        if args.quick
+        else [
+            c
+            for c in grid
+            if c.name
+            in ("throttle 30 deg", "PID sine 2.0-3.8 krpm, 30 s", "30 deg, load sine 0.8-1.2, 30 s")
+        ]
+        + [c for c in grid if c.group in ("aged", "batch")][-3:]
+    )
+    total = len(grid) * len(fault_cases()) + len(drives) + len(slow)
     with tempfile.TemporaryDirectory() as tmp:
         raw_path, residual_path, raw_origin, residual_origin = _train_models(
             Path(tmp), args.seed, args.residual_model
         )
-        grid = conditions(args.quick)
-        drives, drive_s = fault_free_drives(args.quick)
-        slow = (
-            [grid[0], grid[-1]]
-            if args.quick
-            else [
-                c
-                for c in grid
-                if c.name
-                in (
-                    "throttle 30 deg",
-                    "PID sine 2.0-3.8 krpm, 30 s",
-                    "30 deg, load sine 0.8-1.2, 30 s",
-                )
-            ]
-            + [c for c in grid if c.group in ("aged", "batch")][-3:]
-        )
-        with ProcessPoolExecutor(
-            args.workers, initializer=init_models, initargs=(str(raw_path), str(residual_path))
-        ) as pool:
-            futures = [pool.submit(grid_task, k, c) for k, c in enumerate(grid)]
-            futures += [
-                pool.submit(drive_task, k, drives[k : k + 4], drive_s)
-                for k in range(0, len(drives), 4)
-            ]
-            slow_future = pool.submit(slow_leak_task, 0, slow)
-            cells: list[Cell] = []
-            for future in tqdm(futures, desc="robustness", unit="task"):
-                cells += future.result()
-            slow_results = slow_future.result()
+        with (
+            ProcessPoolExecutor(
+                args.workers, initializer=init_models, initargs=(str(raw_path), str(residual_path))
+            ) as pool,
+            tqdm(total=total, desc="robustness", unit="engine") as bar,
+        ):
+            cells = grid_cells(grid, pool=pool, progress=bar.update)
+            cells += drive_cells(drives, drive_s, pool=pool, progress=bar.update)
+            slow_results = slow_leaks(slow, pool=pool, progress=bar.update)
     wall = time.perf_counter() - start
     text = report(cells, slow_results, args, wall, raw_origin, residual_origin)
     print(text)

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from dbc.states import STATES, EngineState
+from dbc.states import STATES, EngineState, Fault
 from simulator.batch import BatchSimulation, EngineRun
 from simulator.modes import Constant, OperatingMode, Profile, RandomSteps, Sawtooth, Sine, Step
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
@@ -99,6 +99,9 @@ class DatasetSpec:
     description: str
     sample_s: float
     sets: tuple[SetSpec, ...]
+    size_classes: bool = False
+    """Each faulty run's magnitude drawn within its state's size class (:func:`size_class`),
+    not the Table 1 magnitude itself; the label stays the state."""
 
     def runs(
         self, set_ids: Iterable[int] | None = None, states: Iterable[int] | None = None
@@ -164,7 +167,9 @@ model (started at the first sample's measured speed) has not yet settled there."
 def _envelope() -> DatasetSpec:
     """The operating envelope (issue: diagnosis that holds wherever the engine runs): throttle
     20-40 deg held, stepped, swept and random, PID driving 2.0-3.8 krpm, load changes; each
-    state's run 40 s from its faulty steady state, sampled every 0.5 s."""
+    state's run 40 s from its faulty steady state, sampled every 0.5 s. Each faulty run's size
+    is drawn within its state's size class (:func:`size_class`), so that the network learns
+    the sizes between Table 1's as well as Table 1's own."""
     modes: list[tuple[str, OperatingMode]] = [
         (f"throttle {a:g} deg", OperatingMode.open_loop(Constant(value=a)))
         for a in (20.0, 22.5, 25.0, 27.5, 30.0, 32.5, 35.0, 37.5, 40.0)
@@ -224,9 +229,10 @@ def _envelope() -> DatasetSpec:
     return DatasetSpec(
         "envelope",
         f"operating envelope: {len(sets)} sets (throttle 20-40 deg, PID 2.0-3.8 krpm, loads), "
-        "17 states x 40 s at 0.5 s",
+        "17 states x 40 s at 0.5 s, each fault's size drawn within its Table 1 size class",
         0.5,
         sets,
+        size_classes=True,
     )
 
 
@@ -477,6 +483,41 @@ def _measure_batch(
     return rows
 
 
+def size_class(state: EngineState) -> tuple[float, float]:
+    """The magnitudes that a Table 1 state stands for: halfway to its neighbours of the same
+    family (and, for sensors, the same direction), and 30 % of a step beyond the smallest
+    and the largest size (leak 5 %: 3.5-7.5 %, EGR 100 %: 87.5-100 %, sensor x 0.9:
+    0.85-0.93)."""
+    healthy = state.family.healthy_magnitude
+    family = sorted(
+        (s.magnitude for s in STATES if s.family is state.family
+         and (s.magnitude > healthy) == (state.magnitude > healthy)),
+        key=lambda m: abs(m - healthy),
+    )
+    k = family.index(state.magnitude)
+    step = abs(family[1] - family[0]) if len(family) > 1 else abs(state.magnitude - healthy)
+    sign = 1.0 if state.magnitude > healthy else -1.0
+    inner = (family[k - 1] + state.magnitude) / 2 if k > 0 else state.magnitude - sign * 0.3 * step
+    outer = (
+        (family[k + 1] + state.magnitude) / 2
+        if k + 1 < len(family)
+        else state.magnitude + sign * 0.3 * step
+    )
+    low, high = sorted((inner, outer))
+    lo_valid, hi_valid = state.family.valid_range
+    return max(low, lo_valid), min(high, hi_valid)
+
+
+def _run_fault(state: EngineState, spread: bool, run_seed: int) -> tuple[Fault, ...]:
+    if state.index == 0:
+        return ()
+    if not spread:
+        return (state.fault(0.0),)
+    low, high = size_class(state)
+    u = float(np.random.default_rng([run_seed, 7]).random())
+    return (Fault(state.family, low + (high - low) * u, 0.0),)
+
+
 def _run_seed(seed: int, name: str, set_id: int, state: int) -> int:
     sequence = np.random.SeedSequence([seed, zlib.crc32(name.encode()), set_id, state])
     return int(sequence.generate_state(1)[0])
@@ -542,6 +583,7 @@ def build_datasets(
     for spec in specs:
         set_ids, states = (selection or {}).get(spec.name, (None, None))
         picked.append((spec, spec._pick_sets(set_ids), _pick_states(states)))
+    spread = {spec.name: spec.size_classes for spec in specs}
     # One batch per distinct sample-time grid (every registered data set has one of two).
     groups: dict[tuple[float, ...], list[tuple[str, SetSpec, EngineState]]] = {}
     for spec, sets, picked_states in picked:
@@ -554,7 +596,11 @@ def build_datasets(
             EngineRun(
                 params=nominal.aged() if set_spec.aged else nominal,
                 mode=set_spec.mode,
-                faults=() if state.index == 0 else (state.fault(0.0),),
+                faults=_run_fault(
+                    state,
+                    spread[name],
+                    _run_seed(seed, name, set_spec.set_id, state.index),
+                ),
                 noise_fraction=noise,
                 seed=_run_seed(seed, name, set_spec.set_id, state.index),
             )

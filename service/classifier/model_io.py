@@ -112,6 +112,7 @@ def save_model(
             "adapt": classifier.adapt,
             "novelty_factor": classifier.novelty_factor,
             "confident_learning": classifier.confident_learning,
+            "family_test": classifier.family_test,
             "samples_seen": classifier.samples_seen,
         },
         "states": state_table(),
@@ -221,6 +222,7 @@ def load_model(path: str | os.PathLike[str]) -> OnlineClassifier:
             adapt=bool(online["adapt"]),
             novelty_factor=float(online["novelty_factor"]),
             confident_learning=bool(online["confident_learning"]),
+            family_test=bool(online.get("family_test", False)),
         )
     except ModelFileError:
         raise

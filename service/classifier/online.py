@@ -112,7 +112,9 @@ class OnlineClassifier:
     ``service.features``); :attr:`features` says which.
 
     ``adapt=False`` keeps the network fixed (the paper's non-adaptive classifier).
-    ``residual_window`` is M of eq. 10, ``threshold`` r_t of eq. 11.
+    ``residual_window`` is M of eq. 10, ``threshold`` r_t of eq. 11. ``family_test`` applies
+    eq. 10-11 to each fault family's summed outputs instead of to each output (a departure,
+    docs/diagnosis.md: the residual models decide so, the raw ones as the paper).
     """
 
     def __init__(
@@ -125,6 +127,7 @@ class OnlineClassifier:
         adapt: bool = True,
         novelty_factor: float = 1.5,
         confident_learning: bool = True,
+        family_test: bool = False,
         states: tuple[EngineState, ...] = STATES,
     ) -> None:
         network.check_is_fitted()
@@ -146,7 +149,13 @@ class OnlineClassifier:
         self.adapt = bool(adapt)
         self.novelty_factor = float(novelty_factor)
         self.confident_learning = bool(confident_learning)
+        self.family_test = bool(family_test)
         self.states = states
+        fault_families = list(dict.fromkeys(st.family for st in states[1:]))
+        self._families = tuple(
+            tuple(st.index for st in states if st.family is f) for f in fault_families
+        )
+        self._family_of = {i: g for g in self._families for i in g}
         self.provenance: dict[str, object] = {}  # where the model came from (model_io)
         if states[0].family is not FaultFamily.NONE:
             raise ValueError("state 0 must be the no-fault state")
@@ -154,6 +163,23 @@ class OnlineClassifier:
         self._no_fault_target = np.zeros(len(states))
         self._no_fault_target[0] = 1.0
         self.residual_window = int(residual_window)  # validates, then reset()
+
+    def _decide_by_family(
+        self, outputs: NDArray[np.float64], residuals: NDArray[np.float64], filled: int
+    ) -> tuple[bool, int]:
+        """Eq. 10-11 on each family's summed outputs: the family fires when the mean over
+        the last M samples of |sum of its outputs| reaches r_t; the state is then the
+        family's output with the largest eq. 10 residual. A fault between two trained
+        sizes splits its output between them, and each alone may stay below r_t."""
+        groups = self._families
+        sums = np.array([outputs[list(g)].sum() for g in groups])
+        self._family_history[(self.samples_seen - 1) % self.residual_window] = np.abs(sums)
+        family_residuals = self._family_history[:filled].mean(axis=0)
+        fired_mask = family_residuals >= self.threshold
+        if not np.any(fired_mask):
+            return False, 0
+        best = groups[int(np.argmax(np.where(fired_mask, family_residuals, -np.inf)))]
+        return True, int(best[int(np.argmax(residuals[list(best)]))])
 
     @property
     def features(self) -> str:
@@ -175,6 +201,7 @@ class OnlineClassifier:
     def reset(self) -> None:
         """Forget the residual history (not the adapted network)."""
         self.history = np.zeros((self.residual_window, len(self.states)))
+        self._family_history = np.zeros((self.residual_window, len(self._families)))
         self.samples_seen = 0
 
     @property
@@ -209,16 +236,26 @@ class OnlineClassifier:
         residuals = self.history[:filled].mean(axis=0)
 
         fault_residuals = residuals[1:]
-        fired_mask = fault_residuals >= self.threshold  # eq. 11
-        fired = bool(np.any(fired_mask))
-        state = int(1 + np.argmax(np.where(fired_mask, fault_residuals, -np.inf))) if fired else 0
+        if self.family_test:
+            fired, state = self._decide_by_family(outputs, residuals, filled)
+        else:
+            fired_mask = fault_residuals >= self.threshold  # eq. 11
+            fired = bool(np.any(fired_mask))
+            state = (
+                int(1 + np.argmax(np.where(fired_mask, fault_residuals, -np.inf))) if fired else 0
+            )
 
         distance = math.sqrt(float(np.min(np.sum((network.centres_ - z) ** 2, axis=1))))
         unknown = distance > self.novelty_radius
 
         learn = learn and self.adapt and not unknown
         if learn and self.confident_learning:
-            learn = bool(outputs[state] >= self.threshold)
+            confidence = (
+                float(outputs[list(self._family_of[state])].sum())
+                if self.family_test and state
+                else float(outputs[state])
+            )
+            learn = confidence >= self.threshold
         if learn:
             target = np.zeros(len(self.states))
             target[state] = 1.0  # target modification (Fig. 4)

@@ -97,7 +97,11 @@ def train_classifier(
     network = RBFClassifier(n_hidden=n_hidden, p_nearest=p_nearest, random_state=seed)
     network.fit(normaliser.normalise(inputs), labels)
     classifier = OnlineClassifier(
-        network, normaliser, residual_window=residual_window, threshold=threshold
+        network,
+        normaliser,
+        residual_window=residual_window,
+        threshold=threshold,
+        family_test=features == "residual",
     )
     classifier.provenance = {
         "dataset": dataset.name,

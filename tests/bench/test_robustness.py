@@ -23,12 +23,8 @@ def cells() -> list[robustness.Cell]:
     robustness.init_models(str(default_model_path("raw")), str(default_model_path("residual")))
     cases = [c for c in robustness.fault_cases() if c.label in CASES]
     batch = robustness.conditions(quick=True)[-1]
-    found: list[robustness.Cell] = []
-    for index, condition in enumerate((*CONDITIONS, batch)):
-        found += robustness.grid_task(
-            index, condition, cases, configs=("residual-fixed", "residual-adaptive")
-        )
-    return found
+    configs = ("residual-fixed", "residual-adaptive")
+    return robustness.grid_cells((*CONDITIONS, batch), cases, configs)
 
 
 def test_every_fault_is_confirmed_right_within_10_s(cells: list[robustness.Cell]) -> None:
