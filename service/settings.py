@@ -176,7 +176,7 @@ class ServiceSettings(BaseSettings):
         3600.0, gt=0, description="baseline trims: time constant after the learning phase"
     )
     trim_bound: float = Field(
-        0.05, gt=0, lt=0.5, description="baseline trims: largest trim of each residual"
+        0.08, gt=0, lt=0.5, description="baseline trims: largest trim of each residual"
     )
     residual_threshold: float | None = Field(
         None, gt=0, lt=1, description="fault threshold r_t of eq. 11 (default: the model's)"

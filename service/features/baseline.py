@@ -49,7 +49,7 @@ class BaselineConfig:
 
     warmup_samples: int = 20
     time_constant_samples: float = 7200.0
-    bound: float = 0.05
+    bound: float = 0.08
     confidence: float = 0.7
     """The no-fault output a sample needs, besides being decided no-fault and known, to be
     learnt after the learning phase."""
