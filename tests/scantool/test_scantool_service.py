@@ -1,7 +1,8 @@
 """``obd-scan`` end to end against the real diagnostic service and the real engine simulator,
 in one process on a python-can ``virtual`` bus, each part with its own bus object.
 
-The engine runs with a manifold pressure sensor reading 20 % over from t = 2 s (the service's
+The engine runs with a manifold pressure sensor reading 20 % over from t = 11 s, after the
+front end's 10 s learning phase (the service's
 DTC P0106); it is first run as fast as possible until the DTC is confirmed, then in real
 time so that the sensor frames stay fresh while the scan tool asks. Without measurement
 noise, so that the values the scan tool reads can be compared with the service's own. The
@@ -27,8 +28,8 @@ from simulator.broadcast import SensorBroadcaster
 from simulator.faults import parse_fault
 from simulator.simulation import EngineSimulation
 
-FAULT = "pressure-sensor:1.2@2"
-FAST_UNTIL_S = 9.0
+FAULT = "pressure-sensor:1.2@11"
+FAST_UNTIL_S = 18.0
 
 
 @dataclass

@@ -68,7 +68,7 @@ engine_speed_krpm = {{ signal = "DME1.RPM", scale = 0.001 }}
 """
 
 FAULT = "pressure-sensor:1.2@2"
-RUN_S = 9.0
+RUN_S = 18.0  # the 10 s learning phase of the baseline trims, then the DTC confirmed
 PERIOD_S = 0.5
 # Stamps off the 10 ms grid by half a millisecond: no frame sits on a period boundary.
 STAMP_OFFSET_S = 0.0005
@@ -216,7 +216,8 @@ def test_foreign_frames_become_the_classifier_samples_in_its_units(bench: Bench)
     assert 280 < first.manifold_temperature_k < 360
     assert 0.5 < first.engine_speed_krpm < 8
     status = bench.mapped.status()
-    assert status.bad_frames == 0 and status.frames == round(RUN_S * 100) + 1 + 451
+    dme2_frames = round(RUN_S * 50) + 1  # every 20 ms
+    assert status.bad_frames == 0 and status.frames == round(RUN_S * 100) + 1 + dme2_frames
     assert bench.default.status().frames == 0  # its filters and map are engine.dbc's
 
 
