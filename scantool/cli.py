@@ -18,6 +18,7 @@ from scantool import (
 )
 from scantool.client import BusWriteError
 from scantool.command import BusUnavailable, ExitCode
+from scantool.elm327 import cli as elm327_cli
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -29,7 +30,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (info_cli, live_cli, dtc_cli, freeze_cli, monitors_cli, clear_cli, sniff_cli):
+    for module in (
+        info_cli,
+        live_cli,
+        dtc_cli,
+        freeze_cli,
+        monitors_cli,
+        clear_cli,
+        sniff_cli,
+        elm327_cli,
+    ):
         module.add_parser(sub)
     args = parser.parse_args(argv)
     logging.basicConfig(

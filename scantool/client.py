@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 
@@ -194,13 +195,25 @@ class ObdClient:
     def bus_name(self) -> str:
         return bus_description(self.bus)
 
-    def request(self, payload: bytes, ecu: int | None = None) -> list[EcuAnswer]:
+    def request(
+        self,
+        payload: bytes,
+        ecu: int | None = None,
+        *,
+        timeout: float | None = None,
+        enough: Callable[[list[EcuAnswer]], bool] | None = None,
+    ) -> list[EcuAnswer]:
         """Send ``payload`` functionally (``ecu`` None) or to the ECU answering on ``ecu``
         (e.g. 0x7E8) and return the answers, in order of arrival; empty if none came.
 
+        ``timeout`` replaces the client's window for this request; ``enough`` ends the
+        window early once it holds for the answers so far (an ELM327's response count).
         NRC 0x78 (response pending) is not returned: the client keeps waiting for that
         ECU's real answer for up to P2*CAN.
         """
+        window = self.timeout if timeout is None else timeout
+        if window <= 0:
+            raise ValueError(f"timeout must be positive, got {window}")
         if not self._stacks or self._functional is None:
             raise RuntimeError("ObdClient used before start()")
         if ecu is not None and ecu not in self._stacks:
@@ -215,8 +228,8 @@ class ObdClient:
                     f"request {bytes(payload).hex(' ')} not sent on {self.bus_name}: {exc}"
                 ) from exc
             if ecu is None:
-                return self._collect(self._stacks, single=False)
-            return self._collect({ecu: self._stacks[ecu]}, single=True)
+                return self._collect(self._stacks, window, enough)
+            return self._collect({ecu: self._stacks[ecu]}, window, enough or bool)
 
     def _drain(self) -> None:
         """Drop late answers to an earlier request, so they are not taken for this one."""
@@ -225,12 +238,14 @@ class ObdClient:
                 stack.recv()
 
     def _collect(
-        self, stacks: dict[int, isotp.NotifierBasedCanStack], *, single: bool
+        self,
+        stacks: dict[int, isotp.NotifierBasedCanStack],
+        window: float,
+        enough: Callable[[list[EcuAnswer]], bool] | None,
     ) -> list[EcuAnswer]:
         start = time.monotonic()
-        deadlines = dict.fromkeys(stacks, start + self.timeout)
+        deadlines = dict.fromkeys(stacks, start + window)
         answers: list[EcuAnswer] = []
-        answered: set[int] = set()
         while True:
             now = time.monotonic()
             for ecu_id, stack in stacks.items():
@@ -241,12 +256,11 @@ class ObdClient:
                         deadlines[ecu_id] = now + P2_STAR_CAN_S
                         continue
                     answers.append(answer)
-                    answered.add(ecu_id)
                 # A multi-frame answer under way keeps its ECU's window open, up to a cap.
                 if stack.rx_state != isotp.TransportLayer.RxState.IDLE:
-                    cap = start + self.timeout + MULTI_FRAME_GRACE_S
+                    cap = start + window + MULTI_FRAME_GRACE_S
                     deadlines[ecu_id] = min(max(deadlines[ecu_id], now + 0.01), cap)
-            if single and answered:
+            if enough is not None and answers and enough(answers):
                 return answers
             if now >= max(deadlines.values()):
                 return answers
