@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-__all__ = ["frame_count", "segment", "frames_of_answer", "single_frame_payload"]
+__all__ = ["frame_count", "segment", "reassemble", "frames_of_answer", "single_frame_payload"]
 
 FRAME_BYTES = 8
 FIRST_FRAME_DATA = 6
@@ -45,7 +45,11 @@ def segment(payload: bytes, padding: int = 0x00) -> list[bytes]:
     return frames
 
 
-def _reassemble(frames: Sequence[bytes]) -> bytes | None:
+def reassemble(frames: Sequence[bytes]) -> bytes | None:
+    """The answer carried by ``frames`` (a single frame, or a first frame and its
+    consecutive frames in order), or None when they do not make one."""
+    if not frames or len(frames[0]) < 2:
+        return None
     first = frames[0]
     if first[0] >> 4 == 0:
         return bytes(first[1 : 1 + (first[0] & 0x0F)])
@@ -64,7 +68,7 @@ def frames_of_answer(payload: bytes, seen: Sequence[bytes], padding: int = 0x00)
     needed = frame_count(len(payload))
     for start in range(len(seen) - needed, -1, -1):
         run = list(seen[start : start + needed])
-        if all(len(frame) >= 2 for frame in run) and _reassemble(run) == payload:
+        if all(len(frame) >= 2 for frame in run) and reassemble(run) == payload:
             return run
     return segment(payload, padding)
 
