@@ -27,8 +27,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from service.dtc_memory import DtcMemory
-from service.live_values import LiveValues
+from dbc.states import FaultFamily
+from service.diagnostics.live_values import LiveValues
+from service.diagnostics.memory import DtcMemory
 from service.obd.ecu_view import EcuView
 from service.obd.responses import (
     NRC_CONDITIONS_NOT_CORRECT,
@@ -38,7 +39,6 @@ from service.obd.responses import (
     is_bitmap_id,
     supported_bitmap,
 )
-from simulator.faults import FaultFamily
 
 __all__ = [
     "SID",
