@@ -10,6 +10,8 @@ Threads, each with one job:
   the DTC memory, persists it whenever its status changes, sends the fault frame on change;
 - the **housekeeping** thread, on the wall clock: the lost-communication watchdog, the fault
   frame's cycle, the periodic save of the adapted model and the DTC memory, the status line;
+- the stages from a frame to the DTC memory's verdict are service/pipeline.py's, which the
+  replay of a recorded log (service/replay.py) shares;
 - two **OBD server** threads (service/bus/obd_server.py), answering from the DTC memory under the
   same lock as the diagnosis thread updates it.
 
@@ -27,7 +29,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -36,20 +38,18 @@ import can
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
-from dbc.states import FaultFamily
-from service.bus.frames_rx import RateLimitedLog, SensorFrameListener
+from service.bus.frames_rx import RateLimitedLog
 from service.bus.obd_server import ObdServer
-from service.bus.sampling import Sample, SampleAssembler, StaleSignals, WallClockWatchdog
-from service.bus.signal_map import CLASSIFIER_INPUTS, SignalMap
+from service.bus.sampling import Sample, StaleSignals, WallClockWatchdog
 from service.classifier.model_io import ModelFileError, default_model_path, load_model, save_model
-from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
+from service.classifier.online import Diagnosis, OnlineClassifier
 from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
-from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
-from service.diagnostics.verdict import live_values_of, verdict_for
+from service.diagnostics.memory import DtcEvent, DtcMemory
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
-from service.settings import ServiceSettings, SettingsError
+from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
+from service.settings import ServiceSettings
 from service.state_store import DTC_MEMORY_FILE, StateStore
 
 __all__ = [
@@ -63,11 +63,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 ADAPTED_MODEL_FILE = "adapted-model.npz"
-# LiveValues holds one validity flag per pair of inputs (the two frames of engine.dbc).
-_VALIDITY_FLAGS = (
-    ("engine_speed_throttle_valid", ("engine_speed_krpm", "throttle_deg")),
-    ("intake_manifold_valid", ("manifold_pressure_bar", "manifold_temperature_k")),
-)
 
 
 @dataclass
@@ -117,36 +112,28 @@ class _WatchdogExpired:
     """Queue marker: a wall-clock sample period passed without any valid sensor frame."""
 
 
-@dataclass(frozen=True)
-class _Period:
-    """What one sample period gives the DTC memory (``sample`` None: no sample)."""
-
-    end_s: float
-    sample: Sample | None
-    diagnosis: Diagnosis | None
-    verdict: SampleVerdict
-    live: LiveValues
-
-
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def load_classifier(settings: ServiceSettings, store: StateStore) -> tuple[OnlineClassifier, str]:
+def load_classifier(
+    settings: ServiceSettings, store: StateStore | None
+) -> tuple[OnlineClassifier, str]:
     """The classifier to run and where it came from (``adapted`` or the base model's path).
 
     The adapted model of the state directory continues where the last run stopped, if it was
     learned from the same base model (same SHA-256); a corrupt one is set aside by name.
+    Without a ``store`` (the replay of a log) the base model starts afresh.
     Raises :class:`ModelFileError` when the base model itself cannot be read.
     """
     base = settings.model or default_model_path()
     if not base.is_file():
         raise ModelFileError(base, "no such file")
     base_sha = _sha256(base)
-    adapted_path = store.path(ADAPTED_MODEL_FILE)
+    adapted_path = store.path(ADAPTED_MODEL_FILE) if store is not None else None
     classifier: OnlineClassifier | None = None
     origin = str(base)
-    if adapted_path.exists():
+    if store is not None and adapted_path is not None and adapted_path.exists():
         try:
             adapted = load_model(adapted_path)
         except ModelFileError as exc:
@@ -219,51 +206,38 @@ class Service:
         self.bus = bus
         self.settings = settings
         self.codec = codec or FrameCodec(load_engine_database())
-        try:
-            self.signal_map: SignalMap = settings.signal_map(self.codec.database)
-        except ValueError as exc:
-            raise SettingsError(str(exc)) from None
         # The fault frame stays in engine.dbc; the sensor frames are the mapped database's.
-        self.sensor_codec = (
-            self.codec
-            if self.signal_map.database is self.codec.database
-            else FrameCodec(self.signal_map.database)
-        )
+        self.signal_map, self.sensor_codec = sensor_codec_for(settings, self.codec)
         settings.prepare_state_dir()
         self.store = StateStore(settings.state_dir)
         self.memory: DtcMemory = self.store.load_dtc_memory(settings.debounce_config())
         self.classifier, self.model_origin = load_classifier(settings, self.store)
         self.identity = settings.identity()
         self.counters = ServiceCounters()
-        self.sampler = SampleAssembler(
-            period_s=settings.sample_period_s,
-            stale_timeout_s=settings.stale_timeout_s,
-            mode=settings.sample_mode,
-            signals=tuple((name, 1.0) for name in CLASSIFIER_INPUTS),  # converted by the map
-        )
         self.watchdog = (
             WallClockWatchdog(settings.watchdog_timeout_s)
             if settings.watchdog_timeout_s > 0
             else None
         )
         self.pacer = FaultFramePacer(settings.fault_frame_cycle_s)
-        self.listener = SensorFrameListener(
+        self._outcomes: queue.Queue[Outcome | _WatchdogExpired] = queue.Queue()
+        self.pipeline = DiagnosisPipeline(
+            settings,
             self.sensor_codec,
-            self._on_valid_frame,
-            frame_ids=self.signal_map.frame_ids,
-            protected_ids=self.signal_map.protected_ids,
+            self.signal_map,
+            self.classifier,
+            self.counters,
+            self._outcomes.put,
+            on_frame=self._feed_watchdog,
         )
+        self.listener = self.pipeline.listener
         self._error_log = RateLimitedLog(log)
-        self._lock = threading.RLock()  # DTC memory, last diagnosis, fault frame, live values
-        self._model_lock = threading.Lock()  # the classifier (stepped vs saved)
+        self._lock = threading.RLock()  # DTC memory, last diagnosis, fault frame
         self._send_lock = threading.Lock()
-        self._outcomes: queue.Queue[Sample | StaleSignals | _WatchdogExpired] = queue.Queue()
         self._progress = threading.Condition()
         self._observers: list[Observer] = []
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._latest: dict[int, tuple[float, Mapping[str, float]]] = {}
-        self._newest_stamp_s = -math.inf
         self.last_diagnosis: Diagnosis | None = None
         self.communication_lost = False
         self.last_sample_end_s = -math.inf
@@ -362,20 +336,9 @@ class Service:
             self.counters.send_errors += 1
             self._error_log.warning("frame 0x%03X not sent: %s", msg.arbitration_id, exc)
 
-    def _on_valid_frame(self, frame_id: int, t_s: float, values: Mapping[str, float]) -> None:
-        # Notifier thread: keep it short, and never let an error out to the Notifier.
-        try:
-            if self.watchdog is not None:
-                self.watchdog.feed(time.monotonic())
-            inputs = self.signal_map.inputs(frame_id, values)
-            with self._lock:
-                self._latest[frame_id] = (t_s, inputs)
-                self._newest_stamp_s = max(self._newest_stamp_s, t_s)
-            for outcome in self.sampler.add(t_s, inputs):
-                self._outcomes.put(outcome)
-        except Exception:
-            self.counters.internal_errors += 1
-            log.exception("failed to use frame 0x%03X at t=%.3f s; carrying on", frame_id, t_s)
+    def _feed_watchdog(self) -> None:
+        if self.watchdog is not None:
+            self.watchdog.feed(time.monotonic())
 
     # --- diagnosis -----------------------------------------------------------------------
 
@@ -395,18 +358,18 @@ class Service:
                 return
             self._process_guarded(outcome)
 
-    def _process_guarded(self, outcome: Sample | StaleSignals | _WatchdogExpired) -> None:
+    def _process_guarded(self, outcome: Outcome | _WatchdogExpired) -> None:
         try:
             self._process(outcome)
         except Exception:
             self.counters.internal_errors += 1
             log.exception("failed to process %r; carrying on", outcome)
 
-    def _process(self, outcome: Sample | StaleSignals | _WatchdogExpired) -> None:
+    def _process(self, outcome: Outcome | _WatchdogExpired) -> None:
         """One sample period: what it says, the DTC memory's record of it, the frames and
         files that follow, then the observers."""
         if isinstance(outcome, Sample):
-            period = self._classify(outcome)
+            period = self.pipeline.classify(outcome)
             if period is None:
                 return
         else:
@@ -422,27 +385,8 @@ class Service:
             )
         )
 
-    def _classify(self, sample: Sample) -> _Period | None:
-        """Classify (and adapt on) one sample; None when it cannot be classified."""
-        self.counters.samples += 1
-        try:
-            with self._model_lock:
-                diagnosis = self.classifier.step(sample.x_raw)
-        except NonFiniteInputError as exc:
-            self._error_log.warning("sample not classified: %s", exc)
-            return None
-        verdict = verdict_for(diagnosis)
-        self.counters.diagnoses += 1
-        if verdict.family is None:
-            self.counters.unknown_inputs += 1
-        elif verdict.family is not FaultFamily.NONE:
-            self.counters.fault_diagnoses += 1
-        return _Period(sample.end_s, sample, diagnosis, verdict, live_values_of(sample))
-
-    def _without_sample(self, outcome: StaleSignals | _WatchdogExpired) -> _Period:
-        """A period with no sample (stale frames, or none on the wall clock): lost
-        communication, with the latest received values."""
-        self.counters.stale_periods += 1
+    def _without_sample(self, outcome: StaleSignals | _WatchdogExpired) -> Period:
+        """A period with no sample (stale frames, or none on the wall clock)."""
         if isinstance(outcome, StaleSignals):
             end_s = outcome.end_s
             if not self.communication_lost:
@@ -455,10 +399,10 @@ class Service:
             end_s = self.last_sample_end_s
             if not self.communication_lost:
                 log.warning("no valid sensor frame on the wall clock: lost communication")
-        return _Period(end_s, None, None, SampleVerdict.lost_communication(), self.live_values())
+        return self.pipeline.without_sample(end_s, silent=self._silent())
 
     def _record(
-        self, period: _Period
+        self, period: Period
     ) -> tuple[tuple[DtcEvent, ...], dict[str, Any] | None, FaultStatus, bool]:
         """Under the lock the OBD server reads with: the DTC memory records the verdict.
         Returns the events, the memory to save (None when nothing changed), the fault status
@@ -527,33 +471,12 @@ class Service:
 
     # --- OBD -----------------------------------------------------------------------------
 
+    def _silent(self) -> bool:
+        return self.watchdog is not None and self.watchdog.expired(time.monotonic())
+
     def live_values(self) -> LiveValues:
         """The latest received values; a frame is valid while fresh (stamps and wall clock)."""
-        silent = self.watchdog is not None and self.watchdog.expired(time.monotonic())
-        with self._lock:
-            newest = self._newest_stamp_s
-            values: dict[str, float] = {}
-            fresh: dict[str, bool] = {}
-            for source in self.signal_map.sources:
-                entry = self._latest.get(source.frame_id)
-                if entry is None or source.input_name not in entry[1]:
-                    continue
-                t_s, inputs = entry
-                values[source.input_name] = inputs[source.input_name]
-                fresh[source.input_name] = (
-                    not silent and newest - t_s <= self.settings.stale_timeout_s
-                )
-        flags = {
-            flag: all(fresh.get(name, False) for name in names) for flag, names in _VALIDITY_FLAGS
-        }
-        return LiveValues(
-            manifold_pressure_bar=values.get("manifold_pressure_bar", math.nan),
-            manifold_temperature_k=values.get("manifold_temperature_k", math.nan),
-            engine_speed_krpm=values.get("engine_speed_krpm", math.nan),
-            throttle_deg=values.get("throttle_deg", math.nan),
-            intake_manifold_valid=flags["intake_manifold_valid"],
-            engine_speed_throttle_valid=flags["engine_speed_throttle_valid"],
-        )
+        return self.pipeline.latest.live_values(silent=self._silent())
 
     def _answer_obd(self, request: bytes, functional: bool) -> bytes | None:
         live = self.live_values()
@@ -642,7 +565,7 @@ class Service:
             snapshot = self.memory.to_dict()
         self._save_dtc_snapshot(snapshot)
         try:
-            with self._model_lock:
+            with self.pipeline.model_lock:
                 save_model(self.classifier, self.store.path(ADAPTED_MODEL_FILE))
         except OSError as exc:
             self._error_log.warning("adapted model not saved to %s: %s", self.store.directory, exc)

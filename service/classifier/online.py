@@ -251,4 +251,3 @@ def misclassified(
     return sum(
         online.step(x).state != int(s) for x, s in zip(np.asarray(X_raw), truth, strict=True)
     )
-
