@@ -20,6 +20,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "train the RBF classifier on a data set and save the model",
     ),
     "run": ("service.commands.run", "run the diagnostic service on a CAN bus"),
+    "replay": (
+        "service.commands.replay",
+        "diagnose a recorded CAN log (candump, asc, blf, trc, csv, ...) into a report and plot",
+    ),
     "demo": (
         "service.commands.demo",
         "simulator + service + OBD-II scan tool on a virtual CAN bus, in one process",

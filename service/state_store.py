@@ -25,13 +25,45 @@ from typing import Any, TypeVar
 
 from service.diagnostics.memory import DebounceConfig, DtcMemory
 
-__all__ = ["StateStore", "StateFileError", "DTC_MEMORY_FILE"]
+__all__ = ["StateStore", "StateFileError", "DTC_MEMORY_FILE", "write_atomically"]
 
 log = logging.getLogger(__name__)
 
 DTC_MEMORY_FILE = "dtc-memory.json"
 
 T = TypeVar("T")
+
+
+def _fsync_directory(directory: Path) -> None:
+    # Makes the rename itself durable; not every platform can open a directory.
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_atomically(target: Path, data: bytes) -> Path:
+    """Replace the file ``target`` with ``data`` atomically (a hidden temporary file in its
+    directory, fsync, os.replace): a reader sees the old file or the new one, never part."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    _fsync_directory(target.parent)
+    return target
 
 
 class StateFileError(ValueError):
@@ -70,20 +102,7 @@ class StateStore:
 
     def write_bytes(self, name: str, data: bytes) -> Path:
         """Atomically replace ``name`` with ``data`` (temp file + fsync + os.replace)."""
-        target = self.path(name)
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=self.directory)
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                handle.write(data)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, target)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            raise
-        self._fsync_directory()
-        return target
+        return write_atomically(self.path(name), data)
 
     def read_bytes(self, name: str) -> bytes | None:
         """The file's content, None if it does not exist."""
@@ -91,19 +110,6 @@ class StateStore:
             return self.path(name).read_bytes()
         except FileNotFoundError:
             return None
-
-    def _fsync_directory(self) -> None:
-        # Makes the rename itself durable; not every platform can open a directory.
-        try:
-            fd = os.open(self.directory, os.O_RDONLY)
-        except OSError:
-            return
-        try:
-            os.fsync(fd)
-        except OSError:
-            pass
-        finally:
-            os.close(fd)
 
     # --- JSON ----------------------------------------------------------------------------
 
@@ -139,7 +145,7 @@ class StateStore:
             serial += 1
             target = source.with_name(f"{name}.corrupt-{stamp}-{serial}")
         os.replace(source, target)
-        self._fsync_directory()
+        _fsync_directory(self.directory)
         self.set_aside.append(target)
         log.error(
             "state file %s is corrupt (%s); moved to %s, starting without it",

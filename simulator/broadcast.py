@@ -214,6 +214,7 @@ class SensorBroadcaster:
         speed: float = 1.0,
         timestamp_origin_s: float = 0.0,
         clock: Callable[[], float] = time.monotonic,
+        recorders: Sequence[can.Listener] = (),
     ) -> None:
         if not (speed > 0):
             raise ValueError(f"speed {speed!r} must be > 0 (inf: as fast as possible)")
@@ -225,6 +226,8 @@ class SensorBroadcaster:
         self.speed = speed
         self.timestamp_origin_s = timestamp_origin_s
         self._clock = clock
+        self.recorders = tuple(recorders)
+        """Listeners (python-can's ``can.Logger``, say) handed every frame put on the bus."""
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -385,3 +388,5 @@ class SensorBroadcaster:
                 )
         else:
             self.frames_sent += 1
+            for recorder in self.recorders:
+                recorder.on_message_received(message)

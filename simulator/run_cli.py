@@ -11,6 +11,7 @@ import argparse
 import logging
 import signal
 import threading
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -31,6 +32,7 @@ from simulator.params import aged
 from simulator.simulation import EngineSimulation
 
 log = logging.getLogger(__name__)
+
 
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
@@ -116,8 +118,30 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         metavar="S",
         help="stop after S simulated seconds (default: run until SIGINT/SIGTERM)",
     )
+    parser.add_argument(
+        "--log",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="also record the frames sent to FILE, in the format of its suffix (python-can's "
+        "can.Logger: .log candump, .asc, .blf, .trc, .csv, .mf4 ...; time stamps = engine "
+        "time); may be given more than once",
+    )
     parser.set_defaults(func=run, run_parser=parser)
     return parser
+
+
+def _open_recorders(paths: list[Path], parser: argparse.ArgumentParser) -> list[can.Listener]:
+    recorders: list[can.Listener] = []
+    for path in paths:
+        try:
+            recorders.append(can.Logger(path))
+        except (ValueError, OSError, ImportError) as exc:
+            for recorder in recorders:
+                recorder.stop()
+            parser.error(f"argument --log {path}: {exc}")
+    return recorders
 
 
 def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser) -> can.BusABC:
@@ -199,8 +223,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _broadcast(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     simulation = simulation_from_args(args, parser)
+    recorders = _open_recorders(args.log, parser)
     bus = _open_bus(args, parser)
-    broadcaster = SensorBroadcaster(bus, simulation, speed=args.speed)
+    broadcaster = SensorBroadcaster(bus, simulation, speed=args.speed, recorders=recorders)
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         log.info("%s: stopping", signal.Signals(signum).name)
@@ -216,4 +241,8 @@ def _broadcast(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         bus.shutdown()
+        for recorder in recorders:
+            recorder.stop()
+        for path in args.log:
+            log.info("recorded %d frames to %s", broadcaster.frames_sent, path)
     return 0

@@ -3,10 +3,12 @@ on one time axis (PNG, matplotlib; the optional ``plot`` dependency)."""
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
 from service.diagnostics.replay_report import NO_SAMPLE, UNKNOWN, ReplayReport
+from service.state_store import write_atomically
 
 __all__ = ["PlotUnavailable", "plot_replay"]
 
@@ -26,7 +28,7 @@ class PlotUnavailable(RuntimeError):
 
 
 def plot_replay(report: ReplayReport, path: Path, *, title: str | None = None) -> None:
-    """Draw ``report`` into the PNG file ``path`` (written via a temporary file)."""
+    """Draw ``report`` into the PNG file ``path`` (written atomically)."""
     try:
         import matplotlib
     except ImportError:
@@ -72,8 +74,7 @@ def plot_replay(report: ReplayReport, path: Path, *, title: str | None = None) -
         axes[0].legend(fontsize=7, loc="upper right")
     figure.suptitle(title or f"replay of {report.log.get('path', '')}", fontsize=10)
     figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
-    figure.savefig(partial, format="png", dpi=110)
+    image = io.BytesIO()
+    figure.savefig(image, format="png", dpi=110)
     plt.close(figure)
-    partial.replace(path)
+    write_atomically(path, image.getvalue())

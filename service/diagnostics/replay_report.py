@@ -52,7 +52,7 @@ class ReplayReport:
     """Everything the replay of one log found."""
 
     log: dict[str, Any]
-    counters: dict[str, int | float | bool]
+    counters: dict[str, Any]
     events: list[TimelineEvent] = field(default_factory=list)
     samples: list[SamplePoint] = field(default_factory=list)
     dtcs: dict[str, list[str]] = field(default_factory=dict)

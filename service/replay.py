@@ -1,0 +1,203 @@
+"""Diagnose a recorded drive: the frames of a CAN log through the live service's pipeline.
+
+The frames go, in file order, through the same stages as on the bus
+(:class:`service.pipeline.DiagnosisPipeline`: checks, the settings' signal map, the sampler
+on the log's time stamps, the classifier with on-line adaptation) into a fresh DTC memory,
+as fast as the machine goes. The classifier starts from the base model (``--model`` or the
+shipped one), never from a live state directory, and nothing is written but the report.
+What is not a mapped sensor frame (OBD traffic, other ECUs) is counted as ignored; broken
+frames are counted by reason; records the log reader cannot parse are counted and skipped;
+gaps in the sensor frames are periods without a sample (lost communication, U0100), as live.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import can
+from tqdm import tqdm
+
+from dbc import load_engine_database
+from dbc.codec import FrameCodec
+from service.bus.log_source import LogCounters, file_size, read_log
+from service.bus.sampling import Sample
+from service.diagnostics.memory import DtcEvent, DtcEventKind, DtcMemory
+from service.diagnostics.replay_report import (
+    NO_SAMPLE,
+    UNKNOWN,
+    ReplayReport,
+    SamplePoint,
+    TimelineEvent,
+)
+from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
+from service.runtime import load_classifier
+from service.settings import ServiceSettings
+
+__all__ = ["ReplayCounters", "replay_log"]
+
+log = logging.getLogger(__name__)
+
+_SIZED_KINDS = (DtcEventKind.PENDING, DtcEventKind.CONFIRMED, DtcEventKind.FREEZE_FRAME_STORED)
+
+
+@dataclass
+class ReplayCounters:
+    """What the replay met (the pipeline's counters and the listener's)."""
+
+    records: int = 0
+    unreadable_records: int = 0
+    frames: int = 0
+    bad_frames: int = 0
+    ignored_frames: int = 0
+    samples: int = 0
+    stale_periods: int = 0
+    gaps: int = 0
+    """Stretches of periods without a sample (one gap may span many periods)."""
+    diagnoses: int = 0
+    fault_diagnoses: int = 0
+    unknown_inputs: int = 0
+    dtc_events: int = 0
+    internal_errors: int = 0
+
+
+class _Replay:
+    """One log's replay: the pipeline, the DTC memory and what the report collects."""
+
+    def __init__(self, settings: ServiceSettings) -> None:
+        codec = FrameCodec(load_engine_database())
+        signal_map, sensor_codec = sensor_codec_for(settings, codec)
+        classifier, self.model_origin = load_classifier(settings, None)
+        self.memory = DtcMemory(settings.debounce_config())
+        self.counters = ReplayCounters()
+        self._outcomes: list[Outcome] = []
+        self.pipeline = DiagnosisPipeline(
+            settings,
+            sensor_codec,
+            signal_map,
+            classifier,
+            self.counters,
+            self._outcomes.append,
+        )
+        self.events: list[TimelineEvent] = []
+        self.samples: list[SamplePoint] = []
+        self.last_end_s = -math.inf
+
+    def feed(self, msg: can.Message) -> None:
+        self.pipeline.feed(msg)
+        for outcome in self._outcomes:
+            self._period(outcome)
+        self._outcomes.clear()
+
+    def _period(self, outcome: Outcome) -> None:
+        period: Period | None
+        if isinstance(outcome, Sample):
+            period = self.pipeline.classify(outcome)
+            if period is None:
+                return
+        else:
+            if not self.samples or self.samples[-1].inputs is not None:
+                self.counters.gaps += 1
+            period = self.pipeline.without_sample(outcome.end_s)
+        events = self.memory.record(period.verdict, period.live)
+        self._note(period, events)
+
+    def _note(self, period: Period, events: list[DtcEvent]) -> None:
+        diagnosis = period.diagnosis
+        if period.sample is None or diagnosis is None:
+            state, size = NO_SAMPLE, None
+        else:
+            state = UNKNOWN if diagnosis.unknown else diagnosis.family.value
+            size = None if diagnosis.unknown else diagnosis.size_estimate_percent
+        self.samples.append(
+            SamplePoint(
+                period.end_s,
+                None if period.sample is None else period.sample.x_raw,
+                state,
+                size,
+            )
+        )
+        self.last_end_s = max(self.last_end_s, period.end_s)
+        self._events(period.end_s, events)
+
+    def _events(self, t_s: float, events: list[DtcEvent]) -> None:
+        self.counters.dtc_events += len(events)
+        for event in events:
+            code = event.dtc.code if event.dtc else None
+            size = None
+            if event.dtc is not None and event.kind in _SIZED_KINDS:
+                record = self.memory.record_of(event.dtc)
+                size = record.test_value_percent if record.has_result else None
+            self.events.append(
+                TimelineEvent(
+                    t_s,
+                    event.kind.value,
+                    code,
+                    (event.dtc.text or None) if event.dtc else None,
+                    size,
+                )
+            )
+            log.info("t=%.2f s: DTC %s", t_s, event)
+
+    def end(self) -> None:
+        """The end of the log ends the operation cycle, as the service's stop does."""
+        end_s = self.last_end_s if math.isfinite(self.last_end_s) else 0.0
+        self._events(end_s, self.memory.end_operation_cycle())
+
+
+def replay_log(path: Path, settings: ServiceSettings, *, progress: bool = False) -> ReplayReport:
+    """Diagnose the log at ``path``; see the module docstring.
+
+    Raises :class:`service.bus.log_source.LogReadError` when it is not a readable CAN log,
+    :class:`service.classifier.model_io.ModelFileError` for an unreadable model.
+    """
+    replay = _Replay(settings)
+    log_counters = LogCounters()
+    first_s = last_s = math.nan
+    with tqdm(
+        total=file_size(path),
+        unit="B",
+        unit_scale=True,
+        desc=path.name,
+        disable=not progress,
+        file=sys.stderr,
+    ) as bar:
+        for msg in read_log(path, log_counters, bar):
+            if math.isnan(first_s):
+                first_s = msg.timestamp
+            last_s = msg.timestamp
+            replay.feed(msg)
+    replay.end()
+    listener = replay.pipeline.listener
+    counters = replay.counters
+    counters.records = log_counters.records
+    counters.unreadable_records = log_counters.unreadable_records
+    counters.frames = listener.frames
+    counters.bad_frames = listener.bad_frames
+    counters.ignored_frames = listener.ignored
+    memory = replay.memory
+    return ReplayReport(
+        log={
+            "path": str(path),
+            "format": "".join(path.suffixes[-2:]) if path.suffix == ".gz" else path.suffix,
+            "records": log_counters.records,
+            "start_s": None if math.isnan(first_s) else first_s,
+            "end_s": None if math.isnan(last_s) else last_s,
+            "unreadable_tail": log_counters.unreadable_tail,
+            "model": replay.model_origin,
+        },
+        counters={
+            **asdict(counters),
+            "bad_frames_by_reason": dict(listener.bad_by_reason),
+        },
+        events=replay.events,
+        samples=replay.samples,
+        dtcs={
+            "confirmed": [d.code for d in memory.confirmed_dtcs()],
+            "pending": [d.code for d in memory.pending_dtcs()],
+            "permanent": [d.code for d in memory.permanent_dtcs()],
+        },
+    )
