@@ -7,7 +7,9 @@ as fast as the machine goes. The classifier starts from the base model (``--mode
 shipped one), never from a live state directory, and nothing is written but the report.
 What is not a mapped sensor frame (OBD traffic, other ECUs) is counted as ignored; broken
 frames are counted by reason; records the log reader cannot parse are counted and skipped;
-gaps in the sensor frames are periods without a sample (lost communication, U0100), as live.
+gaps in the sensor frames are periods without a sample (lost communication, U0100), as live,
+one per sample period of the gap (live, the wall-clock watchdog counts them; a log's clock
+is its stamps).
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ class _Replay:
         signal_map, sensor_codec = sensor_codec_for(settings, codec)
         classifier, self.model_origin = load_classifier(settings, None)
         self.memory = DtcMemory(settings.debounce_config())
+        self.period_s = settings.sample_period_s
         self.counters = ReplayCounters()
         self._outcomes: list[Outcome] = []
         self.pipeline = DiagnosisPipeline(
@@ -93,17 +96,22 @@ class _Replay:
         self._outcomes.clear()
 
     def _period(self, outcome: Outcome) -> None:
-        period: Period | None
         if isinstance(outcome, Sample):
             period = self.pipeline.classify(outcome)
             if period is None:
                 return
-        else:
-            if not self.samples or self.samples[-1].inputs is not None:
-                self.counters.gaps += 1
-            period = self.pipeline.without_sample(outcome.end_s)
-        events = self.memory.record(period.verdict, period.live)
-        self._note(period, events)
+            self._note(period, self.memory.record(period.verdict, period.live))
+            return
+        if not self.samples or self.samples[-1].inputs is not None:
+            self.counters.gaps += 1
+        # The sampler gives one outcome for a run of periods without frames; live, the
+        # wall-clock watchdog adds a lost-communication period for each. A log's only clock
+        # is its stamps: each period of the gap counts, as the watchdog would have.
+        periods = max(1, round((outcome.end_s - outcome.start_s) / self.period_s))
+        for index in range(1, periods + 1):
+            end_s = min(outcome.end_s, outcome.start_s + index * self.period_s)
+            period = self.pipeline.without_sample(end_s)
+            self._note(period, self.memory.record(period.verdict, period.live))
 
     def _note(self, period: Period, events: list[DtcEvent]) -> None:
         diagnosis = period.diagnosis
