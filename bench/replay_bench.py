@@ -1,0 +1,130 @@
+"""Benchmark of ``fdi-service replay``: how fast a recorded drive is diagnosed.
+
+``python -m bench.replay_bench`` records one simulated drive (``--duration`` engine seconds,
+2 % noise, an intake leak from a third of the way in) with python-can's ``can.Logger`` in
+each format python-can writes without extra packages, then replays each file through
+:func:`service.replay.replay_log` (the live service's pipeline, no plot) and times it. Reading
+the file alone (python-can's reader, nothing else) is timed too, so that the pipeline's share
+shows. It prints the figures and writes them to ``docs/replay-bench.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from service.replay import replay_log
+from service.settings import load_settings
+from simulator.broadcast import SensorBroadcaster
+from simulator.faults import parse_fault
+from simulator.simulation import EngineSimulation
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "replay-bench.md"
+FORMATS = (".log", ".asc", ".blf", ".trc", ".csv")
+
+
+@dataclass(frozen=True)
+class Result:
+    suffix: str
+    size_bytes: int
+    frames: int
+    read_s: float
+    replay_s: float
+    confirmed: tuple[str, ...]
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames / self.replay_s
+
+
+def record(folder: Path, duration_s: float) -> dict[str, Path]:
+    """One drive, written in every format at once; returns the files."""
+    paths = {suffix: folder / f"drive{suffix}" for suffix in FORMATS}
+    recorders = [can.Logger(path) for path in paths.values()]
+    simulation = EngineSimulation(
+        faults=[parse_fault(f"leak:0.10@{duration_s / 3:g}")], noise_fraction=0.02, seed=1
+    )
+    with can.Bus(interface="virtual", channel="replay-bench") as bus:
+        SensorBroadcaster(bus, simulation, speed=math.inf, recorders=recorders).run_until(
+            duration_s
+        )
+    for recorder in recorders:
+        recorder.stop()
+    return paths
+
+
+def measure(path: Path) -> Result:
+    settings = load_settings(state_dir=Path("."))
+    start = time.perf_counter()
+    frames = sum(1 for _ in can.LogReader(path))
+    read_s = time.perf_counter() - start
+    start = time.perf_counter()
+    report = replay_log(path, settings)
+    replay_s = time.perf_counter() - start
+    return Result(
+        path.suffix,
+        path.stat().st_size,
+        frames,
+        read_s,
+        replay_s,
+        tuple(report.dtcs.get("confirmed", [])),
+    )
+
+
+def write(results: list[Result], duration_s: float) -> str:
+    lines = [
+        "# Replay benchmark",
+        "",
+        "Written by `python -m bench.replay_bench` (do not edit by hand). One simulated drive "
+        f"of {duration_s:g} s engine time (150 sensor frames per second, 2 % noise, an intake "
+        "leak of 10 % from a third of the way in), recorded in each format by python-can's "
+        "`can.Logger`, then diagnosed by `service.replay.replay_log` (the live service's "
+        "pipeline; no plot). 'read' is python-can's reader alone over the same file.",
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores (shared with other work while "
+        f"measured), Python {platform.python_version()}, python-can {can.__version__}.",
+        "",
+        "| format | file size | frames | read s | replay s | frames/s | x real time | confirmed |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in results:
+        lines.append(
+            f"| {r.suffix} | {r.size_bytes / 1e6:.2f} MB | {r.frames:,} | {r.read_s:.2f} | "
+            f"{r.replay_s:.2f} | {r.frames_per_s:,.0f} | {duration_s / r.replay_s:.0f} | "
+            f"{', '.join(r.confirmed) or 'none'} |"
+        )
+    lines += [
+        "",
+        "The replay's time beyond 'read' is the pipeline's: checks, decoding, sampling, the "
+        "classifier's step with on-line adaptation on every 0.5 s sample, the DTC memory.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=600.0, help="engine seconds (600)")
+    parser.add_argument("--no-write", action="store_true", help="print only")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as folder:
+        paths = record(Path(folder), args.duration)
+        results = [measure(paths[suffix]) for suffix in FORMATS]
+    text = write(results, args.duration)
+    print(text)
+    if not args.no_write:
+        OUT.write_text(text)
+        print(f"written to {OUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
