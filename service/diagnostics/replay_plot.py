@@ -39,7 +39,8 @@ def plot_replay(report: ReplayReport, path: Path, *, title: str | None = None) -
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(len(_PANELS) + 1, 1, sharex=True, figsize=(11, 10))
-    times = [s.t_s for s in report.samples]
+    origin = report.time_origin_s
+    times = [s.t_s - origin for s in report.samples]
     for axis, (label, index, scale) in zip(axes, _PANELS, strict=False):
         values = [math.nan if s.inputs is None else s.inputs[index] * scale for s in report.samples]
         axis.plot(times, values, lw=1.0, color="tab:blue")
@@ -50,7 +51,9 @@ def plot_replay(report: ReplayReport, path: Path, *, title: str | None = None) -
     state_axis.step(times, rows, where="post", lw=1.0, color="black")
     state_axis.set_yticks(range(len(_STATES)), _STATES, fontsize=7)
     state_axis.set_ylabel("decided state", fontsize=8)
-    state_axis.set_xlabel("time of the frames [s]")
+    state_axis.set_xlabel(
+        "time since the log's first frame [s]" if origin else "time of the frames [s]"
+    )
     state_axis.grid(alpha=0.3)
     labelled: set[str] = set()
     for event in report.events:
@@ -63,7 +66,7 @@ def plot_replay(report: ReplayReport, path: Path, *, title: str | None = None) -
         name = f"{event.code} {'healed' if event.kind == 'pending-cleared' else event.kind}"
         for axis in axes:
             axis.axvline(
-                event.t_s,
+                event.t_s - origin,
                 color=colour,
                 ls=style,
                 lw=1.2,

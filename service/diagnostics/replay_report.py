@@ -22,6 +22,8 @@ CLASSIFIER_INPUT_NAMES = (
     "engine_speed_krpm",
 )
 NO_SAMPLE = "no sample"
+EPOCH_LIKE_S = 1e8
+"""Stamps beyond this (1973 as Unix time) are wall-clock time: shown from the log's start."""
 UNKNOWN = "unknown"
 
 
@@ -58,6 +60,13 @@ class ReplayReport:
     dtcs: dict[str, list[str]] = field(default_factory=dict)
     """The DTC memory at the end: confirmed, pending, permanent codes."""
 
+    @property
+    def time_origin_s(self) -> float:
+        """What shown times count from: the log's first stamp when the stamps are wall-clock
+        time (a recording of a real bus), else 0 (engine time, as a simulator's log)."""
+        start = self.log.get("start_s")
+        return float(start) if isinstance(start, int | float) and start >= EPOCH_LIKE_S else 0.0
+
     def first(self, code: str, kind: str) -> TimelineEvent | None:
         """The first event of ``kind`` for ``code``, if any."""
         return next((e for e in self.events if e.code == code and e.kind == kind), None)
@@ -90,13 +99,16 @@ class ReplayReport:
             if log.get("records")
             else f"log        {log['path']} ({log['format']}): no frames",
         ]
+        origin = self.time_origin_s
+        if origin:
+            lines.append(f"times      from the log's first stamp, {origin:.6f}")
         if not self.events:
             lines.append("timeline   no DTC event")
         for event in self.events:
             size = "" if event.size_percent is None else f"  size {event.size_percent:+.1f} %"
             what = f"{event.code} {event.kind}" if event.code else event.kind
             text = f"  {event.description}" if event.description else ""
-            lines.append(f"t={event.t_s:9.2f} s  {what}{size}{text}")
+            lines.append(f"t={event.t_s - origin:9.2f} s  {what}{size}{text}")
         for status in ("confirmed", "pending", "permanent"):
             lines.append(f"{status:<10} {', '.join(self.dtcs.get(status, [])) or 'none'}")
         lines.append("counters   " + " ".join(f"{k}={v}" for k, v in counters.items()))

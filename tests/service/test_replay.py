@@ -249,3 +249,25 @@ def test_engine_sim_run_refuses_an_unknown_log_format(
         sim_main(["run", "-i", "virtual", "--duration", "1", "--log", str(tmp_path / "x.xyz")])
     assert stop.value.code == 2
     assert "--log" in capsys.readouterr().err
+
+
+def test_wall_clock_stamps_are_shown_from_the_log_start(
+    drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A recording of a real bus carries Unix time; the timeline is the same, shown from the
+    log's first frame."""
+    shifted = tmp_path / "wall.log"
+    origin = 1_765_000_000.0
+    with can.Logger(shifted) as logger:
+        for msg in can.LogReader(drive.logs[".log"]):
+            msg.timestamp += origin
+            logger.on_message_received(msg)
+    engine = replay_log(drive.logs[".log"], load_settings(state_dir=Path(".")))
+    wall = replay_log(shifted, load_settings(state_dir=Path(".")))
+    assert wall.time_origin_s == origin and engine.time_origin_s == 0.0
+    assert [(e.kind, e.code) for e in wall.events] == [(e.kind, e.code) for e in engine.events]
+    for a, b in zip(wall.events, engine.events, strict=True):
+        assert a.t_s - origin == pytest.approx(b.t_s, abs=1e-3)
+    confirmed = engine.first("P0106", "confirmed")
+    assert confirmed is not None
+    assert f"t={confirmed.t_s:9.2f} s  P0106 confirmed" in "\n".join(wall.text_lines())
