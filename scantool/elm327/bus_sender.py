@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import can
 
-from scantool.client import RESPONSE_IDS, EcuAnswer, ObdClient
+from scantool.client import RESPONSE_IDS, BusWriteError, EcuAnswer, ObdClient
 from scantool.elm327.frames import frame_count, frames_of_answer
 from scantool.elm327.interpreter import ObdRequest, Reply
 
@@ -52,6 +52,16 @@ class BusSender:
         self._lock = threading.Lock()  # one request at a time, so the frames are its own
         self.bus_name = self._client.bus_name
 
+    def _check_receiving(self) -> None:
+        """A bus that failed for good (a remote hub gone, an interface unplugged) stops the
+        notifier's thread: say so (``CAN ERROR``) rather than wait for answers that cannot
+        come (``NO DATA``)."""
+        error = self._notifier.exception
+        readers = getattr(self._notifier, "_readers", [])
+        alive = any(isinstance(t, threading.Thread) and t.is_alive() for t in readers)
+        if error is not None and not alive:
+            raise BusWriteError(f"the bus {self.bus_name} stopped receiving: {error}")
+
     def close(self) -> None:
         self._client.stop()
         self._notifier.stop()
@@ -64,6 +74,7 @@ class BusSender:
                 wanted is not None and sum(frame_count(len(a.payload)) for a in answers) >= wanted
             )
 
+        self._check_receiving()
         with self._lock:
             self._seen.take()
             answers = self._client.request(

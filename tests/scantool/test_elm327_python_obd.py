@@ -212,3 +212,22 @@ def test_clear_dtc_last(connection: obd.OBD) -> None:
     assert connection.query(obd.commands.GET_DTC).value == []
     status = connection.query(obd.commands.STATUS).value
     assert status.MIL is False and status.DTC_count == 0
+
+
+# The closed bus stops python-can's notifier thread (and can-isotp's) with an exception.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_no_answer_is_no_data_and_a_dead_bus_is_can_error() -> None:
+    bus = can.Bus(interface="virtual", channel=f"elm-dead-{uuid.uuid4().hex[:8]}")
+    sender = BusSender(bus)
+    try:
+        elm = Elm327(sender)
+        assert elm.receive(b"ATE0\rATTP6\r0100\r").endswith(b"NO DATA\r\r>")  # nobody there
+        bus.shutdown()  # the notifier's thread stops on the closed bus
+        for _ in range(50):
+            if elm.receive(b"0100\r") == b"CAN ERROR\r\r>":
+                break
+            threading.Event().wait(0.05)
+        else:
+            pytest.fail("a closed bus did not give CAN ERROR")
+    finally:
+        sender.close()
