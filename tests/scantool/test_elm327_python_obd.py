@@ -27,13 +27,7 @@ from scantool.elm327.bus_sender import BusSender
 from scantool.elm327.interpreter import Elm327
 from scantool.elm327.serve import PtyPort, TcpPort
 from service.runtime import Service
-from service.settings import load_settings
-from simulator.broadcast import SensorBroadcaster
-from simulator.faults import parse_fault
-from simulator.simulation import EngineSimulation
-
-FAULT = "pressure-sensor:1.2@2"
-FAST_UNTIL_S = 9.0
+from tests.scantool.live_system import live_system
 
 # python-OBD's FREEZE_DTC is mode 01 PID 02, which J1979 ECUs on CAN (this service too) do
 # not serve; the DTC that stored freeze frame 0 is mode 02 PID 02 frame 0. python-OBD's own
@@ -60,31 +54,18 @@ class System:
 
 @pytest.fixture(scope="module")
 def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
-    channel = f"elm-e2e-{uuid.uuid4().hex[:8]}"
-    state_dir: Path = tmp_path_factory.mktemp("fdi-state")
-    engine_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    service_bus = can.Bus(interface="virtual", channel=channel)
-    bridge_bus = can.Bus(interface="virtual", channel=channel)
-    service = Service(service_bus, load_settings(state_dir=state_dir))
-    simulation = EngineSimulation(faults=[parse_fault(FAULT)], noise_fraction=0.0)
-    broadcaster = SensorBroadcaster(engine_bus, simulation, speed=1.0)
-    service.start()
-    sender = BusSender(bridge_bus)
-    pty = PtyPort(Elm327(sender)).start()
-    tcp = TcpPort(lambda: Elm327(sender), "127.0.0.1", 0).start()
-    try:
-        broadcaster.run_until(FAST_UNTIL_S)
-        assert service.wait_for_sample(FAST_UNTIL_S - 0.5, timeout_s=20.0)
-        broadcaster.start()  # real time from here on: fresh frames while python-OBD asks
-        yield System(channel, service, sender, pty, tcp)
-    finally:
-        tcp.stop()
-        pty.stop()
-        sender.close()
-        broadcaster.stop()
-        service.stop()
-        for bus in (engine_bus, service_bus, bridge_bus):
-            bus.shutdown()
+    with live_system(tmp_path_factory.mktemp("fdi-state"), "elm-e2e") as running:
+        bridge_bus = can.Bus(interface="virtual", channel=running.channel)
+        sender = BusSender(bridge_bus)
+        pty = PtyPort(Elm327(sender)).start()
+        tcp = TcpPort(lambda: Elm327(sender), "127.0.0.1", 0).start()
+        try:
+            yield System(running.channel, running.service, sender, pty, tcp)
+        finally:
+            tcp.stop()
+            pty.stop()
+            sender.close()
+            bridge_bus.shutdown()
 
 
 @pytest.fixture(scope="module")

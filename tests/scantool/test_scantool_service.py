@@ -11,63 +11,29 @@ tests run in file order on that one system, ``clear`` last.
 from __future__ import annotations
 
 import json
-import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
-from pathlib import Path
 
-import can
 import pytest
 
 from scantool.cli import main
 from scantool.command import ExitCode
-from service.runtime import Service
-from service.settings import load_settings
-from simulator.broadcast import SensorBroadcaster
-from simulator.faults import parse_fault
-from simulator.simulation import EngineSimulation
-
-FAULT = "pressure-sensor:1.2@2"
-FAST_UNTIL_S = 9.0
-
-
-@dataclass
-class System:
-    channel: str
-    service: Service
-    broadcaster: SensorBroadcaster
+from tests.scantool.live_system import LiveSystem, live_system
 
 
 @pytest.fixture(scope="module")
-def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
-    channel = f"scan-e2e-{uuid.uuid4().hex[:8]}"
-    state_dir: Path = tmp_path_factory.mktemp("fdi-state")
-    engine_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    service_bus = can.Bus(interface="virtual", channel=channel)
-    service = Service(service_bus, load_settings(state_dir=state_dir))
-    simulation = EngineSimulation(faults=[parse_fault(FAULT)], noise_fraction=0.0)
-    broadcaster = SensorBroadcaster(engine_bus, simulation, speed=1.0)
-    service.start()
-    try:
-        broadcaster.run_until(FAST_UNTIL_S)
-        assert service.wait_for_sample(FAST_UNTIL_S - 0.5, timeout_s=20.0)
-        broadcaster.start()  # real time from here on: fresh frames while the tool asks
-        yield System(channel, service, broadcaster)
-    finally:
-        broadcaster.stop()
-        service.stop()
-        engine_bus.shutdown()
-        service_bus.shutdown()
+def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveSystem]:
+    with live_system(tmp_path_factory.mktemp("fdi-state"), "scan-e2e") as running:
+        yield running
 
 
-def scan(system: System, capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
+def scan(system: LiveSystem, capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
     # 0.3 s: the service answers in about 2 ms, but CI machines are shared and loaded.
     capsys.readouterr()
     code = main([*argv, "-i", "virtual", "-c", system.channel, "--timeout", "0.3"])
     return code, capsys.readouterr().out
 
 
-def test_info(system: System, capsys) -> None:
+def test_info(system: LiveSystem, capsys) -> None:
     code, out = scan(system, capsys, "info", "--json")
     assert code == ExitCode.OK
     (ecu,) = json.loads(out)["ecus"]
@@ -80,7 +46,7 @@ def test_info(system: System, capsys) -> None:
     assert ecu["obd_standard"] == "not OBD compliant"
 
 
-def test_live_values_match_the_service(system: System, capsys) -> None:
+def test_live_values_match_the_service(system: LiveSystem, capsys) -> None:
     code, out = scan(system, capsys, "live", "--count", "2", "--rate", "10", "--json")
     assert code == ExitCode.OK
     samples = [json.loads(line) for line in out.splitlines()]
@@ -94,7 +60,7 @@ def test_live_values_match_the_service(system: System, capsys) -> None:
     assert values["THROTTLE_POS"] == pytest.approx(live.throttle_deg * 100 / 90, abs=0.5)
 
 
-def test_dtc_with_its_size_and_freeze_frame(system: System, capsys) -> None:
+def test_dtc_with_its_size_and_freeze_frame(system: LiveSystem, capsys) -> None:
     code, out = scan(system, capsys, "dtc", "--json")
     assert code == ExitCode.OK
     (ecu,) = json.loads(out)["ecus"]
@@ -111,7 +77,7 @@ def test_dtc_with_its_size_and_freeze_frame(system: System, capsys) -> None:
     assert {"INTAKE_PRESSURE", "RPM", "INTAKE_TEMP", "THROTTLE_POS"} <= set(frame)
 
 
-def test_dtc_text(system: System, capsys) -> None:
+def test_dtc_text(system: LiveSystem, capsys) -> None:
     code, out = scan(system, capsys, "dtc")
     assert code == ExitCode.OK
     assert "status     MIL ON, 1 confirmed DTC(s), spark ignition" in out
@@ -120,13 +86,13 @@ def test_dtc_text(system: System, capsys) -> None:
     assert "freeze frame 0: INTAKE_PRESSURE " in out
 
 
-def test_freeze(system: System, capsys) -> None:
+def test_freeze(system: LiveSystem, capsys) -> None:
     code, out = scan(system, capsys, "freeze")
     assert code == ExitCode.OK
     assert "frame 0" in out and "02 FREEZE_DTC" in out and "P0106" in out
 
 
-def test_monitors(system: System, capsys) -> None:
+def test_monitors(system: LiveSystem, capsys) -> None:
     code, out = scan(system, capsys, "monitors", "--json")
     assert code == ExitCode.OK
     (ecu,) = json.loads(out)["ecus"]
@@ -135,7 +101,7 @@ def test_monitors(system: System, capsys) -> None:
     assert failed == [0xE2]
 
 
-def test_sniff_shows_the_fault_frame(system: System, capsys) -> None:
+def test_sniff_shows_the_fault_frame(system: LiveSystem, capsys) -> None:
     capsys.readouterr()
     code = main(["sniff", "-i", "virtual", "-c", system.channel, "--duration", "1.2"])
     assert code == ExitCode.OK
@@ -146,7 +112,7 @@ def test_sniff_shows_the_fault_frame(system: System, capsys) -> None:
     assert not any("BAD FRAME" in line for line in lines)
 
 
-def test_clear_then_permanent_stays(system: System, capsys) -> None:
+def test_clear_then_permanent_stays(system: LiveSystem, capsys) -> None:
     code, out = scan(system, capsys, "clear", "--yes")
     assert code == ExitCode.OK
     assert "ECU 0x7E8 (requests on 0x7E0): cleared" in out
