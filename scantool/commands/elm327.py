@@ -91,7 +91,11 @@ def run(args: argparse.Namespace) -> int:
         ports: list[PtyPort | TcpPort] = []
         try:
             if not args.no_pty:
-                pty = PtyPort(new_session(), link=args.link).start()
+                try:
+                    pty = PtyPort(new_session(), link=args.link).start()
+                except OSError as exc:
+                    print(f"obd-scan elm327: --link {args.link}: {exc}", file=sys.stderr)
+                    return int(ExitCode.ERROR)
                 ports.append(pty)
                 print(f"ELM327 on {pty.path}" + (f" ({args.link})" if args.link else ""))
             if not args.no_tcp:

@@ -37,6 +37,8 @@ class PtyPort:
 
     def __init__(self, session: Elm327, link: Path | None = None) -> None:
         self._session = session
+        if link is not None and (link.exists() or link.is_symlink()) and not link.is_symlink():
+            raise FileExistsError(f"{link} exists and is not a symlink: not replaced")
         self._master, self._slave = os.openpty()
         # Raw, so that the terminal neither echoes what the chip prints back into its input
         # nor turns its carriage returns into line feeds.
@@ -44,8 +46,13 @@ class PtyPort:
         self.path = os.ttyname(self._slave)
         self.link = link
         if link is not None:
-            link.unlink(missing_ok=True)
-            link.symlink_to(self.path)
+            try:
+                link.unlink(missing_ok=True)  # a symlink left by an earlier run
+                link.symlink_to(self.path)
+            except OSError:
+                os.close(self._slave)
+                os.close(self._master)
+                raise
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="elm327-pty", daemon=True)
 

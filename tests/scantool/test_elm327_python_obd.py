@@ -212,3 +212,12 @@ def test_no_answer_is_no_data_and_a_dead_bus_is_can_error() -> None:
             pytest.fail("a closed bus did not give CAN ERROR")
     finally:
         sender.close()
+
+
+def test_cli_refuses_to_replace_a_file_with_its_link(tmp_path: Path, capsys) -> None:
+    existing = tmp_path / "notes.txt"
+    existing.write_text("keep me")
+    code = main(["elm327", "-i", "virtual", "--no-tcp", "--link", str(existing)])
+    assert code == 1
+    assert existing.read_text() == "keep me"
+    assert f"--link {existing}: " in capsys.readouterr().err
