@@ -111,8 +111,9 @@ def read_log(
                     counters.unreadable_tail = True
                     log.warning("%s: the rest of the file is unreadable; stopped", path)
                     break
-        if progress is not None:
-            _advance(progress, reader, position)
+        if progress is not None and progress.total and not counters.unreadable_tail:
+            # Read to the end (readers close their file there, so its position is gone).
+            progress.update(max(0, progress.total - progress.n))
     finally:
         reader.stop()
 

@@ -271,3 +271,15 @@ def test_wall_clock_stamps_are_shown_from_the_log_start(
     confirmed = engine.first("P0106", "confirmed")
     assert confirmed is not None
     assert f"t={confirmed.t_s:9.2f} s  P0106 confirmed" in "\n".join(wall.text_lines())
+
+
+@pytest.mark.parametrize("suffix", [".log", ".blf"])
+def test_progress_bar_runs_to_the_file_size(
+    drive: Drive, suffix: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    replay_log(drive.logs[suffix], load_settings(state_dir=Path(".")), progress=True)
+    bar = capsys.readouterr().err.replace("\r", "\n").splitlines()
+    size_kb = drive.logs[suffix].stat().st_size / 1000
+    final = [line for line in bar if line.startswith(f"drive{suffix}: 100%")]
+    assert final, bar[-3:]
+    assert f"{size_kb:.0f}k" in final[-1] or f"{size_kb:.1f}k" in final[-1], final[-1]
