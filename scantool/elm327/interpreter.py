@@ -51,10 +51,10 @@ PROTOCOLS = {
     "B": "USER1 (CAN 11/125)",
     "C": "USER2 (CAN 11/50)",
 }
-TIMEOUT_STEP_S = 0.004096
-"""``AT ST hh``: the answer window is hh x 4.096 ms."""
+TIMEOUT_STEP_S = 0.004
+"""``AT ST hh``: the answer window is hh x 4 ms (ELM327 data sheet, AT ST)."""
 DEFAULT_TIMEOUT_CODE = 0x32
-"""The chip's default window, 0x32 x 4.096 ms = 204.8 ms."""
+"""The chip's default window, 0x32 x 4 ms = 200 ms."""
 PHYSICAL_REQUEST_IDS = range(0x7E0, 0x7E8)
 RESPONSE_OFFSET = 8  # ISO 15765-4: ECU 0x7E0 + k answers on 0x7E8 + k
 

@@ -177,7 +177,7 @@ def test_header_response_count_timeout_and_repeat() -> None:
     assert out[5] == "OK\r\r>"  # a lone CR repeats the last command, here AT ST 19
     physical, functional = send.requests
     assert physical == ObdRequest(b"\x01\x00", 0x7E8, 0x32 * TIMEOUT_STEP_S, wanted_frames=1)
-    assert functional.ecu is None and functional.timeout_s == pytest.approx(25 * 0.004096)
+    assert functional.ecu is None and functional.timeout_s == pytest.approx(25 * 0.004)
     assert elm.receive(b"\r") == b"43 01 01 28\r\r>"
     assert [r.payload for r in send.requests] == [b"\x01\x00", b"\x03", b"\x03"]
 
