@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from dbc.logs import add_verbose_argument, configure_logging
 from scantool.client import BusWriteError
 from scantool.command import BusUnavailable, ExitCode
-from scantool.commands import clear, dtc, freeze, info, live, monitors, sniff
+from scantool.commands import clear, dtc, elm327, freeze, info, live, monitors, sniff
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -21,7 +21,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     add_verbose_argument(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (info, live, dtc, freeze, monitors, clear, sniff):
+    for module in (info, live, dtc, freeze, monitors, clear, sniff, elm327):
         module.add_parser(sub)
     args = parser.parse_args(argv)
     configure_logging(args.verbose)

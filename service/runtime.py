@@ -10,6 +10,8 @@ Threads, each with one job:
   the DTC memory, persists it whenever its status changes, sends the fault frame on change;
 - the **housekeeping** thread, on the wall clock: the lost-communication watchdog, the fault
   frame's cycle, the periodic save of the adapted model and the DTC memory, the status line;
+- the stages from a frame to the DTC memory's verdict are service/pipeline.py's, which the
+  replay of a recorded log (service/replay.py) shares;
 - two **OBD server** threads (service/bus/obd_server.py), answering from the DTC memory under the
   same lock as the diagnosis thread updates it.
 
@@ -28,7 +30,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -37,22 +39,20 @@ import can
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
-from dbc.states import FaultFamily
-from service.bus.frames_rx import RateLimitedLog, SensorFrameListener
+from service.bus.frames_rx import RateLimitedLog
 from service.bus.obd_server import ObdServer
-from service.bus.sampling import Sample, SampleAssembler, StaleSignals, WallClockWatchdog
-from service.bus.signal_map import CLASSIFIER_INPUTS, SignalMap
+from service.bus.sampling import Sample, StaleSignals, WallClockWatchdog
 from service.classifier.model_io import ModelFileError, default_model_path, load_model, save_model
-from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
-from service.diagnosis import DiagnosisStep, EngineDiagnosis
+from service.classifier.online import Diagnosis, OnlineClassifier
+from service.diagnosis import EngineDiagnosis
 from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
-from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
-from service.diagnostics.verdict import live_values_of
+from service.diagnostics.memory import DtcEvent, DtcMemory
 from service.features.baseline import BaselineTrims
 from service.features.residuals import ResidualFrontEnd
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
+from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
 from service.settings import ServiceSettings, SettingsError
 from service.state_store import DTC_MEMORY_FILE, StateStore
 
@@ -62,6 +62,7 @@ __all__ = [
     "Service",
     "ServiceCounters",
     "SampleReport",
+    "engine_diagnosis",
     "load_classifier",
 ]
 
@@ -69,14 +70,6 @@ log = logging.getLogger(__name__)
 
 ADAPTED_MODEL_FILE = "adapted-model.npz"
 TRIMS_FILE = "baseline-trims.json"
-# A signal whose frames come this much faster than its DBC cycle is being replayed faster
-# than real time (a simulator at --speed N over a hub that stamps frames on arrival).
-_FAST_FRAMES_FACTOR = 1.5
-# LiveValues holds one validity flag per pair of inputs (the two frames of engine.dbc).
-_VALIDITY_FLAGS = (
-    ("engine_speed_throttle_valid", ("engine_speed_krpm", "throttle_deg")),
-    ("intake_manifold_valid", ("manifold_pressure_bar", "manifold_temperature_k")),
-)
 
 
 @dataclass
@@ -126,36 +119,28 @@ class _WatchdogExpired:
     """Queue marker: a wall-clock sample period passed without any valid sensor frame."""
 
 
-@dataclass(frozen=True)
-class _Period:
-    """What one sample period gives the DTC memory (``sample`` None: no sample)."""
-
-    end_s: float
-    sample: Sample | None
-    diagnosis: Diagnosis | None
-    verdict: SampleVerdict
-    live: LiveValues
-
-
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def load_classifier(settings: ServiceSettings, store: StateStore) -> tuple[OnlineClassifier, str]:
+def load_classifier(
+    settings: ServiceSettings, store: StateStore | None
+) -> tuple[OnlineClassifier, str]:
     """The classifier to run and where it came from (``adapted`` or the base model's path).
 
     The adapted model of the state directory continues where the last run stopped, if it was
     learned from the same base model (same SHA-256); a corrupt one is set aside by name.
+    Without a ``store`` (the replay of a log) the base model starts afresh.
     Raises :class:`ModelFileError` when the base model itself cannot be read.
     """
     base = settings.model or default_model_path(settings.features or "residual")
     if not base.is_file():
         raise ModelFileError(base, "no such file")
     base_sha = _sha256(base)
-    adapted_path = store.path(ADAPTED_MODEL_FILE)
+    adapted_path = store.path(ADAPTED_MODEL_FILE) if store is not None else None
     classifier: OnlineClassifier | None = None
     origin = str(base)
-    if adapted_path.exists():
+    if store is not None and adapted_path is not None and adapted_path.exists():
         try:
             adapted = load_model(adapted_path)
         except ModelFileError as exc:
@@ -194,8 +179,8 @@ def load_classifier(settings: ServiceSettings, store: StateStore) -> tuple[Onlin
     return classifier, origin
 
 
-def diagnosis_pipeline(
-    classifier: OnlineClassifier, settings: ServiceSettings, store: StateStore
+def engine_diagnosis(
+    classifier: OnlineClassifier, settings: ServiceSettings, store: StateStore | None
 ) -> EngineDiagnosis:
     """The per-sample diagnosis for the classifier's inputs; with residual features, the
     front end on the settings' nominal engine and the trims learnt so far (a corrupt trims
@@ -210,8 +195,8 @@ def diagnosis_pipeline(
         trims.load_dict(data)
         return trims
 
-    trims = store.load(TRIMS_FILE, parse) or BaselineTrims(config=config)
-    return EngineDiagnosis(classifier, front_end, trims)
+    stored = None if store is None else store.load(TRIMS_FILE, parse)
+    return EngineDiagnosis(classifier, front_end, stored or BaselineTrims(config=config))
 
 
 def sensor_filters(
@@ -253,58 +238,39 @@ class Service:
         self.bus = bus
         self.settings = settings
         self.codec = codec or FrameCodec(load_engine_database())
-        try:
-            self.signal_map: SignalMap = settings.signal_map(self.codec.database)
-        except ValueError as exc:
-            raise SettingsError(str(exc)) from None
         # The fault frame stays in engine.dbc; the sensor frames are the mapped database's.
-        self.sensor_codec = (
-            self.codec
-            if self.signal_map.database is self.codec.database
-            else FrameCodec(self.signal_map.database)
-        )
+        self.signal_map, self.sensor_codec = sensor_codec_for(settings, self.codec)
         settings.prepare_state_dir()
         self.store = StateStore(settings.state_dir)
         self.memory: DtcMemory = self.store.load_dtc_memory(settings.debounce_config())
         self.classifier, self.model_origin = load_classifier(settings, self.store)
-        self.diagnosis: EngineDiagnosis = diagnosis_pipeline(
-            self.classifier, settings, self.store
-        )
-        self.last_step: DiagnosisStep | None = None
-        self._trims_were_learning = self._trims_learning()
-        self._trims_limit_reported = False
-        self._fast_frames_reported = False
+        self.diagnosis: EngineDiagnosis = engine_diagnosis(self.classifier, settings, self.store)
         self.identity = settings.identity()
         self.counters = ServiceCounters()
-        self.sampler = SampleAssembler(
-            period_s=settings.sample_period_s,
-            stale_timeout_s=settings.stale_timeout_s,
-            mode=settings.sample_mode,
-            signals=tuple((name, 1.0) for name in CLASSIFIER_INPUTS),  # converted by the map
-        )
         self.watchdog = (
             WallClockWatchdog(settings.watchdog_timeout_s)
             if settings.watchdog_timeout_s > 0
             else None
         )
         self.pacer = FaultFramePacer(settings.fault_frame_cycle_s)
-        self.listener = SensorFrameListener(
+        self._outcomes: queue.Queue[Outcome | _WatchdogExpired] = queue.Queue()
+        self.pipeline = DiagnosisPipeline(
+            settings,
             self.sensor_codec,
-            self._on_valid_frame,
-            frame_ids=self.signal_map.frame_ids,
-            protected_ids=self.signal_map.protected_ids,
+            self.signal_map,
+            self.diagnosis,
+            self.counters,
+            self._outcomes.put,
+            on_frame=self._feed_watchdog,
         )
+        self.listener = self.pipeline.listener
         self._error_log = RateLimitedLog(log)
-        self._lock = threading.RLock()  # DTC memory, last diagnosis, fault frame, live values
-        self._model_lock = threading.Lock()  # the classifier (stepped vs saved)
+        self._lock = threading.RLock()  # DTC memory, last diagnosis, fault frame
         self._send_lock = threading.Lock()
-        self._outcomes: queue.Queue[Sample | StaleSignals | _WatchdogExpired] = queue.Queue()
         self._progress = threading.Condition()
         self._observers: list[Observer] = []
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._latest: dict[int, tuple[float, Mapping[str, float]]] = {}
-        self._newest_stamp_s = -math.inf
         self.last_diagnosis: Diagnosis | None = None
         self.communication_lost = False
         self.last_sample_end_s = -math.inf
@@ -403,20 +369,9 @@ class Service:
             self.counters.send_errors += 1
             self._error_log.warning("frame 0x%03X not sent: %s", msg.arbitration_id, exc)
 
-    def _on_valid_frame(self, frame_id: int, t_s: float, values: Mapping[str, float]) -> None:
-        # Notifier thread: keep it short, and never let an error out to the Notifier.
-        try:
-            if self.watchdog is not None:
-                self.watchdog.feed(time.monotonic())
-            inputs = self.signal_map.inputs(frame_id, values)
-            with self._lock:
-                self._latest[frame_id] = (t_s, inputs)
-                self._newest_stamp_s = max(self._newest_stamp_s, t_s)
-            for outcome in self.sampler.add(t_s, inputs):
-                self._outcomes.put(outcome)
-        except Exception:
-            self.counters.internal_errors += 1
-            log.exception("failed to use frame 0x%03X at t=%.3f s; carrying on", frame_id, t_s)
+    def _feed_watchdog(self) -> None:
+        if self.watchdog is not None:
+            self.watchdog.feed(time.monotonic())
 
     # --- diagnosis -----------------------------------------------------------------------
 
@@ -436,18 +391,18 @@ class Service:
                 return
             self._process_guarded(outcome)
 
-    def _process_guarded(self, outcome: Sample | StaleSignals | _WatchdogExpired) -> None:
+    def _process_guarded(self, outcome: Outcome | _WatchdogExpired) -> None:
         try:
             self._process(outcome)
         except Exception:
             self.counters.internal_errors += 1
             log.exception("failed to process %r; carrying on", outcome)
 
-    def _process(self, outcome: Sample | StaleSignals | _WatchdogExpired) -> None:
+    def _process(self, outcome: Outcome | _WatchdogExpired) -> None:
         """One sample period: what it says, the DTC memory's record of it, the frames and
         files that follow, then the observers."""
         if isinstance(outcome, Sample):
-            period = self._classify(outcome)
+            period = self.pipeline.classify(outcome)
             if period is None:
                 return
         else:
@@ -463,80 +418,8 @@ class Service:
             )
         )
 
-    def _classify(self, sample: Sample) -> _Period | None:
-        """Diagnose (and adapt on) one sample; None when it cannot be classified."""
-        self.counters.samples += 1
-        self._check_frame_rate(sample)
-        try:
-            with self._model_lock:
-                step = self.diagnosis.step(sample.x_raw)
-        except NonFiniteInputError as exc:
-            self._error_log.warning("sample not classified: %s", exc)
-            return None
-        self.last_step = step
-        self._report_trims(step, sample.end_s)
-        diagnosis, verdict = step.diagnosis, step.verdict
-        self.counters.diagnoses += 1
-        if verdict.family is None:
-            self.counters.unknown_inputs += 1
-        elif verdict.family is not FaultFamily.NONE:
-            self.counters.fault_diagnoses += 1
-        return _Period(sample.end_s, sample, diagnosis, verdict, live_values_of(sample))
-
-    def _trims_learning(self) -> bool:
-        trims = self.diagnosis.trims
-        return trims is not None and bool(trims.learning)
-
-    def _report_trims(self, step: DiagnosisStep, end_s: float) -> None:
-        """Say once when the learning phase ends and once when a trim reaches its bound."""
-        trims = self.diagnosis.trims
-        if trims is None:
-            return
-        if self._trims_were_learning and not trims.learning:
-            log.info(
-                "t=%.2f s: baseline trims learnt (%s); air-path monitors ready",
-                end_s,
-                _trims_text(trims),
-            )
-        self._trims_were_learning = bool(trims.learning)
-        at_limit = bool(step.verdict.adaptation_at_limit)
-        if at_limit and not self._trims_limit_reported:
-            log.warning(
-                "t=%.2f s: baseline trims at their bound +-%.1f %% (%s): the engine has drifted "
-                "further than the adaptation absorbs",
-                end_s,
-                100.0 * trims.config.bound,
-                _trims_text(trims),
-            )
-        self._trims_limit_reported = at_limit
-
-    def _check_frame_rate(self, sample: Sample) -> None:
-        """Warn once when frames arrive faster than their DBC cycle: each sample then
-        averages more engine time than its period (the time base is the frames' stamps)."""
-        if self._fast_frames_reported:
-            return
-        for name, count in zip(CLASSIFIER_INPUTS, sample.frame_counts, strict=True):
-            expected = self.signal_map.expected_frames(name, sample.end_s - sample.start_s)
-            if expected and count > _FAST_FRAMES_FACTOR * expected:
-                self._fast_frames_reported = True
-                log.warning(
-                    "t=%.2f s: %s arrives %.1fx faster than its DBC cycle: each %.2f s sample "
-                    "averages about %.1f s of engine time (a log or simulator replayed faster "
-                    "than real time?); the speed model and the trims assume real time",
-                    sample.end_s,
-                    name,
-                    count / expected,
-                    sample.end_s - sample.start_s,
-                    (sample.end_s - sample.start_s) * count / expected,
-                )
-                return
-
-    def _without_sample(self, outcome: StaleSignals | _WatchdogExpired) -> _Period:
-        """A period with no sample (stale frames, or none on the wall clock): lost
-        communication, with the latest received values."""
-        self.counters.stale_periods += 1
-        with self._model_lock:
-            self.diagnosis.reset()  # the speed model restarts from the next measured speed
+    def _without_sample(self, outcome: StaleSignals | _WatchdogExpired) -> Period:
+        """A period with no sample (stale frames, or none on the wall clock)."""
         if isinstance(outcome, StaleSignals):
             end_s = outcome.end_s
             if not self.communication_lost:
@@ -549,10 +432,10 @@ class Service:
             end_s = self.last_sample_end_s
             if not self.communication_lost:
                 log.warning("no valid sensor frame on the wall clock: lost communication")
-        return _Period(end_s, None, None, SampleVerdict.lost_communication(), self.live_values())
+        return self.pipeline.without_sample(end_s, silent=self._silent())
 
     def _record(
-        self, period: _Period
+        self, period: Period
     ) -> tuple[tuple[DtcEvent, ...], dict[str, Any] | None, FaultStatus, bool]:
         """Under the lock the OBD server reads with: the DTC memory records the verdict.
         Returns the events, the memory to save (None when nothing changed), the fault status
@@ -601,7 +484,7 @@ class Service:
     # --- fault frame ---------------------------------------------------------------------
 
     def _fault_status(self) -> FaultStatus:
-        step = self.last_step
+        step = self.pipeline.last_step
         return fault_status(
             self.last_diagnosis,
             self.memory,
@@ -625,33 +508,12 @@ class Service:
 
     # --- OBD -----------------------------------------------------------------------------
 
+    def _silent(self) -> bool:
+        return self.watchdog is not None and self.watchdog.expired(time.monotonic())
+
     def live_values(self) -> LiveValues:
         """The latest received values; a frame is valid while fresh (stamps and wall clock)."""
-        silent = self.watchdog is not None and self.watchdog.expired(time.monotonic())
-        with self._lock:
-            newest = self._newest_stamp_s
-            values: dict[str, float] = {}
-            fresh: dict[str, bool] = {}
-            for source in self.signal_map.sources:
-                entry = self._latest.get(source.frame_id)
-                if entry is None or source.input_name not in entry[1]:
-                    continue
-                t_s, inputs = entry
-                values[source.input_name] = inputs[source.input_name]
-                fresh[source.input_name] = (
-                    not silent and newest - t_s <= self.settings.stale_timeout_s
-                )
-        flags = {
-            flag: all(fresh.get(name, False) for name in names) for flag, names in _VALIDITY_FLAGS
-        }
-        return LiveValues(
-            manifold_pressure_bar=values.get("manifold_pressure_bar", math.nan),
-            manifold_temperature_k=values.get("manifold_temperature_k", math.nan),
-            engine_speed_krpm=values.get("engine_speed_krpm", math.nan),
-            throttle_deg=values.get("throttle_deg", math.nan),
-            intake_manifold_valid=flags["intake_manifold_valid"],
-            engine_speed_throttle_valid=flags["engine_speed_throttle_valid"],
-        )
+        return self.pipeline.latest.live_values(silent=self._silent())
 
     def _answer_obd(self, request: bytes, functional: bool) -> bytes | None:
         live = self.live_values()
@@ -735,12 +597,14 @@ class Service:
             self.counters.saves += 1
 
     def save_state(self) -> None:
-        """Save the DTC memory and the adapted classifier (atomically, each its own file)."""
+        """Save the DTC memory, the adapted classifier and the baseline trims (atomically,
+        each its own file)."""
         with self._lock:
             snapshot = self.memory.to_dict()
         self._save_dtc_snapshot(snapshot)
+        trims_state = None
         try:
-            with self._model_lock:
+            with self.pipeline.model_lock:
                 save_model(self.classifier, self.store.path(ADAPTED_MODEL_FILE))
                 trims = self.diagnosis.trims
                 trims_state = None if trims is None else trims.to_dict()
@@ -757,13 +621,5 @@ class Service:
     def relearn(self) -> None:
         """Forget the baseline trims (after a repair): the next samples are a new learning
         phase, during which the air-path monitors do not run."""
-        with self._model_lock:
-            if self.diagnosis.trims is not None:
-                self.diagnosis.trims.reset()
-                self._trims_were_learning = True
-                log.info("baseline trims reset: a new learning phase starts")
+        self.pipeline.relearn()
 
-
-def _trims_text(trims: BaselineTrims) -> str:
-    names = ("pressure", "temperature", "air flow", "speed")
-    return ", ".join(f"{n} {100.0 * v:+.2f} %" for n, v in zip(names, trims.trims, strict=True))
