@@ -16,9 +16,15 @@ what the benchmarks and the log replay run: the same object, no bus, no threads,
   departures).
 
 The verdict for DTC memory (``service.diagnostics.verdict.verdict_for``) is *unknown* (the
-monitors do not run) for an input unlike anything trained, and for every sample of the trims'
-learning phase: a production ECU reports its monitors "not complete" until its adaptations
-are learnt. After it, a trim held at its bound fails the adaptation monitor (P1110).
+monitors do not run) for an input unlike anything trained, for every sample of the trims'
+learning phase (a production ECU reports its monitors "not complete" until its adaptations
+are learnt), and, with residual features, for a sample whose residuals moved by more than
+:data:`STEADY_LIMITS` since the previous one: the enable condition of an OBD monitor that
+runs only in quasi-steady conditions. A period mean across a fast transient mixes operating
+points and the manifold's own thermal and filling dynamics, which the quasi-static nominal
+engine leaves out; and for a second or two after a leak starts, its lost torque has not yet
+slowed the engine, so it looks like a pressure sensor reading low. After the learning
+phase, a trim held at its bound fails the adaptation monitor (P1110).
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ from service.features.residuals import ResidualFrontEnd
 
 __all__ = [
     "SIZE_WINDOW",
+    "STEADY_LIMITS",
     "DiagnosisStep",
     "EngineDiagnosis",
     "check_raw",
@@ -48,6 +55,11 @@ __all__ = [
 ]
 
 Array = NDArray[np.float64]
+
+STEADY_LIMITS = (0.03, 0.025, 0.05, 0.016)
+"""The largest change of each residual (pressure, temperature, air flow, speed) from one
+sample to the next in which the monitors run: about 4 standard deviations of the change that
+the 2 % frame noise alone gives a 0.5 s sample (docs/diagnosis.md)."""
 
 SIZE_WINDOW = 10
 """Samples (5 s) averaged into the reported size: the EGR estimate's 3-point noise per sample
@@ -113,6 +125,9 @@ class DiagnosisStep:
     """The front end's residuals before the trims (None for raw features)."""
     ready: bool
     """False during the trims' learning phase (the verdict is then unknown)."""
+    steady: bool = True
+    """False when the residuals moved more than :data:`STEADY_LIMITS` since the previous
+    sample, or there is none (the verdict is then unknown)."""
 
 
 @dataclass
@@ -129,6 +144,7 @@ class EngineDiagnosis:
     learn_trims: bool = True
     _size_family: FaultFamily = field(init=False, default=FaultFamily.NONE, repr=False)
     _sizes: deque[float] = field(init=False, default_factory=lambda: deque(maxlen=SIZE_WINDOW))
+    _previous: Array | None = field(init=False, default=None, repr=False)
 
     @property
     def features(self) -> str:
@@ -140,6 +156,7 @@ class EngineDiagnosis:
             self.front_end.reset()
         self._size_family = FaultFamily.NONE
         self._sizes.clear()
+        self._previous = None
 
     def step(self, x_raw: ArrayLike, residuals: ArrayLike | None = None) -> DiagnosisStep:
         """Diagnose one raw sample ``[alpha_deg, p_bar, T_k, n_krpm]``.
@@ -158,9 +175,14 @@ class EngineDiagnosis:
         r = np.asarray(residuals, dtype=np.float64)
         trimmed = r if self.trims is None else self.trims.correct(r)
         ready = self.trims is None or not bool(self.trims.learning)
-        # The network adapts (Fig. 4) only on trimmed inputs: not in the learning phase.
-        diagnosis = self.classifier.step(trimmed, learn=ready)
-        if self.trims is not None and self.learn_trims:
+        previous, self._previous = self._previous, r
+        steady = previous is not None and bool(
+            np.all(np.abs(r - previous) <= np.asarray(STEADY_LIMITS))
+        )
+        # The network adapts (Fig. 4) only on trimmed inputs (not in the learning phase) in
+        # quasi-steady conditions.
+        diagnosis = self.classifier.step(trimmed, learn=ready and steady)
+        if self.trims is not None and self.learn_trims and (steady or not ready):
             confident = (
                 diagnosis.family is FaultFamily.NONE
                 and not diagnosis.unknown
@@ -169,8 +191,8 @@ class EngineDiagnosis:
             self.trims.learn(r, confident)
         size = self._size(diagnosis.family, trimmed)
         at_limit = None if self.trims is None or not ready else bool(self.trims.at_limit.any())
-        verdict = verdict_for(diagnosis, size, ready=ready, adaptation_at_limit=at_limit)
-        return DiagnosisStep(diagnosis, verdict, size, r, ready)
+        verdict = verdict_for(diagnosis, size, ready=ready and steady, adaptation_at_limit=at_limit)
+        return DiagnosisStep(diagnosis, verdict, size, r, ready, steady)
 
     def _size(self, family: FaultFamily, trimmed: Array) -> float:
         if family is not self._size_family:
