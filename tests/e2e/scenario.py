@@ -257,7 +257,12 @@ class Scenario:
         finally:
             watch.close()
         assert frames, "no fault frames while the engine ran healthy"
-        assert all(f["ActiveDtc"] != 0x0106 for f in frames), frames[-1]
+        # P0106 is not set again. Its permanent DTC may still show until the monitor's first
+        # passing run erases it (10 samples; the first after the gap does not run).
+        set_again = [
+            f for f in frames if f["ActiveDtc"] == 0x0106 and str(f["DtcStatus"]) != "Permanent"
+        ]
+        assert not set_again, set_again[0]
 
     def service_log(self) -> str:
         assert self.service is not None

@@ -41,7 +41,7 @@ def sec5_set0() -> Dataset:
 
 
 def test_registry_names_the_papers_sets():
-    assert list(DATASETS) == ["sec5", *SEC6]
+    assert list(DATASETS) == ["sec5", *SEC6, "envelope"]
     sec5 = get_spec("sec5")
     assert len(sec5.sets) == 20 and sec5.sample_s == 0.3
     assert [s.mode.throttle.start_value for s in sec5.sets] == [a for a, _ in TABLE2_STEPS]
