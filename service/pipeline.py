@@ -3,8 +3,10 @@ period, shared by the live service and the replay of a recorded log.
 
 frame -> checks and decoding (:class:`~service.bus.frames_rx.SensorFrameListener`: CRC-8,
 alive counter, length) -> the settings' signal map -> the sampler on the frames' own time
-stamps (:class:`~service.bus.sampling.SampleAssembler`) -> the classifier with on-line
-adaptation (eq. 5-12, Fig. 4) -> the verdict and live values the DTC memory records.
+stamps (:class:`~service.bus.sampling.SampleAssembler`) -> the per-sample diagnosis
+(:class:`~service.diagnosis.EngineDiagnosis`: the residual front end and its baseline trims,
+the classifier with on-line adaptation, eq. 5-12 and Fig. 4, the fault size) -> the verdict
+and live values the DTC memory records.
 
 No threads and no bus here: the live service (service/runtime.py) feeds the listener from
 its Notifier and runs :meth:`DiagnosisPipeline.classify` in its diagnosis thread, under its
@@ -29,9 +31,11 @@ from service.bus.frames_rx import RateLimitedLog, SensorFrameListener
 from service.bus.sampling import Sample, SampleAssembler, StaleSignals
 from service.bus.signal_map import CLASSIFIER_INPUTS, SignalMap
 from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
+from service.diagnosis import DiagnosisStep, EngineDiagnosis
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import SampleVerdict
-from service.diagnostics.verdict import live_values_of, verdict_for
+from service.diagnostics.verdict import live_values_of
+from service.features.baseline import BaselineTrims
 from service.settings import ServiceSettings, SettingsError
 
 __all__ = [
@@ -48,6 +52,9 @@ log = logging.getLogger(__name__)
 Outcome = Sample | StaleSignals
 """What the sampler makes of a sample period: a sample, or why there is none."""
 
+# A signal whose frames come this much faster than its DBC cycle is being replayed faster
+# than real time (a simulator at --speed N over a hub that stamps frames on arrival).
+_FAST_FRAMES_FACTOR = 1.5
 # LiveValues holds one validity flag per pair of inputs (the two frames of engine.dbc).
 _VALIDITY_FLAGS = (
     ("engine_speed_throttle_valid", ("engine_speed_krpm", "throttle_deg")),
@@ -75,6 +82,8 @@ class Period:
     diagnosis: Diagnosis | None
     verdict: SampleVerdict
     live: LiveValues
+    size_percent: float | None = None
+    """The reported fault size of a classified sample (0 for no fault)."""
 
 
 def sensor_codec_for(settings: ServiceSettings, codec: FrameCodec) -> tuple[SignalMap, FrameCodec]:
@@ -145,14 +154,23 @@ class DiagnosisPipeline:
         settings: ServiceSettings,
         sensor_codec: FrameCodec,
         signal_map: SignalMap,
-        classifier: OnlineClassifier,
+        diagnosis: EngineDiagnosis | OnlineClassifier,
         counters: PipelineCounts,
         emit: Callable[[Outcome], None],
         *,
         on_frame: Callable[[], None] | None = None,
     ) -> None:
         self.signal_map = signal_map
-        self.classifier = classifier
+        if not isinstance(diagnosis, EngineDiagnosis):
+            if diagnosis.features != "raw":
+                raise ValueError("a residual-input classifier needs its EngineDiagnosis")
+            diagnosis = EngineDiagnosis(diagnosis)
+        self.diagnosis = diagnosis
+        self.classifier: OnlineClassifier = self.diagnosis.classifier
+        self.last_step: DiagnosisStep | None = None
+        self._trims_were_learning = self._trims_learning()
+        self._trims_limit_reported = False
+        self._fast_frames_reported = False
         self.counters = counters
         self.model_lock = threading.Lock()  # the classifier: stepped here, saved elsewhere
         self.sampler = SampleAssembler(
@@ -190,26 +208,89 @@ class DiagnosisPipeline:
             log.exception("failed to use frame 0x%03X at t=%.3f s; carrying on", frame_id, t_s)
 
     def classify(self, sample: Sample) -> Period | None:
-        """Classify (and adapt on) one sample; None when it cannot be classified."""
+        """Diagnose (and adapt on) one sample; None when it cannot be classified."""
         self.counters.samples += 1
+        self._check_frame_rate(sample)
         try:
             with self.model_lock:
-                diagnosis = self.classifier.step(sample.x_raw)
+                step = self.diagnosis.step(sample.x_raw)
         except NonFiniteInputError as exc:
             self._error_log.warning("sample not classified: %s", exc)
             return None
-        verdict = verdict_for(diagnosis)
+        self.last_step = step
+        self._report_trims(step, sample.end_s)
+        diagnosis, verdict = step.diagnosis, step.verdict
         self.counters.diagnoses += 1
         if verdict.family is None:
             self.counters.unknown_inputs += 1
         elif verdict.family is not FaultFamily.NONE:
             self.counters.fault_diagnoses += 1
-        return Period(sample.end_s, sample, diagnosis, verdict, live_values_of(sample))
+        live = live_values_of(sample)
+        return Period(sample.end_s, sample, diagnosis, verdict, live, step.size_percent)
+
+    def relearn(self) -> None:
+        """Forget the baseline trims (after a repair): a new learning phase starts."""
+        with self.model_lock:
+            if self.diagnosis.trims is not None:
+                self.diagnosis.trims.reset()
+                self._trims_were_learning = True
+                log.info("baseline trims reset: a new learning phase starts")
+
+    def _trims_learning(self) -> bool:
+        trims = self.diagnosis.trims
+        return trims is not None and bool(trims.learning)
+
+    def _report_trims(self, step: DiagnosisStep, end_s: float) -> None:
+        """Say once when the learning phase ends and once when a trim reaches its bound."""
+        trims = self.diagnosis.trims
+        if trims is None:
+            return
+        if self._trims_were_learning and not trims.learning:
+            log.info(
+                "t=%.2f s: baseline trims learnt (%s); air-path monitors ready",
+                end_s,
+                trims_text(trims),
+            )
+        self._trims_were_learning = bool(trims.learning)
+        at_limit = bool(step.verdict.adaptation_at_limit)
+        if at_limit and not self._trims_limit_reported:
+            log.warning(
+                "t=%.2f s: baseline trims at their bound +-%.1f %% (%s): the engine has drifted "
+                "further than the adaptation absorbs (P1110)",
+                end_s,
+                100.0 * trims.config.bound,
+                trims_text(trims),
+            )
+        self._trims_limit_reported = at_limit
+
+    def _check_frame_rate(self, sample: Sample) -> None:
+        """Warn once when frames arrive faster than their DBC cycle: each sample then
+        averages more engine time than its period (the time base is the frames' stamps)."""
+        if self._fast_frames_reported:
+            return
+        period = sample.end_s - sample.start_s
+        for name, count in zip(CLASSIFIER_INPUTS, sample.frame_counts, strict=True):
+            expected = self.signal_map.expected_frames(name, period)
+            if expected and count > _FAST_FRAMES_FACTOR * expected:
+                self._fast_frames_reported = True
+                log.warning(
+                    "t=%.2f s: %s arrives %.1fx faster than its DBC cycle: each %.2f s sample "
+                    "averages about %.1f s of engine time (a log or simulator replayed faster "
+                    "than real time?); the speed model and the trims assume real time",
+                    sample.end_s,
+                    name,
+                    count / expected,
+                    period,
+                    period * count / expected,
+                )
+                return
 
     def without_sample(self, end_s: float, *, silent: bool = False) -> Period:
         """A period with no sample (stale frames, or none at all): lost communication, with
-        the latest received values."""
+        the latest received values. The speed model restarts from the next measured speed."""
         self.counters.stale_periods += 1
+        with self.model_lock:
+            self.diagnosis.reset()
         return Period(
             end_s,
             None,
@@ -217,3 +298,9 @@ class DiagnosisPipeline:
             SampleVerdict.lost_communication(),
             self.latest.live_values(silent=silent),
         )
+
+
+def trims_text(trims: BaselineTrims) -> str:
+    """The trims as a log shows them."""
+    names = ("pressure", "temperature", "air flow", "speed")
+    return ", ".join(f"{n} {100.0 * v:+.2f} %" for n, v in zip(names, trims.trims, strict=True))

@@ -36,7 +36,7 @@ from service.diagnostics.replay_report import (
     TimelineEvent,
 )
 from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
-from service.runtime import load_classifier
+from service.runtime import engine_diagnosis, load_classifier
 from service.settings import ServiceSettings
 
 __all__ = ["ReplayCounters", "replay_log"]
@@ -81,7 +81,7 @@ class _Replay:
             settings,
             sensor_codec,
             signal_map,
-            classifier,
+            engine_diagnosis(classifier, settings, None),  # trims learnt from the log's start
             self.counters,
             self._outcomes.append,
         )
@@ -119,7 +119,7 @@ class _Replay:
             state, size = NO_SAMPLE, None
         else:
             state = UNKNOWN if diagnosis.unknown else diagnosis.family.value
-            size = None if diagnosis.unknown else diagnosis.size_estimate_percent
+            size = None if diagnosis.unknown else period.size_percent
         self.samples.append(
             SamplePoint(
                 period.end_s,

@@ -17,8 +17,9 @@ Threads, each with one job:
 
 The classifier's clock is the frames' time stamps (service/bus/sampling.py); the wall clock only
 paces housekeeping. State lives in the state directory: ``dtc-memory.json`` (written on every
-DTC status change, so a kill -9 loses no confirmed DTC) and ``adapted-model.npz`` (the
-classifier as it has adapted, saved every ``save_interval_s`` and at shutdown).
+DTC status change, so a kill -9 loses no confirmed DTC), ``adapted-model.npz`` (the
+classifier as it has adapted) and ``baseline-trims.json`` (the residual front end's learnt
+trims, service/features/baseline.py), both saved every ``save_interval_s`` and at shutdown.
 """
 
 from __future__ import annotations
@@ -43,26 +44,32 @@ from service.bus.obd_server import ObdServer
 from service.bus.sampling import Sample, StaleSignals, WallClockWatchdog
 from service.classifier.model_io import ModelFileError, default_model_path, load_model, save_model
 from service.classifier.online import Diagnosis, OnlineClassifier
+from service.diagnosis import EngineDiagnosis
 from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory
+from service.features.baseline import BaselineTrims
+from service.features.residuals import ResidualFrontEnd
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
 from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
-from service.settings import ServiceSettings
+from service.settings import ServiceSettings, SettingsError
 from service.state_store import DTC_MEMORY_FILE, StateStore
 
 __all__ = [
     "ADAPTED_MODEL_FILE",
+    "TRIMS_FILE",
     "Service",
     "ServiceCounters",
     "SampleReport",
+    "engine_diagnosis",
     "load_classifier",
 ]
 
 log = logging.getLogger(__name__)
 
 ADAPTED_MODEL_FILE = "adapted-model.npz"
+TRIMS_FILE = "baseline-trims.json"
 
 
 @dataclass
@@ -126,7 +133,7 @@ def load_classifier(
     Without a ``store`` (the replay of a log) the base model starts afresh.
     Raises :class:`ModelFileError` when the base model itself cannot be read.
     """
-    base = settings.model or default_model_path()
+    base = settings.model or default_model_path(settings.features or "residual")
     if not base.is_file():
         raise ModelFileError(base, "no such file")
     base_sha = _sha256(base)
@@ -164,7 +171,32 @@ def load_classifier(
         classifier.threshold = settings.residual_threshold
     elif isinstance(base_threshold, int | float):
         classifier.threshold = float(base_threshold)
+    if settings.features is not None and classifier.features != settings.features:
+        raise SettingsError(
+            f"setting features: {settings.features!r}, but the model {base} takes "
+            f"{classifier.features!r} inputs"
+        )
     return classifier, origin
+
+
+def engine_diagnosis(
+    classifier: OnlineClassifier, settings: ServiceSettings, store: StateStore | None
+) -> EngineDiagnosis:
+    """The per-sample diagnosis for the classifier's inputs; with residual features, the
+    front end on the settings' nominal engine and the trims learnt so far (a corrupt trims
+    file is set aside by name and the learning phase starts again)."""
+    if classifier.features == "raw":
+        return EngineDiagnosis(classifier)
+    front_end = ResidualFrontEnd(settings.nominal_engine, period_s=settings.sample_period_s)
+    config = settings.baseline_config()
+
+    def parse(data: object) -> BaselineTrims:
+        trims = BaselineTrims(config=config)
+        trims.load_dict(data)
+        return trims
+
+    stored = None if store is None else store.load(TRIMS_FILE, parse)
+    return EngineDiagnosis(classifier, front_end, stored or BaselineTrims(config=config))
 
 
 def sensor_filters(
@@ -212,6 +244,7 @@ class Service:
         self.store = StateStore(settings.state_dir)
         self.memory: DtcMemory = self.store.load_dtc_memory(settings.debounce_config())
         self.classifier, self.model_origin = load_classifier(settings, self.store)
+        self.diagnosis: EngineDiagnosis = engine_diagnosis(self.classifier, settings, self.store)
         self.identity = settings.identity()
         self.counters = ServiceCounters()
         self.watchdog = (
@@ -225,7 +258,7 @@ class Service:
             settings,
             self.sensor_codec,
             self.signal_map,
-            self.classifier,
+            self.diagnosis,
             self.counters,
             self._outcomes.put,
             on_frame=self._feed_watchdog,
@@ -451,8 +484,12 @@ class Service:
     # --- fault frame ---------------------------------------------------------------------
 
     def _fault_status(self) -> FaultStatus:
+        step = self.pipeline.last_step
         return fault_status(
-            self.last_diagnosis, self.memory, communication_lost=self.communication_lost
+            self.last_diagnosis,
+            self.memory,
+            communication_lost=self.communication_lost,
+            size_percent=None if step is None else step.size_percent,
         )
 
     def _send_fault_frame(self, status: FaultStatus) -> None:
@@ -560,14 +597,29 @@ class Service:
             self.counters.saves += 1
 
     def save_state(self) -> None:
-        """Save the DTC memory and the adapted classifier (atomically, each its own file)."""
+        """Save the DTC memory, the adapted classifier and the baseline trims (atomically,
+        each its own file)."""
         with self._lock:
             snapshot = self.memory.to_dict()
         self._save_dtc_snapshot(snapshot)
+        trims_state = None
         try:
             with self.pipeline.model_lock:
                 save_model(self.classifier, self.store.path(ADAPTED_MODEL_FILE))
+                trims = self.diagnosis.trims
+                trims_state = None if trims is None else trims.to_dict()
         except OSError as exc:
             self._error_log.warning("adapted model not saved to %s: %s", self.store.directory, exc)
         else:
             self.counters.saves += 1
+        if trims_state is not None:
+            try:
+                self.store.write_json(TRIMS_FILE, trims_state)
+            except OSError as exc:
+                self._error_log.warning("trims not saved to %s: %s", self.store.directory, exc)
+
+    def relearn(self) -> None:
+        """Forget the baseline trims (after a repair): the next samples are a new learning
+        phase, during which the air-path monitors do not run."""
+        self.pipeline.relearn()
+

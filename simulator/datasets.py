@@ -40,8 +40,9 @@ from typing import Any
 
 import numpy as np
 
-from dbc.states import STATES, EngineState
-from simulator.modes import Constant, OperatingMode, Profile, Sawtooth, Sine, Step
+from dbc.states import STATES, EngineState, Fault
+from simulator.batch import BatchSimulation, EngineRun
+from simulator.modes import Constant, OperatingMode, Profile, RandomSteps, Sawtooth, Sine, Step
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.simulation import EngineSimulation, Measurement, reference_measurement
 
@@ -55,6 +56,7 @@ __all__ = [
     "dataset_names",
     "get_spec",
     "build_dataset",
+    "build_datasets",
     "load_dataset",
     "frame_cycles_ms",
     "period_means",
@@ -97,6 +99,9 @@ class DatasetSpec:
     description: str
     sample_s: float
     sets: tuple[SetSpec, ...]
+    size_classes: bool = False
+    """Each faulty run's magnitude drawn within its state's size class (:func:`size_class`),
+    not the Table 1 magnitude itself; the label stays the state."""
 
     def runs(
         self, set_ids: Iterable[int] | None = None, states: Iterable[int] | None = None
@@ -154,6 +159,83 @@ def _sec6(
     return DatasetSpec(name, description, 0.5, (SetSpec(0, description, mode, times, aged),))
 
 
+ENVELOPE_SETTLE_S = 8.0
+"""The first seconds of each ``envelope`` run, which a trainer drops: the service's speed
+model (started at the first sample's measured speed) has not yet settled there."""
+
+
+def _envelope() -> DatasetSpec:
+    """The operating envelope (issue: diagnosis that holds wherever the engine runs): throttle
+    20-40 deg held, stepped, swept and random, PID driving 2.0-3.8 krpm, load changes; each
+    state's run 40 s from its faulty steady state, sampled every 0.5 s. Each faulty run's size
+    is drawn within its state's size class (:func:`size_class`), so that the network learns
+    the sizes between Table 1's as well as Table 1's own."""
+    modes: list[tuple[str, OperatingMode]] = [
+        (f"throttle {a:g} deg", OperatingMode.open_loop(Constant(value=a)))
+        for a in (20.0, 22.5, 25.0, 27.5, 30.0, 32.5, 35.0, 37.5, 40.0)
+    ]
+    modes += [
+        (
+            "throttle sine 20-40 deg, 20 s",
+            OperatingMode.open_loop(Sine(low=20, high=40, period_s=20)),
+        ),
+        (
+            "throttle saw 20-40 deg, 15 s",
+            OperatingMode.open_loop(Sawtooth(low=20, high=40, period_s=15)),
+        ),
+        (
+            "throttle step 22 -> 38 deg at 20 s",
+            OperatingMode.open_loop(Step(initial=22, final=38, at_s=20)),
+        ),
+        (
+            "throttle step 38 -> 22 deg at 20 s",
+            OperatingMode.open_loop(Step(initial=38, final=22, at_s=20)),
+        ),
+        (
+            "throttle random 20-40 deg, 5 s",
+            OperatingMode.open_loop(RandomSteps(low=20, high=40, hold_s=5, seed=3)),
+        ),
+        *(
+            (f"PID {v:.1f} krpm", OperatingMode.speed_controlled(Constant(value=v)))
+            for v in (2.0, 2.9, 3.8)
+        ),
+        (
+            "PID sine 2.0-3.8 krpm, 30 s",
+            OperatingMode.speed_controlled(Sine(low=2.0, high=3.8, period_s=30)),
+        ),
+        (
+            "PID saw 2.0-3.8 krpm, 30 s",
+            OperatingMode.speed_controlled(Sawtooth(low=2.0, high=3.8, period_s=30)),
+        ),
+        (
+            "throttle 30 deg, load sine 0.8-1.2, 30 s",
+            OperatingMode.open_loop(Constant(value=30), Sine(low=0.8, high=1.2, period_s=30)),
+        ),
+        (
+            "PID 3.0 krpm, load saw 0.8-1.2, 30 s",
+            OperatingMode.speed_controlled(
+                Constant(value=3.0), Sawtooth(low=0.8, high=1.2, period_s=30)
+            ),
+        ),
+        (
+            "throttle sine 22-38 deg, 25 s, load sine 0.8-1.2, 17 s",
+            OperatingMode.open_loop(
+                Sine(low=22, high=38, period_s=25), Sine(low=0.8, high=1.2, period_s=17)
+            ),
+        ),
+    ]
+    times = _times(0.5, 80)
+    sets = tuple(SetSpec(k, text, mode, times) for k, (text, mode) in enumerate(modes))
+    return DatasetSpec(
+        "envelope",
+        f"operating envelope: {len(sets)} sets (throttle 20-40 deg, PID 2.0-3.8 krpm, loads), "
+        "17 states x 40 s at 0.5 s, each fault's size drawn within its Table 1 size class",
+        0.5,
+        sets,
+        size_classes=True,
+    )
+
+
 def _registry() -> dict[str, DatasetSpec]:
     low, high = SPEED_RANGE_KRPM
     saw_ref = Sawtooth(low=low, high=high, period_s=SEC6_PERIOD_S)
@@ -181,6 +263,7 @@ def _registry() -> dict[str, DatasetSpec]:
             sine_load,
             aged=True,
         ),
+        _envelope(),
     ]
     return {s.name: s for s in specs}
 
@@ -330,20 +413,9 @@ def _load_csv(p: Path) -> Dataset:
 
 def frame_cycles_ms() -> dict[str, int]:
     """Per measurement column, the cycle time of the DBC frame that carries it (ms)."""
-    from dbc import load_engine_database
-    from simulator.broadcast import SIGNAL_SOURCES, cyclic_frames
+    from simulator.broadcast import frame_cycles_ms as cycles  # python-can only when needed
 
-    database = load_engine_database()
-    cycles: dict[str, int] = {}
-    for frame in cyclic_frames(database):
-        for signal in database.get_message_by_name(frame.name).signals:
-            source = SIGNAL_SOURCES.get(signal.name)
-            if source is not None:
-                cycles[source.attribute] = frame.cycle_ms
-    missing = [c for c in Measurement.COLUMNS if c not in cycles]
-    if missing:
-        raise ValueError(f"no DBC frame carries {missing}")
-    return cycles
+    return cycles()
 
 
 def period_means(
@@ -353,30 +425,97 @@ def period_means(
     ``[t - period_s, t)`` as the service samples them (module docstring); rows x 4."""
     by_column = frame_cycles_ms()
     cycles = [by_column[c] for c in Measurement.COLUMNS]
-    return _period_means(sim, times_s, int(round(period_s * 1000.0)), cycles)
+    ticks, ends = _period_ticks(times_s, int(round(period_s * 1000.0)), cycles)
+    rows = np.empty((len(ticks), 4))
+    for k, t_ms in enumerate(ticks):
+        sim.advance_to(max(float(t_ms), 0.0) / 1000.0)
+        rows[k] = sim.measure().as_array()
+    return _window_means(rows, ticks, ends, int(round(period_s * 1000.0)), cycles)
 
 
-def _period_means(
-    sim: EngineSimulation, times_s: Sequence[float], period_ms: int, cycles_ms: Sequence[int]
-) -> np.ndarray:
-    """Rows of period means of the frames (see the module docstring), one per sample time."""
+def _period_ticks(
+    times_s: Sequence[float], period_ms: int, cycles_ms: Sequence[int]
+) -> tuple[np.ndarray, list[int]]:
+    """The frame ticks [ms] that the periods ending at ``times_s`` cover, and those ends."""
     tick_ms = int(np.gcd.reduce(np.asarray(cycles_ms)))
     if period_ms % tick_ms:
         raise ValueError(f"period {period_ms} ms is not a multiple of the {tick_ms} ms tick")
     ends = [int(round(t * 1000.0)) for t in times_s]
     first = min(ends) - period_ms
-    ticks = np.arange(first - first % tick_ms, max(ends), tick_ms)
-    rows = np.empty((len(ticks), 4))
-    for k, t_ms in enumerate(ticks):
-        sim.advance_to(max(float(t_ms), 0.0) / 1000.0)
-        rows[k] = sim.measure().as_array()
+    return np.arange(first - first % tick_ms, max(ends), tick_ms), ends
+
+
+def _window_means(
+    rows: np.ndarray,
+    ticks: np.ndarray,
+    ends: Sequence[int],
+    period_ms: int,
+    cycles_ms: Sequence[int],
+) -> np.ndarray:
+    """Per end, each column's mean over the ticks of ``[end - period, end)`` at which its
+    frame is due; ``rows`` is (..., ticks, 4), the result (..., ends, 4)."""
     due = np.stack([ticks % c == 0 for c in cycles_ms], axis=1)  # ticks x columns
-    out = np.empty((len(ends), 4))
+    out = np.empty((*rows.shape[:-2], len(ends), 4))
     for i, end in enumerate(ends):
         window = (ticks >= end - period_ms) & (ticks < end)
         for j in range(4):
-            out[i, j] = rows[window & due[:, j], j].mean()
+            out[..., i, j] = rows[..., window & due[:, j], j].mean(axis=-1)
     return out
+
+
+def _measure_batch(
+    runs: Sequence[EngineRun], times_s: Sequence[float], period_ms: int, cycles: Sequence[int]
+) -> np.ndarray:
+    """(runs, samples, 4): each run measured at the sample times (one noise draw each), or
+    with ``period_ms`` the period means of its frames, all runs integrated as one batch."""
+    sim = BatchSimulation(runs)
+    if period_ms:
+        ticks, ends = _period_ticks(times_s, period_ms, cycles)
+        grid = [max(float(t), 0.0) / 1000.0 for t in ticks]
+    else:
+        grid = list(times_s)
+    rows = np.empty((len(runs), len(grid), 4))
+    for k, t in enumerate(grid):
+        sim.advance_to(t)
+        rows[:, k, :] = sim.measure()
+    if period_ms:
+        return _window_means(rows, ticks, ends, period_ms, cycles)
+    return rows
+
+
+def size_class(state: EngineState) -> tuple[float, float]:
+    """The magnitudes that a Table 1 state stands for: halfway to its neighbours of the same
+    family (and, for sensors, the same direction), and 30 % of a step beyond the smallest
+    and the largest size (leak 5 %: 3.5-7.5 %, EGR 100 %: 87.5-100 %, sensor x 0.9:
+    0.85-0.93)."""
+    healthy = state.family.healthy_magnitude
+    family = sorted(
+        (s.magnitude for s in STATES if s.family is state.family
+         and (s.magnitude > healthy) == (state.magnitude > healthy)),
+        key=lambda m: abs(m - healthy),
+    )
+    k = family.index(state.magnitude)
+    step = abs(family[1] - family[0]) if len(family) > 1 else abs(state.magnitude - healthy)
+    sign = 1.0 if state.magnitude > healthy else -1.0
+    inner = (family[k - 1] + state.magnitude) / 2 if k > 0 else state.magnitude - sign * 0.3 * step
+    outer = (
+        (family[k + 1] + state.magnitude) / 2
+        if k + 1 < len(family)
+        else state.magnitude + sign * 0.3 * step
+    )
+    low, high = sorted((inner, outer))
+    lo_valid, hi_valid = state.family.valid_range
+    return max(low, lo_valid), min(high, hi_valid)
+
+
+def _run_fault(state: EngineState, spread: bool, run_seed: int) -> tuple[Fault, ...]:
+    if state.index == 0:
+        return ()
+    if not spread:
+        return (state.fault(0.0),)
+    low, high = size_class(state)
+    u = float(np.random.default_rng([run_seed, 7]).random())
+    return (Fault(state.family, low + (high - low) * u, 0.0),)
 
 
 def _run_seed(seed: int, name: str, set_id: int, state: int) -> int:
@@ -395,14 +534,40 @@ def build_dataset(
     params: EngineParameters | None = None,
     period_mean_s: float | None = None,
 ) -> Dataset:
-    """Simulate the named data set; ``progress(1)`` is called after each run.
+    """Simulate the named data set; ``progress(k)`` is called as each batch of k runs ends.
 
     ``set_ids`` and ``states`` restrict the build to some sets / Table 1 states (rows keep
-    the full build's order). ``period_mean_s`` gives each row as the service samples it,
-    the mean of the frames of that period (module docstring). The same arguments give the
-    same data.
+    the full build's order). ``params`` is the nominal engine (the aged sets age it).
+    ``period_mean_s`` gives each row as the service samples it, the mean of the frames of
+    that period (module docstring). The same arguments give the same data.
     """
-    spec = get_spec(name)
+    selection = {name: (set_ids, states)}
+    return build_datasets(
+        [name],
+        seed,
+        noise,
+        progress,
+        params=params,
+        period_mean_s=period_mean_s,
+        selection=selection,
+    )[0]
+
+
+def build_datasets(
+    names: Sequence[str],
+    seed: int = 0,
+    noise: float = DEFAULT_NOISE,
+    progress: Callable[[int], object] | None = None,
+    *,
+    params: EngineParameters | None = None,
+    period_mean_s: float | None = None,
+    selection: dict[str, tuple[Iterable[int] | None, Iterable[int] | None]] | None = None,
+) -> list[Dataset]:
+    """Several data sets at once: every run of every set that shares a sample-time grid is
+    one engine of one batch (simulator.batch), so the Sec. 6 sets cost little more together
+    than one of them. Each data set is the one :func:`build_dataset` builds with the same
+    arguments; ``selection`` maps a name to its (set_ids, states) restriction."""
+    specs = [get_spec(n) for n in names]
     if not (np.isfinite(noise) and 0.0 <= noise <= 0.5):
         raise ValueError(f"noise {noise!r} must be a fraction in [0, 0.5]")
     period_ms = 0
@@ -414,33 +579,66 @@ def build_dataset(
         by_column = frame_cycles_ms()
         cycles = [by_column[c] for c in Measurement.COLUMNS]
     nominal = params or DEFAULT_PARAMETERS
-    sets = spec._pick_sets(set_ids)
-    picked_states = _pick_states(states)
+    picked: list[tuple[DatasetSpec, list[SetSpec], list[EngineState]]] = []
+    for spec in specs:
+        set_ids, states = (selection or {}).get(spec.name, (None, None))
+        picked.append((spec, spec._pick_sets(set_ids), _pick_states(states)))
+    spread = {spec.name: spec.size_classes for spec in specs}
+    # One batch per distinct sample-time grid (every registered data set has one of two).
+    groups: dict[tuple[float, ...], list[tuple[str, SetSpec, EngineState]]] = {}
+    for spec, sets, picked_states in picked:
+        for set_spec in sets:
+            for state in picked_states:
+                groups.setdefault(set_spec.sample_times_s, []).append((spec.name, set_spec, state))
+    measured: dict[tuple[str, int, int], np.ndarray] = {}
+    for sample_times, members in groups.items():
+        runs = [
+            EngineRun(
+                params=nominal.aged() if set_spec.aged else nominal,
+                mode=set_spec.mode,
+                faults=_run_fault(
+                    state,
+                    spread[name],
+                    _run_seed(seed, name, set_spec.set_id, state.index),
+                ),
+                noise_fraction=noise,
+                seed=_run_seed(seed, name, set_spec.set_id, state.index),
+            )
+            for name, set_spec, state in members
+        ]
+        rows = _measure_batch(runs, sample_times, period_ms, cycles)
+        for (name, set_spec, state), block in zip(members, rows, strict=True):
+            measured[(name, set_spec.set_id, state.index)] = block
+        if progress is not None:
+            progress(len(runs))
+    return [
+        _assemble(spec, sets, picked_states, measured, seed, noise, nominal, period_mean_s, cycles)
+        for spec, sets, picked_states in picked
+    ]
+
+
+def _assemble(
+    spec: DatasetSpec,
+    sets: list[SetSpec],
+    picked_states: list[EngineState],
+    measured: dict[tuple[str, int, int], np.ndarray],
+    seed: int,
+    noise: float,
+    nominal: EngineParameters,
+    period_mean_s: float | None,
+    cycles: list[int],
+) -> Dataset:
     blocks: list[np.ndarray] = []
     labels: list[np.ndarray] = []
     set_col: list[np.ndarray] = []
     times: list[np.ndarray] = []
     for set_spec in sets:
-        engine = nominal.aged() if set_spec.aged else nominal
         for state in picked_states:
-            faults = [] if state.index == 0 else [state.fault(0.0)]
-            sim = EngineSimulation(
-                engine,
-                mode=set_spec.mode,
-                faults=faults,
-                noise_fraction=noise,
-                seed=_run_seed(seed, name, set_spec.set_id, state.index),
-            )
             count = len(set_spec.sample_times_s)
-            if period_ms:
-                blocks.append(_period_means(sim, set_spec.sample_times_s, period_ms, cycles))
-            else:
-                blocks.append(sim.sample(set_spec.sample_times_s))
+            blocks.append(measured[(spec.name, set_spec.set_id, state.index)])
             labels.append(np.full(count, state.index))
             set_col.append(np.full(count, set_spec.set_id))
             times.append(np.array(set_spec.sample_times_s))
-            if progress is not None:
-                progress(1)
     reference = reference_measurement(nominal)
     meta: dict[str, Any] = {
         "format_version": FORMAT_VERSION,

@@ -13,25 +13,33 @@ from dbc.states import Fault, FaultFamily, state_by_slug
 __all__ = ["parse_fault"]
 
 
-def _parse_time_s(text: str) -> float:
+def _parse_time_s(text: str, what: str = "onset") -> float:
     text = text.strip().lower()
     text = text[:-1] if text.endswith("s") else text
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"bad fault onset time {text!r}: expected seconds, e.g. 20s") from None
+        raise ValueError(f"bad fault {what} time {text!r}: expected seconds, e.g. 20s") from None
     if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"bad fault onset time {text!r}: must be >= 0")
+        raise ValueError(f"bad fault {what} time {text!r}: must be >= 0")
     return value
 
 
 def parse_fault(text: str) -> Fault:
     """Parse ``FAMILY:SIZE@TIME`` (``leak:0.10@20s``) or ``PRESET@TIME`` (``egr-50-closed@5``).
 
-    ``@TIME`` is optional (onset at 0 s). Raises ``ValueError`` naming what is wrong.
+    ``@TIME`` is optional (onset at 0 s). ``@TIME/RAMP`` makes the fault grow from nothing at
+    TIME to SIZE at TIME + RAMP (``leak:0.20@60s/600s``). Raises ``ValueError`` naming what
+    is wrong.
     """
     spec, _, when = text.partition("@")
+    when, slash, ramp_text = when.partition("/")
     onset = _parse_time_s(when) if when else 0.0
+    ramp = _parse_time_s(ramp_text, "ramp") if slash else 0.0
+    return _parse_spec(spec, onset, ramp)
+
+
+def _parse_spec(spec: str, onset: float, ramp: float) -> Fault:
     if ":" in spec:
         family_text, _, size_text = spec.partition(":")
         try:
@@ -45,5 +53,5 @@ def parse_fault(text: str) -> Fault:
             magnitude = float(size_text)
         except ValueError:
             raise ValueError(f"bad fault size {size_text!r}: expected a number") from None
-        return Fault(family, magnitude, onset)
-    return state_by_slug(spec).fault(onset)
+        return Fault(family, magnitude, onset, ramp)
+    return state_by_slug(spec).fault(onset, ramp)

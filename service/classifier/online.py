@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dbc.states import STATES, EngineState, FaultFamily
-from service.classifier.normalisation import SteadyStateNormaliser
+from service.classifier.normalisation import Normaliser, ResidualScaler
 from service.classifier.rbf import RBFClassifier
 
 __all__ = [
@@ -107,22 +107,27 @@ def _estimate(
 
 class OnlineClassifier:
     """A fitted RBF network run on-line as Fig. 4, on raw measurement vectors
-    ``[throttle_deg, manifold_pressure_bar, manifold_temperature_k, engine_speed_krpm]``.
+    ``[throttle_deg, manifold_pressure_bar, manifold_temperature_k, engine_speed_krpm]``
+    (a :class:`SteadyStateNormaliser`) or on residual vectors (a :class:`ResidualScaler`,
+    ``service.features``); :attr:`features` says which.
 
     ``adapt=False`` keeps the network fixed (the paper's non-adaptive classifier).
-    ``residual_window`` is M of eq. 10, ``threshold`` r_t of eq. 11.
+    ``residual_window`` is M of eq. 10, ``threshold`` r_t of eq. 11. ``family_test`` applies
+    eq. 10-11 to each fault family's summed outputs instead of to each output (a departure,
+    docs/diagnosis.md: the residual models decide so, the raw ones as the paper).
     """
 
     def __init__(
         self,
         network: RBFClassifier,
-        normaliser: SteadyStateNormaliser,
+        normaliser: Normaliser,
         *,
         residual_window: int = 1,
         threshold: float = 0.5,
         adapt: bool = True,
         novelty_factor: float = 1.5,
         confident_learning: bool = True,
+        family_test: bool = False,
         states: tuple[EngineState, ...] = STATES,
     ) -> None:
         network.check_is_fitted()
@@ -131,7 +136,7 @@ class OnlineClassifier:
                 f"the network's classes {network.classes_.tolist()} are not the "
                 f"{len(states)} Table 1 states 0-{len(states) - 1}"
             )
-        if network.centres_.shape[1] != len(normaliser.steady_state):
+        if network.centres_.shape[1] != len(normaliser.names):
             raise ValueError("the network's inputs and the normaliser's measurements differ")
         if not (math.isfinite(threshold) and threshold > 0):
             raise ValueError(f"threshold r_t={threshold} must be a positive number")
@@ -144,7 +149,13 @@ class OnlineClassifier:
         self.adapt = bool(adapt)
         self.novelty_factor = float(novelty_factor)
         self.confident_learning = bool(confident_learning)
+        self.family_test = bool(family_test)
         self.states = states
+        fault_families = list(dict.fromkeys(st.family for st in states[1:]))
+        self._families = tuple(
+            tuple(st.index for st in states if st.family is f) for f in fault_families
+        )
+        self._family_of = {i: g for g in self._families for i in g}
         self.provenance: dict[str, object] = {}  # where the model came from (model_io)
         if states[0].family is not FaultFamily.NONE:
             raise ValueError("state 0 must be the no-fault state")
@@ -152,6 +163,28 @@ class OnlineClassifier:
         self._no_fault_target = np.zeros(len(states))
         self._no_fault_target[0] = 1.0
         self.residual_window = int(residual_window)  # validates, then reset()
+
+    def _decide_by_family(
+        self, outputs: NDArray[np.float64], residuals: NDArray[np.float64], filled: int
+    ) -> tuple[bool, int]:
+        """Eq. 10-11 on each family's summed outputs: the family fires when the mean over
+        the last M samples of |sum of its outputs| reaches r_t; the state is then the
+        family's output with the largest eq. 10 residual. A fault between two trained
+        sizes splits its output between them, and each alone may stay below r_t."""
+        groups = self._families
+        sums = np.array([outputs[list(g)].sum() for g in groups])
+        self._family_history[(self.samples_seen - 1) % self.residual_window] = np.abs(sums)
+        family_residuals = self._family_history[:filled].mean(axis=0)
+        fired_mask = family_residuals >= self.threshold
+        if not np.any(fired_mask):
+            return False, 0
+        best = groups[int(np.argmax(np.where(fired_mask, family_residuals, -np.inf)))]
+        return True, int(best[int(np.argmax(residuals[list(best)]))])
+
+    @property
+    def features(self) -> str:
+        """``"raw"`` or ``"residual"``: what :meth:`step` takes."""
+        return "residual" if isinstance(self.normaliser, ResidualScaler) else "raw"
 
     @property
     def residual_window(self) -> int:
@@ -168,6 +201,7 @@ class OnlineClassifier:
     def reset(self) -> None:
         """Forget the residual history (not the adapted network)."""
         self.history = np.zeros((self.residual_window, len(self.states)))
+        self._family_history = np.zeros((self.residual_window, len(self._families)))
         self.samples_seen = 0
 
     @property
@@ -175,8 +209,9 @@ class OnlineClassifier:
         """Normalised distance from the nearest centre beyond which an input is unknown."""
         return self.novelty_factor * self.network.training_radius_
 
-    def step(self, x_raw: ArrayLike) -> Diagnosis:
-        """Diagnose one raw measurement vector and (if ``adapt``) adapt to it (Fig. 4)."""
+    def step(self, x_raw: ArrayLike, *, learn: bool = True) -> Diagnosis:
+        """Diagnose one raw measurement vector and (if ``adapt`` and ``learn``) adapt to it
+        (Fig. 4)."""
         x = np.asarray(x_raw, dtype=np.float64)
         names = self.normaliser.names
         if x.shape != (len(names),):
@@ -201,16 +236,26 @@ class OnlineClassifier:
         residuals = self.history[:filled].mean(axis=0)
 
         fault_residuals = residuals[1:]
-        fired_mask = fault_residuals >= self.threshold  # eq. 11
-        fired = bool(np.any(fired_mask))
-        state = int(1 + np.argmax(np.where(fired_mask, fault_residuals, -np.inf))) if fired else 0
+        if self.family_test:
+            fired, state = self._decide_by_family(outputs, residuals, filled)
+        else:
+            fired_mask = fault_residuals >= self.threshold  # eq. 11
+            fired = bool(np.any(fired_mask))
+            state = (
+                int(1 + np.argmax(np.where(fired_mask, fault_residuals, -np.inf))) if fired else 0
+            )
 
         distance = math.sqrt(float(np.min(np.sum((network.centres_ - z) ** 2, axis=1))))
         unknown = distance > self.novelty_radius
 
-        learn = self.adapt and not unknown
+        learn = learn and self.adapt and not unknown
         if learn and self.confident_learning:
-            learn = bool(outputs[state] >= self.threshold)
+            confidence = (
+                float(outputs[list(self._family_of[state])].sum())
+                if self.family_test and state
+                else float(outputs[state])
+            )
+            learn = confidence >= self.threshold
         if learn:
             target = np.zeros(len(self.states))
             target[state] = 1.0  # target modification (Fig. 4)

@@ -24,8 +24,8 @@ from simulator.broadcast import SensorBroadcaster
 from simulator.faults import parse_fault
 from simulator.simulation import EngineSimulation
 
-FAULT = "pressure-sensor:1.2@2"
-FAST_UNTIL_S = 9.0
+FAULT = "pressure-sensor:1.2@11"  # after the front end's 10 s learning phase
+FAST_UNTIL_S = 18.0
 
 
 @dataclass
