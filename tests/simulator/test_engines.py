@@ -11,6 +11,7 @@ import pytest
 from dbc.states import Fault, FaultFamily
 from simulator import run_cli
 from simulator.cli import main as engine_sim
+from simulator.datasets import build_dataset, load_dataset
 from simulator.engines import (
     TOLERANCES,
     load_engine_file,
@@ -192,3 +193,22 @@ def test_growing_leak_in_the_running_engine():
     assert all(b > a for a, b in zip(throttles[:5], throttles[1:5], strict=False))
     assert throttles[6] == pytest.approx(throttles[5], abs=0.02)
     assert throttles[6] > throttles[0] + 1.0
+
+
+def test_dataset_builder_takes_an_engine_file(tmp_path, capsys):
+    engine_file = tmp_path / "engine.toml"
+    engine_file.write_text("displacement_l = 1.30\n")
+    out = tmp_path / "aged.npz"
+    argv = ["dataset", "aged", "--engine", str(engine_file), "--out", str(out), "--quiet"]
+    assert engine_sim(argv) == 0
+    built = load_dataset(out)
+    assert built.meta["parameters"]["displacement_l"] == 1.30
+    assert built.meta["aged_displacement_l"] == pytest.approx(1.30 * 1.01)
+    nominal = build_dataset("aged", states=[0])
+    assert not np.allclose(built.X[:60, 0], nominal.X[:, 0])  # the PID holds another throttle
+    bad = tmp_path / "bad.toml"
+    bad.write_text("displacement = 1.3\n")
+    with pytest.raises(SystemExit):
+        engine_sim(["dataset", "aged", "--engine", str(bad), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert "--engine" in err and "bad.toml" in err and "displacement" in err
