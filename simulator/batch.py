@@ -51,6 +51,8 @@ _BETA2_SCALE = 1.0 / 0.7404
 _FUEL_HISTORY_S = 1.0
 # Measurements whose noise is drawn ahead per engine (one generator call per block).
 _NOISE_BLOCK = 256
+# Float values a chunk of simulate_frames may hold while it runs (8 per engine and tick).
+_CHUNK_VALUES = 2**24
 _COMPONENT = (FaultFamily.LEAK, FaultFamily.EGR)
 _SENSOR = (FaultFamily.TEMP_SENSOR, FaultFamily.PRESSURE_SENSOR)
 
@@ -653,9 +655,9 @@ class FrameTraces:
     ``values[column]`` is (N, len(times_s[column])) for each column of
     :attr:`Measurement.COLUMNS` (throttle_deg, manifold_pressure_bar, manifold_temperature_k,
     engine_speed_krpm), at the ticks its frame is sent (``times_s[column]``, seconds from 0).
-    ``tick_s`` (the 10 ms tick) is the time base of ``fault_family`` (codes of
-    :data:`FAMILY_CODES`), ``fault_size_percent`` and ``magnitudes`` (per family), all
-    (N, len(tick_times_s)). ``true_values`` (N, ticks, 4) when asked for.
+    ``tick_times_s`` (every 10 ms tick) is the time base of ``fault_family`` (codes of
+    :data:`FAMILY_CODES`), ``fault_size_percent`` and, when asked for, ``magnitudes`` (per
+    family), all (N, ticks); ``true_values`` (N, ticks, 4) when asked for.
     """
 
     runs: tuple[EngineRun, ...]
@@ -679,6 +681,7 @@ def simulate_frames(
     *,
     cycles_ms: dict[str, int] | None = None,
     true_values: bool = False,
+    fault_magnitudes: bool = False,
     chunk: int = 2048,
     workers: int = 1,
     step_s: float = DEFAULT_STEP_S,
@@ -689,9 +692,15 @@ def simulate_frames(
     measured once (sensor-fault factors, then noise from its own generator seeded by its
     run's ``seed``), as :class:`~simulator.broadcast.SensorBroadcaster` does; each signal is
     kept at the ticks its frame is due (``cycles_ms``: column -> cycle; by default the DBC's
-    ``GenMsgCycleTime``). Runs are integrated ``chunk`` engines at a time, the chunks on
-    ``workers`` threads: engine k's trace is the same whatever the batch, the chunk or the
-    number of workers.
+    ``GenMsgCycleTime``). The true fault family and size come at every tick; with
+    ``fault_magnitudes`` every family's magnitude too, with ``true_values`` the physics.
+
+    Runs are integrated ``chunk`` engines at a time (fewer for long runs, so that a chunk's
+    working arrays stay near 128 MB), the chunks on ``workers`` threads: engine k's trace is
+    the same whatever the batch, the chunk or the number of workers. The result takes about
+    33 bytes per engine and 10 ms tick (4 signals, family and size), 32 more with
+    ``fault_magnitudes`` and 32 more with ``true_values``: a thousand engines for 60 s are
+    some 200 MB; split longer grids into several calls (the traces do not depend on it).
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration {duration_s!r} s must be a finite time >= 0")
@@ -709,7 +718,8 @@ def simulate_frames(
     values = {c: np.empty((n, int(due[c].sum()))) for c in columns}
     family = np.zeros((n, count), dtype=np.int8)
     size = np.zeros((n, count))
-    magnitudes = {f: np.empty((n, count)) for f in (*_COMPONENT, *_SENSOR)}
+    families = (*_COMPONENT, *_SENSOR)
+    magnitudes = {f: np.empty((n, count)) for f in families} if fault_magnitudes else {}
     truth = np.empty((n, count, 4)) if true_values else None
 
     def run_chunk(rows: slice) -> None:
@@ -724,7 +734,7 @@ def simulate_frames(
         for i, t_ms in enumerate(ticks_ms):
             sim.advance_to(t_ms / 1000.0)
             measured[i] = sim.measure()
-            now = [sim._families[f].at(sim.t_s)[0] for f in magnitudes]
+            now = [sim._families[f].at(sim.t_s)[0] for f in families]
             if i and all(a is b for a, b in zip(now, previous, strict=True)):
                 # piecewise constant between onsets (ramps recompute): as the last tick
                 codes[i], sizes[i] = codes[i - 1], sizes[i - 1]
@@ -732,8 +742,9 @@ def simulate_frames(
                     by_family[f][i] = by_family[f][i - 1]
             else:
                 codes[i], sizes[i] = sim.fault_truth()
-                for f, m in zip(magnitudes, now, strict=True):
-                    by_family[f][i] = m
+                for f, m in zip(families, now, strict=True):
+                    if f in by_family:
+                        by_family[f][i] = m
             previous = now
             if physics is not None:
                 physics[i] = sim.true_values()
@@ -746,6 +757,7 @@ def simulate_frames(
         if truth is not None and physics is not None:
             truth[rows] = physics.transpose(1, 0, 2)
 
+    chunk = max(1, min(chunk, _CHUNK_VALUES // (count * 8)))
     chunks = [slice(first, min(first + chunk, n)) for first in range(0, n, chunk)]
     if workers > 1 and len(chunks) > 1:
         # numpy releases the GIL inside its array loops: chunks overlap on several cores.

@@ -33,6 +33,7 @@ from simulator.simulation import EngineSimulation
 
 log = logging.getLogger(__name__)
 
+
 def add_parser(sub: Any) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
         "run",

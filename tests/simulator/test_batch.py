@@ -166,7 +166,7 @@ def test_fault_truth_follows_onsets_and_ramps():
         EngineRun(faults=(parse_fault("egr-50-closed@0.5"), parse_fault("temp-under-10@1.5"))),
         EngineRun(),
     ]
-    traces = simulate_frames(runs, 4.0)
+    traces = simulate_frames(runs, 4.0, fault_magnitudes=True)
     t = traces.tick_times_s
     leak = traces.magnitudes[FaultFamily.LEAK][0]
     assert leak[t < 1.0] == pytest.approx(0.0)
