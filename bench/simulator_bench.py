@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from dbc.states import Fault, FaultFamily
-from simulator.batch import BatchSimulation, EngineRun, simulate_frames
+from simulator.batch import BatchSimulation, EngineRun, order_by_inputs, simulate_frames
 from simulator.datasets import DATASETS, build_dataset, build_datasets
 from simulator.modes import parse_mode
 from simulator.simulation import DEFAULT_STEP_S, EngineSimulation
@@ -45,9 +45,10 @@ def _timed(action: Callable[[], object]) -> tuple[float, float]:
 
 def bench_runs(count: int) -> list[EngineRun]:
     """A mixed batch: three modes (PID sine, throttle step, fixed PID reference), a leak of
-    a different size starting at 1 s in every other engine, 2 % noise, one seed each."""
+    a different size starting at 1 s in every other engine, 2 % noise, one seed each;
+    ordered by kind of input as simulate_frames orders a batch."""
     load = "sine:0.8:1.2:20"
-    return [
+    runs = [
         EngineRun(
             mode=parse_mode(MODES[k % 3], load=load if k % 2 else None),
             faults=(Fault(FaultFamily.LEAK, 0.05 + 0.01 * (k % 16), 1.0),) if k % 2 else (),
@@ -56,6 +57,7 @@ def bench_runs(count: int) -> list[EngineRun]:
         )
         for k in range(count)
     ]
+    return [runs[k] for k in order_by_inputs(runs)]
 
 
 def _sim_seconds(count: int) -> float:
@@ -118,9 +120,7 @@ def step_profile(count: int, repeats: int = 200) -> list[tuple[str, float]]:
     return rows
 
 
-def frames_speed(
-    count: int, seconds: float, workers: int
-) -> tuple[int, float, int, float, float]:
+def frames_speed(count: int, seconds: float, workers: int) -> tuple[int, float, int, float, float]:
     """simulate_frames in chunks of 2,000 engines on ``workers`` threads."""
     runs = bench_runs(count)
     wall, cpu = _timed(lambda: simulate_frames(runs, seconds, chunk=2_000, workers=workers))

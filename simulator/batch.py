@@ -34,7 +34,7 @@ from dbc.states import Fault, FaultFamily
 from simulator import model
 from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, PidGains
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
-from simulator.profile_arrays import ProfileArray
+from simulator.profile_arrays import ProfileArray, rows
 from simulator.simulation import DEFAULT_STEP_S, Measurement, reference_measurement
 
 __all__ = [
@@ -43,6 +43,7 @@ __all__ = [
     "FrameTraces",
     "simulate_frames",
     "FAMILY_CODES",
+    "order_by_inputs",
 ]
 
 _EDGE = 1.0 - model._LINEAR_BAND
@@ -223,21 +224,25 @@ class BatchSimulation:
         }
         modes = [r.mode for r in self.runs]
         self._loads = ProfileArray([m.load for m in modes])
-        closed = np.array([m.closed_loop for m in modes])
-        self._closed = np.nonzero(closed)[0]
-        self._open = np.nonzero(~closed)[0]
-        self._throttles = ProfileArray([modes[k].throttle for k in self._open])  # type: ignore[misc]
+        closed = [k for k, m in enumerate(modes) if m.closed_loop]
+        opened = [k for k, m in enumerate(modes) if not m.closed_loop]
+        # slices where the engines of a kind are consecutive (simulate_frames orders them)
+        self._closed = rows(closed)
+        self._open = rows(opened)
+        self._closed_count = len(closed)
+        self._open_count = len(opened)
+        self._throttles = ProfileArray([modes[k].throttle for k in opened])  # type: ignore[misc]
         self._references = ProfileArray(
-            [modes[k].speed_reference for k in self._closed]  # type: ignore[misc]
+            [modes[k].speed_reference for k in closed]  # type: ignore[misc]
         )
-        gains = [modes[k].pid for k in self._closed]
+        gains = [modes[k].pid for k in closed]
         self._kp = np.array([g.kp_deg_per_krpm for g in gains])
         self._ki = np.array([g.ki_deg_per_krpm_s for g in gains])
         self._kd = np.array([g.kd_deg_s_per_krpm for g in gains])
         self._kd_any = bool(np.any(self._kd != 0.0))
         self._throttle_min = np.array([g.throttle_min_deg for g in gains])
         self._throttle_max = np.array([g.throttle_max_deg for g in gains])
-        self._previous_error = np.full(self._closed.size, np.nan)
+        self._previous_error = np.full(self._closed_count, np.nan)
 
         start = self._start_values(modes)
         self._y = np.array([start[:, 0], start[:, 1], start[:, 2]])
@@ -359,9 +364,9 @@ class BatchSimulation:
 
     # --- one RK4 step of eq. 1-3 for every engine ------------------------------------------
     def _throttle_now(self, t_s: float, h: float) -> None:
-        if self._open.size:
+        if self._open_count:
             self._throttle[self._open] = self._throttles.at(t_s)
-        if self._closed.size:
+        if self._closed_count:
             # SpeedController.update, vectorised (conditional-integration anti-windup).
             error = self._references.at(t_s) - self._y[2, self._closed]
             candidate = self._integral + self._ki * error * h
@@ -645,6 +650,19 @@ class _Stage:
         np.divide(eta, slow, out=out[2])
 
 
+def _input_kinds(mode: OperatingMode) -> tuple[bool, str, str]:
+    """What a batch vectorises per kind: open or closed loop, the input's and the load's kind."""
+    profile = mode.speed_reference if mode.closed_loop else mode.throttle
+    return (mode.closed_loop, type(profile).__name__, type(mode.load).__name__)
+
+
+def order_by_inputs(runs: Sequence[EngineRun]) -> list[int]:
+    """The run indices with engines of one kind of input side by side (open loop, then the
+    PID; by profile kind; by load kind), so that a batch takes their profiles and PIDs as
+    array slices: a :class:`BatchSimulation` of runs in this order is a little faster."""
+    return sorted(range(len(runs)), key=lambda k: _input_kinds(runs[k].mode))
+
+
 # --- the frame-time API --------------------------------------------------------------------------
 
 
@@ -722,9 +740,9 @@ def simulate_frames(
     magnitudes = {f: np.empty((n, count)) for f in families} if fault_magnitudes else {}
     truth = np.empty((n, count, 4)) if true_values else None
 
-    def run_chunk(rows: slice) -> None:
-        sim = BatchSimulation(runs[rows], step_s=step_s)
-        # tick-major while running (each tick writes contiguous rows), engine-major after
+    def run_chunk(members: np.ndarray) -> None:
+        sim = BatchSimulation([runs[k] for k in members], step_s=step_s)
+        # tick-major while running (each tick writes contiguous members), engine-major after
         measured = np.empty((count, sim.size, 4))
         codes = np.empty((count, sim.size), dtype=np.int8)
         sizes = np.empty((count, sim.size))
@@ -749,24 +767,26 @@ def simulate_frames(
             if physics is not None:
                 physics[i] = sim.true_values()
         for j, c in enumerate(columns):
-            values[c][rows] = measured[due[c], :, j].T
-        family[rows] = codes.T
-        size[rows] = sizes.T
+            values[c][members] = measured[due[c], :, j].T
+        family[members] = codes.T
+        size[members] = sizes.T
         for f in magnitudes:
-            magnitudes[f][rows] = by_family[f].T
+            magnitudes[f][members] = by_family[f].T
         if truth is not None and physics is not None:
-            truth[rows] = physics.transpose(1, 0, 2)
+            truth[members] = physics.transpose(1, 0, 2)
 
     chunk = max(1, min(chunk, _CHUNK_VALUES // (count * 8)))
-    chunks = [slice(first, min(first + chunk, n)) for first in range(0, n, chunk)]
+    # Engines of one kind of input side by side: their profiles and PIDs are array slices.
+    order = order_by_inputs(runs)
+    chunks = [np.array(order[first : first + chunk]) for first in range(0, n, chunk)]
     if workers > 1 and len(chunks) > 1:
         # numpy releases the GIL inside its array loops: chunks overlap on several cores.
         with ThreadPoolExecutor(max_workers=workers) as pool:
             for done in pool.map(run_chunk, chunks):
                 del done
     else:
-        for rows in chunks:
-            run_chunk(rows)
+        for members in chunks:
+            run_chunk(members)
     return FrameTraces(
         runs=tuple(runs),
         tick_times_s=ticks_ms / 1000.0,

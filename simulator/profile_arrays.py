@@ -23,6 +23,13 @@ def _column(profiles: Sequence[AnyProfile], name: str) -> np.ndarray:
     return np.array([float(getattr(p, name)) for p in profiles])
 
 
+def rows(index: Sequence[int]) -> slice | np.ndarray:
+    """``index`` as a slice when it is a run of consecutive rows (a view, no gather)."""
+    if len(index) and list(index) == list(range(index[0], index[0] + len(index))):
+        return slice(index[0], index[0] + len(index))
+    return np.array(index, dtype=np.intp)
+
+
 class ProfileArray:
     """Values of N profiles (one per engine) at a common time."""
 
@@ -38,7 +45,7 @@ class ProfileArray:
         self._steps = self._group(profiles, by_kind.get(Step), ("initial", "final", "at_s"))
         self._sines = self._group(profiles, by_kind.get(Sine), ("low", "high", "period_s"))
         self._saws = self._group(profiles, by_kind.get(Sawtooth), ("low", "high", "period_s"))
-        self._random_index = np.array(by_kind.get(RandomSteps, []), dtype=np.intp)
+        self._random_index = rows(by_kind.get(RandomSteps, []))
         self._random = [p for p in profiles if isinstance(p, RandomSteps)]
         self._random_hold = np.array([p.hold_s for p in self._random])
         self._random_interval = np.full(len(self._random), -1, dtype=np.int64)
@@ -47,11 +54,11 @@ class ProfileArray:
     @staticmethod
     def _group(
         profiles: Sequence[AnyProfile], index: list[int] | None, names: tuple[str, ...]
-    ) -> tuple[np.ndarray, ...] | None:
+    ) -> tuple[slice | np.ndarray, list[np.ndarray]] | None:
         if not index:
             return None
         members = [profiles[k] for k in index]
-        return (np.array(index, dtype=np.intp), *(_column(members, n) for n in names))
+        return rows(index), [_column(members, n) for n in names]
 
     @property
     def constant(self) -> bool:
@@ -62,7 +69,7 @@ class ProfileArray:
         """Each profile's ``start_value``."""
         values = self.at(0.0).copy()
         if self._steps is not None:
-            index, initial, _final, _at = self._steps
+            index, (initial, _final, _at) = self._steps
             values[index] = initial
         return values
 
@@ -72,14 +79,14 @@ class ProfileArray:
             return self._base
         values = self._base
         if self._steps is not None:
-            index, initial, final, at = self._steps
+            index, (initial, final, at) = self._steps
             values[index] = np.where(t_s >= at, final, initial)
         if self._sines is not None:
-            index, low, high, period = self._sines
+            index, (low, high, period) = self._sines
             mid = 0.5 * (low + high)
             values[index] = mid + 0.5 * (high - low) * np.sin(2.0 * math.pi * t_s / period)
         if self._saws is not None:
-            index, low, high, period = self._saws
+            index, (low, high, period) = self._saws
             values[index] = low + (high - low) * ((t_s / period) % 1.0)
         if self._random:
             self._update_random(t_s)
