@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -52,6 +52,8 @@ _BETA2_SCALE = 1.0 / 0.7404
 _FUEL_HISTORY_S = 1.0
 # Measurements whose noise is drawn ahead per engine (one generator call per block).
 _NOISE_BLOCK = 256
+# One thread draws every batch's next block of noise, in the order the blocks are asked for.
+_NOISE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="batch-noise")
 # Float values a chunk of simulate_frames may hold while it runs (8 per engine and tick).
 _CHUNK_VALUES = 2**24
 _COMPONENT = (FaultFamily.LEAK, FaultFamily.EGR)
@@ -272,6 +274,7 @@ class BatchSimulation:
         # (engine, block, 4): one generator call fills an engine's next block of draws
         self._noise = np.zeros((n, _NOISE_BLOCK, 4))
         self._noise_used = _NOISE_BLOCK
+        self._next_noise: Future[np.ndarray] | None = None
 
     def _constants(self, params: Sequence[EngineParameters]) -> None:
         def column(values: Iterator[float]) -> np.ndarray:
@@ -480,6 +483,12 @@ class BatchSimulation:
             latest = np.where(faulty, onset, latest)
         return code, size
 
+    def _draw_noise_block(self) -> np.ndarray:
+        block = np.zeros((self.size, _NOISE_BLOCK, 4))
+        for j in self._noisy:
+            self._rngs[j].standard_normal(out=block[j])
+        return block
+
     def true_values(self) -> np.ndarray:
         """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
         return np.column_stack([self._throttle, self._y[0], self._y[1], self._y[2]])
@@ -497,8 +506,12 @@ class BatchSimulation:
         values[:, 3] = self._y[2]
         if self._noisy:
             if self._noise_used == _NOISE_BLOCK:
-                for j in self._noisy:
-                    self._rngs[j].standard_normal(out=self._noise[j])
+                # The next block is drawn on another thread while this one is used (numpy's
+                # generators release the GIL while filling); blocks follow one another per
+                # engine, so each engine's stream is the one EngineSimulation draws.
+                pending = self._next_noise or _NOISE_POOL.submit(self._draw_noise_block)
+                self._noise = pending.result()
+                self._next_noise = _NOISE_POOL.submit(self._draw_noise_block)
                 self._noise_used = 0
             values += self._noise[:, self._noise_used, :] * self._noise_std
             self._noise_used += 1
