@@ -234,7 +234,11 @@ def write_report(
         "0.5-1 ns per element; at N of a few thousand (the arrays in L2) that is the floor "
         "of this formulation on one core. The noise is four normal draws per engine and tick "
         "from each engine's own generator (the stream EngineSimulation uses, so the data sets "
-        "are unchanged), a generator call per engine every 256 ticks.",
+        "are unchanged), a generator call per engine every 256 ticks, drawn ahead on a helper "
+        "thread (the measurement row above times draws and use back to back, so it includes "
+        "them; CPU times count every thread). The machine's two cores are shared with other "
+        "jobs: when they are busy the wall figures fall below the CPU ones and a second "
+        "thread gains nothing.",
         "",
         "## Data set generation (default noise 2 %, seed 0)",
         "",
