@@ -16,7 +16,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         description="Draw engines uniformly within the production tolerances of "
         "docs/engine-model.md ("
         + ", ".join(
-            f"{name} +-{t.amount:g}{'' if not t.relative else ' x'}"
+            f"{name} +-{t.amount:.0%}" if t.relative else f"{name} +-{t.amount:g}"
             for name, t in TOLERANCES.items()
         )
         + ") and write each as DIR/engine-KK.json, for engine-sim run --engine FILE.",
