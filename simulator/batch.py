@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -34,7 +34,7 @@ from dbc.states import Fault, FaultFamily
 from simulator import model
 from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, PidGains
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
-from simulator.profile_arrays import ProfileArray
+from simulator.profile_arrays import ProfileArray, rows
 from simulator.simulation import DEFAULT_STEP_S, Measurement, reference_measurement
 
 __all__ = [
@@ -43,6 +43,7 @@ __all__ = [
     "FrameTraces",
     "simulate_frames",
     "FAMILY_CODES",
+    "order_by_inputs",
 ]
 
 _EDGE = 1.0 - model._LINEAR_BAND
@@ -51,6 +52,10 @@ _BETA2_SCALE = 1.0 / 0.7404
 _FUEL_HISTORY_S = 1.0
 # Measurements whose noise is drawn ahead per engine (one generator call per block).
 _NOISE_BLOCK = 256
+# One thread draws every batch's next block of noise, in the order the blocks are asked for.
+_NOISE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="batch-noise")
+# Float values a chunk of simulate_frames may hold while it runs (8 per engine and tick).
+_CHUNK_VALUES = 2**24
 _COMPONENT = (FaultFamily.LEAK, FaultFamily.EGR)
 _SENSOR = (FaultFamily.TEMP_SENSOR, FaultFamily.PRESSURE_SENSOR)
 
@@ -221,21 +226,25 @@ class BatchSimulation:
         }
         modes = [r.mode for r in self.runs]
         self._loads = ProfileArray([m.load for m in modes])
-        closed = np.array([m.closed_loop for m in modes])
-        self._closed = np.nonzero(closed)[0]
-        self._open = np.nonzero(~closed)[0]
-        self._throttles = ProfileArray([modes[k].throttle for k in self._open])  # type: ignore[misc]
+        closed = [k for k, m in enumerate(modes) if m.closed_loop]
+        opened = [k for k, m in enumerate(modes) if not m.closed_loop]
+        # slices where the engines of a kind are consecutive (simulate_frames orders them)
+        self._closed = rows(closed)
+        self._open = rows(opened)
+        self._closed_count = len(closed)
+        self._open_count = len(opened)
+        self._throttles = ProfileArray([modes[k].throttle for k in opened])  # type: ignore[misc]
         self._references = ProfileArray(
-            [modes[k].speed_reference for k in self._closed]  # type: ignore[misc]
+            [modes[k].speed_reference for k in closed]  # type: ignore[misc]
         )
-        gains = [modes[k].pid for k in self._closed]
+        gains = [modes[k].pid for k in closed]
         self._kp = np.array([g.kp_deg_per_krpm for g in gains])
         self._ki = np.array([g.ki_deg_per_krpm_s for g in gains])
         self._kd = np.array([g.kd_deg_s_per_krpm for g in gains])
         self._kd_any = bool(np.any(self._kd != 0.0))
         self._throttle_min = np.array([g.throttle_min_deg for g in gains])
         self._throttle_max = np.array([g.throttle_max_deg for g in gains])
-        self._previous_error = np.full(self._closed.size, np.nan)
+        self._previous_error = np.full(self._closed_count, np.nan)
 
         start = self._start_values(modes)
         self._y = np.array([start[:, 0], start[:, 1], start[:, 2]])
@@ -265,6 +274,7 @@ class BatchSimulation:
         # (engine, block, 4): one generator call fills an engine's next block of draws
         self._noise = np.zeros((n, _NOISE_BLOCK, 4))
         self._noise_used = _NOISE_BLOCK
+        self._next_noise: Future[np.ndarray] | None = None
 
     def _constants(self, params: Sequence[EngineParameters]) -> None:
         def column(values: Iterator[float]) -> np.ndarray:
@@ -357,9 +367,9 @@ class BatchSimulation:
 
     # --- one RK4 step of eq. 1-3 for every engine ------------------------------------------
     def _throttle_now(self, t_s: float, h: float) -> None:
-        if self._open.size:
+        if self._open_count:
             self._throttle[self._open] = self._throttles.at(t_s)
-        if self._closed.size:
+        if self._closed_count:
             # SpeedController.update, vectorised (conditional-integration anti-windup).
             error = self._references.at(t_s) - self._y[2, self._closed]
             candidate = self._integral + self._ki * error * h
@@ -473,6 +483,12 @@ class BatchSimulation:
             latest = np.where(faulty, onset, latest)
         return code, size
 
+    def _draw_noise_block(self) -> np.ndarray:
+        block = np.zeros((self.size, _NOISE_BLOCK, 4))
+        for j in self._noisy:
+            self._rngs[j].standard_normal(out=block[j])
+        return block
+
     def true_values(self) -> np.ndarray:
         """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
         return np.column_stack([self._throttle, self._y[0], self._y[1], self._y[2]])
@@ -490,8 +506,12 @@ class BatchSimulation:
         values[:, 3] = self._y[2]
         if self._noisy:
             if self._noise_used == _NOISE_BLOCK:
-                for j in self._noisy:
-                    self._rngs[j].standard_normal(out=self._noise[j])
+                # The next block is drawn on another thread while this one is used (numpy's
+                # generators release the GIL while filling); blocks follow one another per
+                # engine, so each engine's stream is the one EngineSimulation draws.
+                pending = self._next_noise or _NOISE_POOL.submit(self._draw_noise_block)
+                self._noise = pending.result()
+                self._next_noise = _NOISE_POOL.submit(self._draw_noise_block)
                 self._noise_used = 0
             values += self._noise[:, self._noise_used, :] * self._noise_std
             self._noise_used += 1
@@ -643,6 +663,19 @@ class _Stage:
         np.divide(eta, slow, out=out[2])
 
 
+def _input_kinds(mode: OperatingMode) -> tuple[bool, str, str]:
+    """What a batch vectorises per kind: open or closed loop, the input's and the load's kind."""
+    profile = mode.speed_reference if mode.closed_loop else mode.throttle
+    return (mode.closed_loop, type(profile).__name__, type(mode.load).__name__)
+
+
+def order_by_inputs(runs: Sequence[EngineRun]) -> list[int]:
+    """The run indices with engines of one kind of input side by side (open loop, then the
+    PID; by profile kind; by load kind), so that a batch takes their profiles and PIDs as
+    array slices: a :class:`BatchSimulation` of runs in this order is a little faster."""
+    return sorted(range(len(runs)), key=lambda k: _input_kinds(runs[k].mode))
+
+
 # --- the frame-time API --------------------------------------------------------------------------
 
 
@@ -653,9 +686,9 @@ class FrameTraces:
     ``values[column]`` is (N, len(times_s[column])) for each column of
     :attr:`Measurement.COLUMNS` (throttle_deg, manifold_pressure_bar, manifold_temperature_k,
     engine_speed_krpm), at the ticks its frame is sent (``times_s[column]``, seconds from 0).
-    ``tick_s`` (the 10 ms tick) is the time base of ``fault_family`` (codes of
-    :data:`FAMILY_CODES`), ``fault_size_percent`` and ``magnitudes`` (per family), all
-    (N, len(tick_times_s)). ``true_values`` (N, ticks, 4) when asked for.
+    ``tick_times_s`` (every 10 ms tick) is the time base of ``fault_family`` (codes of
+    :data:`FAMILY_CODES`), ``fault_size_percent`` and, when asked for, ``magnitudes`` (per
+    family), all (N, ticks); ``true_values`` (N, ticks, 4) when asked for.
     """
 
     runs: tuple[EngineRun, ...]
@@ -679,6 +712,7 @@ def simulate_frames(
     *,
     cycles_ms: dict[str, int] | None = None,
     true_values: bool = False,
+    fault_magnitudes: bool = False,
     chunk: int = 2048,
     workers: int = 1,
     step_s: float = DEFAULT_STEP_S,
@@ -689,9 +723,15 @@ def simulate_frames(
     measured once (sensor-fault factors, then noise from its own generator seeded by its
     run's ``seed``), as :class:`~simulator.broadcast.SensorBroadcaster` does; each signal is
     kept at the ticks its frame is due (``cycles_ms``: column -> cycle; by default the DBC's
-    ``GenMsgCycleTime``). Runs are integrated ``chunk`` engines at a time, the chunks on
-    ``workers`` threads: engine k's trace is the same whatever the batch, the chunk or the
-    number of workers.
+    ``GenMsgCycleTime``). The true fault family and size come at every tick; with
+    ``fault_magnitudes`` every family's magnitude too, with ``true_values`` the physics.
+
+    Runs are integrated ``chunk`` engines at a time (fewer for long runs, so that a chunk's
+    working arrays stay near 128 MB), the chunks on ``workers`` threads: engine k's trace is
+    the same whatever the batch, the chunk or the number of workers. The result takes about
+    33 bytes per engine and 10 ms tick (4 signals, family and size), 32 more with
+    ``fault_magnitudes`` and 32 more with ``true_values``: a thousand engines for 60 s are
+    some 200 MB; split longer grids into several calls (the traces do not depend on it).
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration {duration_s!r} s must be a finite time >= 0")
@@ -709,12 +749,13 @@ def simulate_frames(
     values = {c: np.empty((n, int(due[c].sum()))) for c in columns}
     family = np.zeros((n, count), dtype=np.int8)
     size = np.zeros((n, count))
-    magnitudes = {f: np.empty((n, count)) for f in (*_COMPONENT, *_SENSOR)}
+    families = (*_COMPONENT, *_SENSOR)
+    magnitudes = {f: np.empty((n, count)) for f in families} if fault_magnitudes else {}
     truth = np.empty((n, count, 4)) if true_values else None
 
-    def run_chunk(rows: slice) -> None:
-        sim = BatchSimulation(runs[rows], step_s=step_s)
-        # tick-major while running (each tick writes contiguous rows), engine-major after
+    def run_chunk(members: np.ndarray) -> None:
+        sim = BatchSimulation([runs[k] for k in members], step_s=step_s)
+        # tick-major while running (each tick writes contiguous members), engine-major after
         measured = np.empty((count, sim.size, 4))
         codes = np.empty((count, sim.size), dtype=np.int8)
         sizes = np.empty((count, sim.size))
@@ -724,7 +765,7 @@ def simulate_frames(
         for i, t_ms in enumerate(ticks_ms):
             sim.advance_to(t_ms / 1000.0)
             measured[i] = sim.measure()
-            now = [sim._families[f].at(sim.t_s)[0] for f in magnitudes]
+            now = [sim._families[f].at(sim.t_s)[0] for f in families]
             if i and all(a is b for a, b in zip(now, previous, strict=True)):
                 # piecewise constant between onsets (ramps recompute): as the last tick
                 codes[i], sizes[i] = codes[i - 1], sizes[i - 1]
@@ -732,29 +773,33 @@ def simulate_frames(
                     by_family[f][i] = by_family[f][i - 1]
             else:
                 codes[i], sizes[i] = sim.fault_truth()
-                for f, m in zip(magnitudes, now, strict=True):
-                    by_family[f][i] = m
+                for f, m in zip(families, now, strict=True):
+                    if f in by_family:
+                        by_family[f][i] = m
             previous = now
             if physics is not None:
                 physics[i] = sim.true_values()
         for j, c in enumerate(columns):
-            values[c][rows] = measured[due[c], :, j].T
-        family[rows] = codes.T
-        size[rows] = sizes.T
+            values[c][members] = measured[due[c], :, j].T
+        family[members] = codes.T
+        size[members] = sizes.T
         for f in magnitudes:
-            magnitudes[f][rows] = by_family[f].T
+            magnitudes[f][members] = by_family[f].T
         if truth is not None and physics is not None:
-            truth[rows] = physics.transpose(1, 0, 2)
+            truth[members] = physics.transpose(1, 0, 2)
 
-    chunks = [slice(first, min(first + chunk, n)) for first in range(0, n, chunk)]
+    chunk = max(1, min(chunk, _CHUNK_VALUES // (count * 8)))
+    # Engines of one kind of input side by side: their profiles and PIDs are array slices.
+    order = order_by_inputs(runs)
+    chunks = [np.array(order[first : first + chunk]) for first in range(0, n, chunk)]
     if workers > 1 and len(chunks) > 1:
         # numpy releases the GIL inside its array loops: chunks overlap on several cores.
         with ThreadPoolExecutor(max_workers=workers) as pool:
             for done in pool.map(run_chunk, chunks):
                 del done
     else:
-        for rows in chunks:
-            run_chunk(rows)
+        for members in chunks:
+            run_chunk(members)
     return FrameTraces(
         runs=tuple(runs),
         tick_times_s=ticks_ms / 1000.0,
