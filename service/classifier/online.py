@@ -183,14 +183,15 @@ class OnlineClassifier:
             raise ValueError(
                 f"expected {len(names)} measurements ({', '.join(names)}), got {x.shape}"
             )
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             bad = [
                 f"{n}={v}" for n, v in zip(names, x.tolist(), strict=True) if not math.isfinite(v)
             ]
             raise NonFiniteInputError(f"non-finite measurement {', '.join(bad)}; sample ignored")
         z = self.normaliser.normalise(x)
         network = self.network
-        outputs = network.outputs_one(z)
+        z2 = network.squared_distances(z)  # eq. 5, shared by the outputs, novelty, adaptation
+        outputs = network.outputs_at(z2)
 
         # eq. 10 over a ring buffer of the last M absolute errors
         self.history[self.samples_seen % self.residual_window] = np.abs(
@@ -198,14 +199,14 @@ class OnlineClassifier:
         )
         self.samples_seen += 1
         filled = min(self.samples_seen, self.residual_window)
-        residuals = self.history[:filled].mean(axis=0)
+        residuals = self.history[0].copy() if filled == 1 else self.history[:filled].mean(axis=0)
 
         fault_residuals = residuals[1:]
         fired_mask = fault_residuals >= self.threshold  # eq. 11
-        fired = bool(np.any(fired_mask))
+        fired = bool(fired_mask.any())
         state = int(1 + np.argmax(np.where(fired_mask, fault_residuals, -np.inf))) if fired else 0
 
-        distance = math.sqrt(float(np.min(np.sum((network.centres_ - z) ** 2, axis=1))))
+        distance = math.sqrt(float(z2.min()))
         unknown = distance > self.novelty_radius
 
         learn = self.adapt and not unknown
@@ -215,7 +216,7 @@ class OnlineClassifier:
             target = np.zeros(len(self.states))
             target[state] = 1.0  # target modification (Fig. 4)
             try:
-                network.adapt_one(z, target)
+                network.adapt_one(z, target, z2)
             except FloatingPointError as exc:  # not applied: the network is as before
                 _log.warning("adaptation skipped at sample %d: %s", self.samples_seen, exc)
 

@@ -20,6 +20,8 @@ from scipy.linalg import lstsq
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
+from service.classifier.adaptation import adapt_step, all_finite
+
 __all__ = [
     "NotFittedError",
     "RBFClassifier",
@@ -288,6 +290,25 @@ class RBFClassifier:
         """yhat for one normalised sample (no checks: the hot path of the on-line step)."""
         return self.weights_ @ hidden_outputs(x, self.centres_, self.widths_)
 
+    def squared_distances(self, x: Array) -> Array:
+        """z_i^2 = ||x - c_i||^2 (eq. 5) of one normalised sample: the same sums as
+        ``hidden_outputs``, taken over a copy of the centres with one row per input."""
+        centres = self.centres_
+        cached = getattr(self, "_centres_by_input", None)
+        if cached is None or cached[0] is not centres:
+            cached = (centres, np.ascontiguousarray(centres.T))
+            self._centres_by_input = cached
+        offsets = cached[1] - x[:, None]
+        np.multiply(offsets, offsets, offsets)
+        return np.add.reduce(offsets, axis=0)
+
+    def outputs_at(self, z2: Array) -> Array:
+        """yhat = W phi (eq. 6, 7) from the squared distances of ``squared_distances``."""
+        phi = z2 / (self.widths_ * self.widths_)
+        np.negative(phi, phi)
+        np.exp(phi, phi)
+        return np.dot(self.weights_, phi)
+
     def nearest_centre_distance(self, X: ArrayLike) -> Array:
         """Distance of each sample to its nearest centre (how far from the trained region)."""
         data = np.atleast_2d(np.asarray(X, dtype=np.float64))
@@ -329,24 +350,55 @@ class RBFClassifier:
                 break
         return widths, WidthAdaptation(iterations, converged, max_grad, cost_before, cost)
 
-    def adapt_one(self, x: Array, target: Array) -> WidthAdaptation:
-        """Adapt widths (eq. 9, 12) then weights (RLS) to one normalised sample and its target
-        vector. Nothing changes unless every new parameter is finite."""
+    def reference_adaptation(
+        self, x: Array, target: Array
+    ) -> tuple[Array, Array, Array, WidthAdaptation]:
+        """The new (widths, weights, covariance) of ``adapt_one`` and its report, by the
+        readable functions of this module (``adapt_widths``, then ``rls_update`` at the new
+        widths); ``self`` is not modified. The reference the fast step is tested against."""
         widths, report = self.adapt_widths(x, target)
-        phi = hidden_outputs(x, self.centres_, widths)
         weights, covariance = rls_update(
             self.weights_,
             self.covariance_,
-            phi,
+            hidden_outputs(x, self.centres_, widths),
             target,
             float(self.forgetting_factor),
             float(self.covariance_trace_max),
         )
-        if not (
-            np.all(np.isfinite(widths))
-            and np.all(np.isfinite(weights))
-            and np.all(np.isfinite(covariance))
-        ):
+        return widths, weights, covariance, report
+
+    def adapt_one(self, x: Array, target: Array, z2: Array | None = None) -> WidthAdaptation:
+        """Adapt widths (eq. 9, 12) then weights (RLS) to one normalised sample and its target
+        vector. Nothing changes unless every new parameter is finite.
+
+        ``z2``: the sample's squared distances to the centres, if the caller has them. The
+        step is ``adaptation.adapt_step`` (the same numbers as ``adapt_widths`` followed by
+        ``rls_update``, to rounding, in fewer numpy calls); with ``learning_rate`` 0 it is
+        those reference functions themselves.
+        """
+        self.check_is_fitted()
+        if z2 is None:
+            z2 = np.sum((self.centres_ - x) ** 2, axis=1)
+        if self.learning_rate > 0:
+            widths, weights, covariance, iterations, converged, peak, before, after = adapt_step(
+                z2,
+                target,
+                self.widths_,
+                self.initial_widths_,
+                self.weights_,
+                self.covariance_,
+                width_floor_ratio=float(self.width_floor_ratio),
+                width_ceiling_ratio=float(self.width_ceiling_ratio),
+                learning_rate=float(self.learning_rate),
+                gradient_tolerance=float(self.gradient_tolerance),
+                max_iterations=int(self.max_width_iterations),
+                forgetting_factor=float(self.forgetting_factor),
+                covariance_trace_max=float(self.covariance_trace_max),
+            )
+            report = WidthAdaptation(iterations, converged, peak, before, after)
+        else:
+            widths, weights, covariance, report = self.reference_adaptation(x, target)
+        if not (all_finite(widths) and all_finite(weights) and all_finite(covariance)):
             raise FloatingPointError("adaptation produced non-finite parameters; not applied")
         self.widths_, self.weights_, self.covariance_ = widths, weights, covariance
         return report

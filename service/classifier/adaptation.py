@@ -1,0 +1,237 @@
+"""One on-line adaptation step (eq. 9 until eq. 12, then RLS) in as few numpy calls as it takes.
+
+The step of ``rbf.RBFClassifier.adapt_widths`` + ``hidden_outputs`` + ``rls_update`` is a
+few dozen numpy operations on vectors of n_h = 60 numbers, each repeated for up to ten
+epochs: at that size a numpy call costs far more in dispatch than in arithmetic, so the
+step's time is the number of calls. This module computes the same numbers (to rounding; the
+tests compare it with the readable reference functions of ``rbf``) with fewer calls:
+
+- the widths are descended in units of sqrt(4 alpha), v = rho / sqrt(4 alpha), in which eq. 9
+  reads v <- v + phi q (W' e) / v with q = z^2 / rho^2 (the constant 4 alpha folds away);
+- the error e = t - W phi (eq. 7, 8) is one product of [-W, t] with [phi, 1], and W' e one
+  of [-W'W, W't] with it;
+- eq. 12 (max |dJ/d rho_i| <= sigma) is first screened by the squared norm of the step,
+  max_i |g_i| <= s implies |g|^2 <= n s^2, so the exact maximum is only taken when it may hold;
+- the accepted epoch's phi and e are kept (two buffers in turn) for the RLS, which then needs
+  no second pass through eq. 5-7;
+- the RLS covariance update P - k (P phi)' with k = P phi / d is written as P - a a' with
+  a = P phi / sqrt(d), which is symmetric by construction, so the explicit symmetrisation of
+  ``rls_update`` is not needed; trace(P) after the update is (trace(P) - a'a) / lambda.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["AdaptationResult", "adapt_step", "all_finite"]
+
+Array = NDArray[np.float64]
+
+AdaptationResult = tuple[Array, Array, Array, int, bool, float, float, float]
+"""(widths, weights, covariance, iterations, converged, max |dJ/d rho|, J before, J after)."""
+
+
+def all_finite(values: Array) -> bool:
+    """Whether every element is finite; the sum says so unless it overflows (then look)."""
+    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
+
+
+def adapt_step(
+    z2: Array,
+    target: Array,
+    widths: Array,
+    initial_widths: Array,
+    weights: Array,
+    covariance: Array,
+    *,
+    width_floor_ratio: float,
+    width_ceiling_ratio: float,
+    learning_rate: float,
+    gradient_tolerance: float,
+    max_iterations: int,
+    forgetting_factor: float,
+    covariance_trace_max: float,
+) -> AdaptationResult:
+    """Widths by eq. 9 until eq. 12 (Fig. 4), each epoch kept only if it does not raise J
+    (eq. 8) and kept within the floor and ceiling multiples of ``initial_widths``; then the
+    weights and the covariance by RLS with forgetting factor (``rbf.rls_update``).
+
+    ``z2`` holds the squared distances z_i^2 of the sample to the centres (eq. 5). Nothing is
+    modified in place; ``learning_rate`` must be > 0 (alpha = 0 leaves eq. 9 nothing to do:
+    ``rbf`` then takes its reference path).
+    """
+    scale = math.sqrt(4.0 * learning_rate)
+    dot = np.dot
+    # -e = [W, -t] @ [phi, 1] (eq. 7, 8); W' e = [-W'W, W't] @ [phi, 1]
+    n = widths.shape[0]
+    neg_error_map = np.empty((weights.shape[0], n + 1))
+    neg_error_map[:, :n] = weights
+    np.negative(target, neg_error_map[:, n])
+    descent = _Descent(
+        neg_zc=z2 / (-(scale * scale)),  # -z^2 / (4 alpha)
+        neg_error_map=neg_error_map,
+        back_map=dot(-weights.T, neg_error_map),
+        low_v=initial_widths * (width_floor_ratio / scale),
+        high_v=initial_widths * (width_ceiling_ratio / scale),
+        # eq. 12 on the step g = alpha * dJ/d rho / sqrt(4 alpha)
+        tolerance=gradient_tolerance * learning_rate / scale,
+        max_iterations=max_iterations,
+    )
+    v0 = widths / scale
+    outcome = descent.unclipped(v0) or descent.clipped(v0)
+    v, ext, neg_error, iterations, converged, max_step, cost_before, cost = outcome
+    phi = ext[:n]
+    max_gradient = max_step * scale / learning_rate
+    # Back in width units the floor and ceiling hold to rounding (one unit in the last place).
+    new_widths = v * scale if iterations else widths.copy()
+
+    # RLS (rbf.rls_update) at the adapted widths: phi and e are the accepted epoch's.
+    p_phi = dot(covariance, phi)
+    denominator = forgetting_factor + float(dot(phi, p_phi))
+    gain = p_phi / denominator
+    new_weights = weights - dot(neg_error[:, None], gain[None, :])  # W + e k'
+    a = p_phi / math.sqrt(denominator)
+    trace = (float(covariance.trace()) - float(dot(a, a))) / forgetting_factor
+    shrink = 1.0 / forgetting_factor
+    if trace > covariance_trace_max:
+        shrink *= covariance_trace_max / trace
+    new_cov = dot(a[:, None], a[None, :])  # a a' = k (P phi)', exactly symmetric
+    np.subtract(covariance, new_cov, new_cov)
+    np.multiply(new_cov, shrink, new_cov)
+    return (
+        new_widths,
+        new_weights,
+        new_cov,
+        iterations,
+        converged,
+        max_gradient,
+        cost_before,
+        cost,
+    )
+
+
+_Outcome = tuple[Array, Array, Array, int, bool, float, float, float]
+"""(v, [phi, 1], -e, iterations, converged, max |step|, J before, J after) of a descent."""
+
+
+class _Descent:
+    """The width descent of one sample in units v = rho / sqrt(4 alpha) (see the module)."""
+
+    def __init__(
+        self,
+        *,
+        neg_zc: Array,
+        neg_error_map: Array,
+        back_map: Array,
+        low_v: Array,
+        high_v: Array,
+        tolerance: float,
+        max_iterations: int,
+    ) -> None:
+        self.neg_zc = neg_zc
+        self.neg_error_map = neg_error_map
+        self.back_map = back_map
+        self.low_v = low_v
+        self.high_v = high_v
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+
+    def evaluate(self, v: Array) -> tuple[Array, Array, Array, float]:
+        """[phi, 1], -q = -z^2 / rho^2, -e and J (eq. 5-8) at scaled widths ``v``."""
+        n = v.shape[0]
+        ext = np.empty(n + 1)
+        ext[n] = 1.0
+        neg_q = self.neg_zc / (v * v)
+        np.exp(neg_q, ext[:n])
+        neg_error = np.dot(self.neg_error_map, ext)
+        return ext, neg_q, neg_error, float(np.dot(neg_error, neg_error))
+
+    def step_of(self, ext: Array, neg_q: Array, v: Array) -> Array:
+        """g of eq. 9 as v - g: -q phi (W' e) / v."""
+        step = ext[: v.shape[0]] * neg_q
+        step *= np.dot(self.back_map, ext)
+        step /= v
+        return step
+
+    def unclipped(self, v0: Array) -> _Outcome | None:
+        """The descent with the cost test (eq. 8 not rising), the floor and ceiling and eq. 12
+        all taken after the loop instead of in every epoch: the loop runs all epochs, keeping
+        each trial, its [phi, 1] and its step, then J of every epoch is one product, and the
+        result is the epoch at which Fig. 4's loop stops. None if a trial up to there left
+        the floor or ceiling (then only ``clipped`` gives the reference's numbers)."""
+        multiply, divide, exp, dot = np.multiply, np.divide, np.exp, np.dot
+        n = v0.shape[0]
+        m = self.max_iterations
+        neg_zc, back_map = self.neg_zc, self.back_map
+        trials = np.empty((m + 1, n))
+        steps = np.empty((m + 1, n))
+        exts = np.empty((m + 1, n + 1))
+        exts[:, n] = 1.0
+        trials[0] = v0
+        trial_rows, step_rows, ext_rows = list(trials), list(steps), list(exts)
+        phi_rows = list(exts[:, :n])  # first in the row: aligned for the vector loops of exp
+        v2, neg_q, back = np.empty(n), np.empty(n), np.empty(n)
+        v, step = trial_rows[0], step_rows[0]
+        with np.errstate(all="ignore"):  # epochs past the stop may run wild; they are unused
+            for k in range(m + 1):
+                if k:
+                    v = trial_rows[k]
+                    np.subtract(trial_rows[k - 1], step, v)  # eq. 9
+                multiply(v, v, v2)
+                divide(neg_zc, v2, neg_q)
+                phi = phi_rows[k]
+                exp(neg_q, phi)
+                dot(back_map, ext_rows[k], back)  # W' e
+                step = step_rows[k]
+                multiply(phi, neg_q, step)
+                multiply(step, back, step)
+                divide(step, v, step)
+        neg_errors = dot(exts, self.neg_error_map.T)
+        costs = np.einsum("ij,ij->i", neg_errors, neg_errors).tolist()  # eq. 8 per epoch
+        tried = next((k for k in range(1, m + 1) if costs[k] > costs[k - 1]), m)
+        iterations = tried - 1 if tried and costs[tried] > costs[tried - 1] else tried
+        if tried:
+            kept = trials[1 : tried + 1]
+            if (kept < self.low_v).any() or (kept > self.high_v).any():
+                return None
+        converged = False
+        peaks = np.abs(steps[: iterations + 1]).max(axis=1).tolist()
+        met = next((k for k in range(1, iterations + 1) if peaks[k] <= self.tolerance), 0)
+        if met:  # eq. 12
+            converged, iterations = True, met
+        return (
+            trials[iterations].copy(),
+            exts[iterations].copy(),
+            neg_errors[iterations].copy(),
+            iterations,
+            converged,
+            peaks[iterations],
+            costs[0],
+            costs[iterations],
+        )
+
+    def clipped(self, v0: Array) -> _Outcome:
+        """The descent as Fig. 4 with every trial clipped to the floor and ceiling and eq. 12
+        tested after each epoch (as ``rbf.RBFClassifier.adapt_widths``)."""
+        v = v0
+        ext, neg_q, neg_error, cost = self.evaluate(v)
+        cost_before = cost
+        step = self.step_of(ext, neg_q, v)
+        iterations = 0
+        converged = False
+        for _ in range(self.max_iterations):
+            trial = np.minimum(np.maximum(v - step, self.low_v), self.high_v)  # eq. 9
+            trial_ext, trial_neg_q, trial_neg_error, trial_cost = self.evaluate(trial)
+            if trial_cost > cost:
+                break
+            v, ext, neg_error, cost = trial, trial_ext, trial_neg_error, trial_cost
+            step = self.step_of(ext, trial_neg_q, v)
+            iterations += 1
+            if float(np.abs(step).max()) <= self.tolerance:  # eq. 12
+                converged = True
+                break
+        max_step = float(np.abs(step).max())
+        return v, ext, neg_error, iterations, converged, max_step, cost_before, cost
