@@ -18,7 +18,8 @@ bound by the runtime into ``handler(request, functional) -> bytes | None``.
   state machine to :meth:`ObdServer._on_isotp_error`, counted and logged (rate-limited), and
   the layer simply waits for the next valid frame.
 - P2CAN (50 ms): the handler is pure and fast and runs in the server's own thread per
-  layer, never behind the classifier.
+  layer, never behind the classifier. That thread runs can-isotp's state machine itself
+  (:class:`_Layer`), so a request is one thread hand-off from the Notifier to its answer.
 """
 
 from __future__ import annotations
@@ -90,7 +91,17 @@ def _to_isotp(msg: can.Message, arbitration_id: int | None = None) -> isotp.CanM
 
 
 class _Layer:
-    """One ISO-TP layer for one request ID, fed from a queue."""
+    """One ISO-TP layer for one request ID: can-isotp's state machine (``TransportLayerLogic``)
+    driven by the server's thread for this ID, fed from a queue by the router.
+
+    Not can-isotp's threaded ``TransportLayer``: that hands every frame on through a relay
+    thread and its own worker thread to the thread that answers, and each answer back to the
+    worker to be sent, each a thread wake-up (and a wait for the GIL) on the way of a request.
+    Here the thread that answers runs the state machine itself: a request frame reaches it in
+    one hand-off (router to queue), and the answer leaves in the same pass.
+    """
+
+    IDLE_WAIT_S = 0.05  # the state machine's timers (FC, CF timeouts) run at least this often
 
     def __init__(
         self,
@@ -102,6 +113,7 @@ class _Layer:
     ) -> None:
         self.request_id = request_id
         self.inbox: queue.Queue[isotp.CanMessage] = queue.Queue()
+        self._held: isotp.CanMessage | None = None
 
         def tx(frame: isotp.CanMessage) -> None:
             send(
@@ -112,7 +124,7 @@ class _Layer:
                 )
             )
 
-        self.stack = isotp.TransportLayer(
+        self.stack = isotp.TransportLayerLogic(
             rxfn=self._rx,
             txfn=tx,
             address=isotp.Address(
@@ -120,12 +132,26 @@ class _Layer:
             ),
             error_handler=on_error,
             params=params,
-            read_timeout=0.05,
         )
 
-    def _rx(self, timeout: float) -> isotp.CanMessage | None:
+    def wait(self, stop: threading.Event) -> None:
+        """Block until a frame is queued, the next consecutive frame of an answer is due, or
+        the idle period has passed (then only the timers are run)."""
+        if self.stack.is_tx_transmitting_cf() and not self.stack.is_rx_active():
+            delay = self.stack.next_cf_delay() or 0.0  # the tester's STmin
+            if delay > 0:
+                stop.wait(delay)
+        elif self._held is None:
+            with contextlib.suppress(queue.Empty):
+                self._held = self.inbox.get(timeout=self.IDLE_WAIT_S)
+
+    def _rx(self, _timeout: float) -> isotp.CanMessage | None:
+        # Never blocks: process() is called once a frame is queued (wait) and reads them all.
+        if self._held is not None:
+            frame, self._held = self._held, None
+            return frame
         try:
-            return self.inbox.get(timeout=timeout)
+            return self.inbox.get_nowait()
         except queue.Empty:
             return None
 
@@ -207,7 +233,7 @@ class ObdServer:
     def start(self) -> None:
         self._stop.clear()
         for layer in self._layers.values():
-            layer.stack.start()
+            layer.stack.reset()
             thread = threading.Thread(
                 target=self._serve,
                 args=(layer,),
@@ -225,19 +251,20 @@ class ObdServer:
         for thread in self._threads:
             thread.join(2.0)
         self._threads.clear()
-        for layer in self._layers.values():
-            if layer.stack.started:
-                layer.stack.stop()
 
     def _serve(self, layer: _Layer) -> None:
         functional = layer.request_id == self.functional_id
+        stack = layer.stack
         while not self._stop.is_set():
-            request = layer.stack.recv(block=True, timeout=0.1)
-            if request is None:
-                continue
-            response = self.answer(bytes(request), functional)
-            if response is not None:
-                layer.stack.send(response)
+            layer.wait(self._stop)
+            stack.process()
+            request = stack.recv()
+            while request is not None:
+                response = self.answer(bytes(request), functional)
+                if response is not None:
+                    stack.send(response)
+                    stack.process(do_rx=False)  # the single or first frame goes out now
+                request = stack.recv()
 
     def answer(self, request: bytes, functional: bool) -> bytes | None:
         """The handler's answer, counted; a crash of the handler is a general reject."""

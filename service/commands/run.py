@@ -25,12 +25,20 @@ from typing import Any
 import can
 import can.cli
 
+from service.bus.obd_server import OBD_FUNCTIONAL_ID
 from service.classifier.model_io import ModelFileError
-from service.runtime import Service
+from service.runtime import Service, sensor_filters
 from service.settings import ServiceSettings, SettingsError, load_settings
 from service.state_store import StateFileError
 
-__all__ = ["add_parser", "add_settings_arguments", "settings_from_args", "run", "JsonFormatter"]
+__all__ = [
+    "add_parser",
+    "add_settings_arguments",
+    "acceptance_filters",
+    "settings_from_args",
+    "run",
+    "JsonFormatter",
+]
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +139,20 @@ def _configure_logging(args: argparse.Namespace) -> None:
             handler.setFormatter(JsonFormatter())
 
 
+def acceptance_filters(settings: ServiceSettings) -> list[can.typechecking.CanFilter] | None:
+    """The frames the service reads (its sensor frames, the OBD request IDs), given to the bus
+    when it is opened: then the rest of the traffic never reaches this process (on SocketCAN
+    the kernel drops it, on a python-can-remote bus the hub does, which ``set_filters`` on an
+    open remote bus cannot arrange). None if the settings' signal map does not resolve: the
+    service then reports that itself."""
+    try:
+        signal_map = settings.signal_map()
+    except (ValueError, SettingsError):
+        return None
+    request_id, _ = settings.obd_ids()
+    return sensor_filters((OBD_FUNCTIONAL_ID, request_id), signal_map.frame_ids)
+
+
 def run(args: argparse.Namespace) -> int:
     _configure_logging(args)
     try:
@@ -139,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"fdi-service run: {exc}", file=sys.stderr)
         return 2
     try:
-        bus = can.cli.create_bus_from_namespace(args)
+        bus = can.cli.create_bus_from_namespace(args, can_filters=acceptance_filters(settings))
     except (can.CanError, ValueError, OSError, ImportError) as exc:
         print(f"fdi-service run: cannot open the CAN bus: {exc}", file=sys.stderr)
         return 2

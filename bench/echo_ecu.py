@@ -1,0 +1,63 @@
+"""A minimal OBD-II ECU that answers canned bytes: the transport's floor for bench.service_bench.
+
+``python -m bench.echo_ecu -i remote -c ws://127.0.0.1:54701/ [--request-id 0x7E1]`` answers
+``01 0C``, ``03`` and ``09 02`` with fixed answers of the lengths the service gives (single
+frames, and a 20-byte multi-frame VIN) through can-isotp's own ``CanStack`` on a python-can
+bus: the standard stack used the plainest way, with nothing else in the process. The bus is
+opened with acceptance filters for its request ID (on a python-can-remote hub they apply in
+the hub), as any ECU would.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import types
+
+import can
+import can.cli
+import isotp
+
+from service.bus.obd_server import isotp_params
+
+ANSWERS = {
+    b"\x01\x0c": bytes.fromhex("410c1a04"),
+    b"\x03": bytes.fromhex("4301 0106".replace(" ", "")),
+    b"\x09\x02": bytes.fromhex("490201") + b"WF0XXXGCDX1234567",
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    can.cli.add_bus_arguments(parser)
+    parser.add_argument("--request-id", type=lambda t: int(t, 0), default=0x7E1)
+    parser.add_argument("--response-id", type=lambda t: int(t, 0), default=0x7E9)
+    args = parser.parse_args(argv)
+    args.can_filters = [{"can_id": args.request_id, "can_mask": 0x7FF, "extended": False}]
+    bus = can.cli.create_bus_from_namespace(args)
+    address = isotp.Address(
+        isotp.AddressingMode.Normal_11bits, txid=args.response_id, rxid=args.request_id
+    )
+    stack = isotp.CanStack(bus, address=address, params=isotp_params())
+    running = [True]
+
+    def on_signal(_signum: int, _frame: types.FrameType | None) -> None:
+        running[0] = False
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    stack.start()
+    print(f"echo ECU: 0x{args.request_id:03X} -> 0x{args.response_id:03X}", flush=True)
+    try:
+        while running[0]:
+            request = stack.recv(block=True, timeout=0.2)
+            if request is not None:
+                stack.send(ANSWERS.get(bytes(request), bytes([0x7F, request[0], 0x11])))
+    finally:
+        stack.stop()
+        bus.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
