@@ -4,8 +4,10 @@
 networks on the 18 training sets of ``sec5`` (the paper's split, Sec. 5.2; the data set is
 simulated when ``--data`` is not given), then on the two held-out sets measures
 
-1. the wall time of one ``OnlineClassifier.step`` (classify, eq. 10-11, and, adapting, eq. 9
-   until eq. 12 or the cap, then RLS) in microseconds, fixed and adaptive;
+1. the cost of one ``OnlineClassifier.step`` (classify, eq. 10-11, and, adapting, eq. 9
+   until eq. 12 or the cap, then RLS) in microseconds, fixed, adaptive and learning every
+   sample, for these networks and the shipped model, and the learning step with the
+   reference adaptation functions of ``rbf`` in the same run;
 2. the model's size in bytes with float32 and float64 parameters: the fixed network
    (centres, widths, weights) and what adaptation adds (off-line widths for the floor, the
    RLS covariance, the residual history);
@@ -22,13 +24,16 @@ import os
 import platform
 import statistics
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import scipy
 
+from service.classifier.model_io import default_model_path, load_model
 from service.classifier.online import OnlineClassifier
 from service.classifier.online import misclassified as count_misclassified
+from service.classifier.rbf import Array, WidthAdaptation
 from service.classifier.training import train_classifier
 from service.commands.train import paper_test_sets
 from simulator.datasets import Dataset, build_dataset, load_dataset
@@ -48,24 +53,66 @@ def parameter_bytes(classifier: OnlineClassifier, itemsize: int) -> tuple[int, i
     return fixed * itemsize, extra * itemsize
 
 
+def _with_reference_adaptation(classifier: OnlineClassifier) -> None:
+    """Make the classifier's network adapt by the readable reference functions
+    (``RBFClassifier.reference_adaptation``) instead of ``service.classifier.adaptation``."""
+    network = classifier.network
+
+    def adapt_one(x: Array, target: Array, z2: Array | None = None) -> WidthAdaptation:
+        widths, weights, covariance, report = network.reference_adaptation(x, target)
+        network.widths_, network.weights_, network.covariance_ = widths, weights, covariance
+        return report
+
+    network.adapt_one = adapt_one  # type: ignore[method-assign]
+
+
 def time_steps(
     classifier: OnlineClassifier,
     X: np.ndarray,
     adapt: bool,
     repeats: int,
     confident_learning: bool = True,
-) -> float:
-    """Median over ``repeats`` passes of the mean wall time of one step, in microseconds."""
-    per_sample = []
+    reference: bool = False,
+) -> tuple[float, float]:
+    """(CPU, wall) time of one step in microseconds: of ``repeats`` passes over ``X``, the
+    least thread CPU time per sample (what the step costs, whatever else the shared machine
+    runs) and the median wall time per sample."""
+    cpu, wall = [], []
     for _ in range(repeats):
         online = copy.deepcopy(classifier)
         online.adapt = adapt
         online.confident_learning = confident_learning
-        start = time.perf_counter_ns()
+        if reference:
+            _with_reference_adaptation(online)
+        start_cpu, start = time.thread_time_ns(), time.perf_counter_ns()
         for x in X:
             online.step(x)
-        per_sample.append((time.perf_counter_ns() - start) / len(X) / 1e3)
-    return statistics.median(per_sample)
+        wall.append((time.perf_counter_ns() - start) / len(X) / 1e3)
+        cpu.append((time.thread_time_ns() - start_cpu) / len(X) / 1e3)
+    return min(cpu), statistics.median(wall)
+
+
+@dataclass(frozen=True)
+class StepCosts:
+    """Microseconds per step (thread CPU time unless named wall)."""
+
+    fixed: float
+    adaptive: float
+    learning: float
+    learning_wall: float
+    reference: float
+
+
+def step_costs(classifier: OnlineClassifier, X: np.ndarray, repeats: int) -> StepCosts:
+    fixed, _ = time_steps(classifier, X, adapt=False, repeats=repeats)
+    adaptive, _ = time_steps(classifier, X, adapt=True, repeats=repeats)
+    learning, learning_wall = time_steps(
+        classifier, X, adapt=True, repeats=repeats, confident_learning=False
+    )
+    reference, _ = time_steps(
+        classifier, X, adapt=True, repeats=repeats, confident_learning=False, reference=True
+    )
+    return StepCosts(fixed, adaptive, learning, learning_wall, reference)
 
 
 def misclassified(
@@ -83,7 +130,7 @@ def misclassified(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", help="a sec5 data set (.npz); simulated if not given")
-    parser.add_argument("--repeats", type=int, default=5, help="timing passes (median)")
+    parser.add_argument("--repeats", type=int, default=5, help="timing passes")
     parser.add_argument("--out", type=Path, default=OUT, help="markdown file to write")
     parser.add_argument(
         "--no-sec6", action="store_true", help="do not simulate and score the Sec. 6 sets"
@@ -97,11 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     sec6_rows = []
     for n_hidden in SIZES:
         classifier = train_classifier(data, test_sets, n_hidden=n_hidden)
-        fixed_us = time_steps(classifier, test.X, adapt=False, repeats=args.repeats)
-        adaptive_us = time_steps(classifier, test.X, adapt=True, repeats=args.repeats)
-        learning_us = time_steps(
-            classifier, test.X, adapt=True, repeats=args.repeats, confident_learning=False
-        )
+        cost = step_costs(classifier, test.X, args.repeats)
         f32 = parameter_bytes(classifier, 4)
         f64 = parameter_bytes(classifier, 8)
         errors = (
@@ -109,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
             misclassified(classifier, test, True),
             misclassified(classifier, test, True, confident_learning=False),
         )
-        rows.append((n_hidden, fixed_us, adaptive_us, learning_us, f32, f64, errors))
+        rows.append((f"4:{n_hidden}:17", cost, f32, f64, errors))
         if n_hidden == SIZES[0] and not args.no_sec6:
             for name in SEC6_SETS:
                 other = build_dataset(name)
@@ -125,13 +168,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"n_h={n_hidden} on {name}: misclassified {sec6_rows[-1][2:]} of {len(other)}"
                 )
-        print(
-            f"n_h={n_hidden}: step {fixed_us:.0f} us fixed, {adaptive_us:.0f} us adaptive, "
-            f"{learning_us:.0f} us learning every sample; "
-            f"size fixed {f32[0]} B (f32) / {f64[0]} B (f64), +{f32[1]} / +{f64[1]} B to adapt; "
-            f"misclassified {errors[0]}/{len(test)} fixed, {errors[1]}/{len(test)} adaptive, "
-            f"{errors[2]}/{len(test)} adaptive learning every sample"
-        )
+        print(f"n_h={n_hidden}: {cost}; misclassified {errors} of {len(test)}")
+    shipped = load_model(default_model_path())
+    shipped_cost = step_costs(shipped, test.X, args.repeats)
+    shipped_name = (
+        f"shipped `{default_model_path().name}` "
+        f"(4:{shipped.network.centres_.shape[0]}:{len(shipped.network.classes_)})"
+    )
+    print(f"{shipped_name}: {shipped_cost}")
 
     lines = [
         "# Classifier benchmark",
@@ -139,31 +183,46 @@ def main(argv: list[str] | None = None) -> int:
         "Written by `python -m bench.classifier_bench` (do not edit by hand). Networks trained",
         "on the 18 training sets of `sec5` (seed 0, 2 % noise) with the default settings of",
         "docs/classifier.md; timed and scored on the paper's two held-out sets (26 -> 34 and",
-        f"34 -> 26 deg, {len(test)} samples). Step time: median of {args.repeats} passes of the",
-        "mean wall time of `OnlineClassifier.step` per sample (raw input, normalisation,",
-        "outputs, residuals, decision, and for the adaptive one eq. 9 + RLS). The default",
-        "adaptive classifier learns only from samples whose decided output reaches r_t, so",
-        "its mean is below the cost of a learning step; 'learning every sample' is that cost",
-        "(10 width epochs, eq. 12 is not met at sigma = 1e-5, plus one RLS update), the",
-        "budget to reserve per sample.",
+        f"34 -> 26 deg, {len(test)} samples), and the shipped model timed on the same samples.",
+        "",
+        "Step: `OnlineClassifier.step` per sample (raw input, normalisation, outputs,",
+        "residuals, decision, and adapting eq. 9 until eq. 12 + RLS). The default adaptive",
+        "classifier learns only from samples whose decided output reaches r_t, so its mean is",
+        "below the cost of a learning step; 'learning' learns every sample (10 width epochs,",
+        "eq. 12 is not met at sigma = 1e-5, plus one RLS update): the budget to reserve per",
+        "sample. Times are thread CPU time per sample, the least of "
+        f"{args.repeats} passes (the machine is shared:",
+        "CPU time leaves out the time other processes held the core); 'wall' is the median",
+        "wall time of the learning passes. 'reference' is the same learning step with the",
+        "adaptation done by the readable functions of `rbf` (`reference_adaptation`:",
+        "`adapt_widths`, then `rls_update`) instead of `service.classifier.adaptation`, in",
+        "the same run; both give the same numbers to rounding (tests/service/test_adaptation.py).",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPU(s), Python "
         f"{platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}; "
-        f"load average {os.getloadavg()[0]:.1f} when run (the machine is shared: figures are "
-        "upper bounds).",
+        f"load average {os.getloadavg()[0]:.1f} when run.",
         "",
-        "| n_h | step fixed [us] | step adaptive [us] | step learning every sample [us] "
-        "| fixed network f32 / f64 [B] "
-        "| + adaptation state f32 / f64 [B] | misclassified: fixed | adaptive "
-        "| adaptive, every sample learned |",
-        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| network | step fixed [us] | step adaptive [us] | step learning [us] "
+        "| learning, wall [us] | learning, reference adaptation [us] | reference / fast |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
-    for n_hidden, fixed_us, adaptive_us, learning_us, f32, f64, errors in rows:
+    timed = [(row[0], row[1]) for row in rows] + [(shipped_name, shipped_cost)]
+    for name, cost in timed:
         lines.append(
-            f"| {n_hidden} | {fixed_us:.0f} | {adaptive_us:.0f} | {learning_us:.0f} "
-            f"| {f32[0]} / {f64[0]} "
-            f"| {f32[1]} / {f64[1]} | {errors[0]}/{len(test)} | {errors[1]}/{len(test)} "
-            f"| {errors[2]}/{len(test)} |"
+            f"| {name} | {cost.fixed:.0f} | {cost.adaptive:.0f} | {cost.learning:.0f} "
+            f"| {cost.learning_wall:.0f} | {cost.reference:.0f} "
+            f"| {cost.reference / cost.learning:.1f} |"
+        )
+    lines += [
+        "",
+        "| network | fixed network f32 / f64 [B] | + adaptation state f32 / f64 [B] "
+        "| misclassified: fixed | adaptive | adaptive, every sample learned |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, _, f32, f64, errors in rows:
+        lines.append(
+            f"| {name} | {f32[0]} / {f64[0]} | {f32[1]} / {f64[1]} | {errors[0]}/{len(test)} "
+            f"| {errors[1]}/{len(test)} | {errors[2]}/{len(test)} |"
         )
     lines += [
         "",
@@ -171,9 +230,9 @@ def main(argv: list[str] | None = None) -> int:
         "Adapting adds the off-line widths (for the width floor), the RLS covariance",
         "(n_h x n_h, the bulk: it grows with the square of n_h) and the M x 17 residual",
         "history. The model file (`service/classifier/data/default_model.npz`) stores float64.",
-        "n_h = 300 is the size of the shipped service model; here it is trained like the",
-        "others (2 % noise per row), so its cost is the shipped model's but its misclassified",
-        "counts are not (that model is trained on period means: docs/classifier.md).",
+        "The 4:300:17 here is trained like the others (2 % noise per row); the shipped model",
+        "of that size is trained on period means (docs/classifier.md), so its misclassified",
+        "counts are not these.",
         "",
         "Misclassified: samples whose decided state is not the simulated one. 'adaptive' is",
         "the default (a sample is learned only when its decided output reaches r_t);",

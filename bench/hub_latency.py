@@ -171,16 +171,27 @@ class HubRig:
 
     def start_all(self) -> None:
         python = sys.executable
-        self.start("hub", [python, "-m", "can_remote", "-i", "virtual", "-c", "hub"]
-                   + ["-H", "127.0.0.1", "-p", str(self.port)])
+        self.start(
+            "hub",
+            [python, "-m", "can_remote", "-i", "virtual", "-c", "hub"]
+            + ["-H", "127.0.0.1", "-p", str(self.port)],
+        )
         deadline = time.monotonic() + 30
         while socket.socket().connect_ex(("127.0.0.1", self.port)) != 0:
             if time.monotonic() > deadline:
                 raise RuntimeError("the python-can-remote hub did not start")
             time.sleep(0.2)
         bin_dir = Path(python).parent
-        self.start("service", [str(bin_dir / "fdi-service"), "run", *self.bus_args(),
-                               "--state-dir", str(self.scratch / "state")])
+        self.start(
+            "service",
+            [
+                str(bin_dir / "fdi-service"),
+                "run",
+                *self.bus_args(),
+                "--state-dir",
+                str(self.scratch / "state"),
+            ],
+        )
         self.start("engine", [str(bin_dir / "engine-sim"), "run", *self.bus_args(), "--noise"])
         self.start("echo", [python, "-m", "bench.echo_ecu", *self.bus_args()])
 
@@ -241,8 +252,15 @@ def hub_run(count: int = 200, seed: int = 0) -> HubRun:
                 measure(echo, service, "warm-up", 20, seed)
                 comparisons = measure(echo, service, "idle", count, seed)
                 load = rig.start(
-                    "load", [sys.executable, "-m", "bench.bus_load", *rig.bus_args(),
-                             "--fps", str(LOAD_FPS)]
+                    "load",
+                    [
+                        sys.executable,
+                        "-m",
+                        "bench.bus_load",
+                        *rig.bus_args(),
+                        "--fps",
+                        str(LOAD_FPS),
+                    ],
                 )
                 time.sleep(2.0)
                 comparisons += measure(

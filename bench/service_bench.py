@@ -16,7 +16,11 @@ sampler, classifier adapting on every sample, DTC memory, OBD server) in one pro
 3. **detection latency**: simulated time from the fault's onset to the pending and the
    confirmed DTC, per fault family, with the shipped model and the default debouncing;
 4. **sampling**: the spread of the samples and the verdicts with the period mean (the
-   default) and with the latest value (docs/service.md says why the mean).
+   default) and with the latest value (docs/service.md says why the mean);
+5. **OBD latency against the transport's floor** (``bench.hub_latency``): ``fdi-service run``
+   and a minimal echo ECU (``bench.echo_ecu``) as separate processes on a python-can-remote
+   hub with the simulator at real time, one can-isotp tester timing both in turn, idle and
+   under 4,000 frames/s of other traffic (``bench.bus_load``); p50/p99 of both and their ratio.
 
 It prints the figures and writes them to ``docs/service-bench.md``.
 """
@@ -38,6 +42,7 @@ from typing import Any
 
 import can
 
+from bench.hub_latency import LOAD_FPS, HubRun, hub_run, nearest_rank
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
 from dbc.states import FaultFamily
@@ -210,8 +215,7 @@ class Latency:
     values_ms: list[float]
 
     def quantile(self, q: float) -> float:
-        ordered = sorted(self.values_ms)
-        return ordered[min(len(ordered) - 1, math.ceil(q * len(ordered)) - 1)]
+        return nearest_rank(self.values_ms, q)
 
 
 def latencies(rig: Rig, condition: str, count: int) -> list[Latency]:
@@ -338,6 +342,7 @@ def report(
     sampling: list[SamplingRun],
     settings: ServiceSettings,
     command: str,
+    hub: HubRun | None = None,
 ) -> str:
     lines = [
         "# Diagnostic service benchmark",
@@ -432,7 +437,44 @@ def report(
         "the debouncing has to absorb.",
         "",
     ]
+    if hub is not None:
+        lines += hub_section(hub)
     return "\n".join(lines)
+
+
+def hub_section(hub: HubRun) -> list[str]:
+    """The service against the echo ECU through the hub (bench.hub_latency)."""
+    lines = [
+        "## OBD answers against the transport's floor (python-can-remote hub)",
+        "",
+        "Separate processes on one python-can-remote hub: `engine-sim run --noise` at real",
+        "time, `fdi-service run` diagnosing its frames (a sample every 0.5 s, the shipped",
+        "model adapting), the echo ECU `python -m bench.echo_ecu` (can-isotp's `CanStack`,",
+        "canned answers of the same lengths, nothing else in its process) and, for the loaded",
+        f"rows, `python -m bench.bus_load --fps {LOAD_FPS:.0f}` (other IDs). One can-isotp",
+        "tester in the benchmark's process asks both ECUs in turn (order alternating, 0-10 ms",
+        "random pause); latency = the request's single frame handed to `bus.send` to the",
+        "first answer frame at the tester's Notifier (for `09 02` the first frame of the VIN).",
+        f"Every process's bus is opened with acceptance filters, which the hub applies. n = "
+        f"{len(hub.comparisons[0].echo_ms)} per request, ECU and condition.",
+        "",
+        "| condition | request | echo ECU p50 / p99 ms | fdi-service p50 / p99 ms "
+        "| ratio p50 / p99 |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for c in hub.comparisons:
+        e50, e99, s50, s99 = c.figures()
+        lines.append(
+            f"| {c.condition} | `{c.request.hex(' ')}` | {_ms(e50)} / {_ms(e99)} "
+            f"| {_ms(s50)} / {_ms(s99)} | {s50 / e50:.2f} / {s99 / e99:.2f} |"
+        )
+    lines += [
+        "",
+        f"The service while measured: {hub.service_status}.",
+        f"The load process: {hub.load_report or 'no report'}.",
+        "",
+    ]
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -440,7 +482,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=60_000, help="frames of the unpaced flood")
     parser.add_argument("--requests", type=int, default=200, help="OBD requests per kind")
     parser.add_argument("--no-write", action="store_true", help="print only")
+    parser.add_argument(
+        "--hub-only", action="store_true", help="only the hub comparison (section 5), printed"
+    )
     args = parser.parse_args(argv)
+    if args.hub_only:
+        print("\n".join(hub_section(hub_run(args.requests))))
+        return 0
     command = "python -m bench.service_bench"
     with tempfile.TemporaryDirectory() as scratch:
         rig = Rig(Path(scratch) / "flood")
@@ -464,7 +512,8 @@ def main(argv: list[str] | None = None) -> int:
         ]
         for run in sampling:
             print(run)
-        text = report(throughputs, idle + loaded, detections, sampling, rig.settings, command)
+        hub = hub_run(args.requests)
+        text = report(throughputs, idle + loaded, detections, sampling, rig.settings, command, hub)
     print(text)
     if not args.no_write:
         OUT.write_text(text, encoding="utf-8")
