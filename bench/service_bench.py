@@ -42,6 +42,7 @@ from typing import Any
 
 import can
 
+from bench.answer_path import answer_path_lines, answer_paths
 from bench.hub_latency import LOAD_FPS, HubRun, hub_run, nearest_rank
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
@@ -343,6 +344,7 @@ def report(
     settings: ServiceSettings,
     command: str,
     hub: HubRun | None = None,
+    paths: list[tuple[str, str, list[float]]] | None = None,
 ) -> str:
     lines = [
         "# Diagnostic service benchmark",
@@ -438,11 +440,11 @@ def report(
         "",
     ]
     if hub is not None:
-        lines += hub_section(hub)
+        lines += hub_section(hub, paths or [])
     return "\n".join(lines)
 
 
-def hub_section(hub: HubRun) -> list[str]:
+def hub_section(hub: HubRun, paths: list[tuple[str, str, list[float]]]) -> list[str]:
     """The service against the echo ECU through the hub (bench.hub_latency)."""
     lines = [
         "## OBD answers against the transport's floor (python-can-remote hub)",
@@ -474,6 +476,23 @@ def hub_section(hub: HubRun) -> list[str]:
         f"The load process: {hub.load_report or 'no report'}.",
         "",
     ]
+    if paths:
+        lines += [
+            "Where the service's time went: the answer path inside one process "
+            "(`python -m bench.answer_path`),",
+            "from the router's hand-off of a `01 0C` request frame to the first answer frame "
+            "at the send function,",
+            f"n = {len(paths[0][2])} each: the server as it is (its thread runs can-isotp's "
+            "`TransportLayerLogic`),",
+            "and can-isotp's threaded `TransportLayer` fed the same way (the server before: "
+            "relay thread, worker thread,",
+            "answering thread, worker again), with the process idle and with a thread "
+            "stepping the shipped classifier",
+            "back to back (every sample learned).",
+            "",
+            *answer_path_lines(paths),
+            "",
+        ]
     return lines
 
 
@@ -487,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     if args.hub_only:
-        print("\n".join(hub_section(hub_run(args.requests))))
+        print("\n".join(hub_section(hub_run(args.requests), answer_paths())))
         return 0
     command = "python -m bench.service_bench"
     with tempfile.TemporaryDirectory() as scratch:

@@ -1,22 +1,25 @@
 """One on-line adaptation step (eq. 9 until eq. 12, then RLS) in as few numpy calls as it takes.
 
-The step of ``rbf.RBFClassifier.adapt_widths`` + ``hidden_outputs`` + ``rls_update`` is a
-few dozen numpy operations on vectors of n_h = 60 numbers, each repeated for up to ten
-epochs: at that size a numpy call costs far more in dispatch than in arithmetic, so the
-step's time is the number of calls. This module computes the same numbers (to rounding; the
-tests compare it with the readable reference functions of ``rbf``) with fewer calls:
+The step of ``rbf.RBFClassifier.reference_adaptation`` (``adapt_widths``, then ``rls_update``
+at the new widths) is a few dozen numpy operations on vectors of n_h numbers, most of them
+repeated in each of up to ten epochs: at n_h = 60 a numpy call costs far more in dispatch than
+in arithmetic, so the step's time is its number of calls. This module computes the same
+numbers (to rounding; tests/service/test_adaptation.py compares the two on every path) with
+fewer calls:
 
-- the widths are descended in units of sqrt(4 alpha), v = rho / sqrt(4 alpha), in which eq. 9
-  reads v <- v + phi q (W' e) / v with q = z^2 / rho^2 (the constant 4 alpha folds away);
-- the error e = t - W phi (eq. 7, 8) is one product of [-W, t] with [phi, 1], and W' e one
-  of [-W'W, W't] with it;
-- eq. 12 (max |dJ/d rho_i| <= sigma) is first screened by the squared norm of the step,
-  max_i |g_i| <= s implies |g|^2 <= n s^2, so the exact maximum is only taken when it may hold;
-- the accepted epoch's phi and e are kept (two buffers in turn) for the RLS, which then needs
-  no second pass through eq. 5-7;
-- the RLS covariance update P - k (P phi)' with k = P phi / d is written as P - a a' with
-  a = P phi / sqrt(d), which is symmetric by construction, so the explicit symmetrisation of
-  ``rls_update`` is not needed; trace(P) after the update is (trace(P) - a'a) / lambda.
+- the widths descend in units of sqrt(4 alpha), v = rho / sqrt(4 alpha), in which eq. 9 reads
+  v <- v + phi q (W' e) / v with q = z^2 / rho^2: the constant 4 alpha folds away;
+- -e = W phi - t (eq. 7, 8) is one product of [W, -t] with [phi, 1], and W' e one product of
+  [-W'W, W't] with it;
+- the epochs run without any test, each keeping its trial widths, its [phi, 1] and its step;
+  afterwards J of every epoch is one product, and the cost test (an epoch that raises J ends
+  the descent), the floor and ceiling and eq. 12 (max |dJ/d rho_i| <= sigma) are each a few
+  calls over all epochs, which give the epoch where Fig. 4's loop stops. Only if a trial up
+  to there left the floor or ceiling is the descent redone epoch by epoch with clipping
+  (``_Descent.clipped``, as ``adapt_widths``);
+- the RLS covariance update P - k (P phi)' with k = P phi / d is P - a a' with
+  a = P phi / sqrt(d), exactly symmetric, so the symmetrisation of ``rls_update`` has nothing
+  to do; its trace is (trace(P) - a'a) / lambda before the cap.
 """
 
 from __future__ import annotations
