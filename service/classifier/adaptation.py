@@ -37,9 +37,13 @@ AdaptationResult = tuple[Array, Array, Array, int, bool, float, float, float]
 """(widths, weights, covariance, iterations, converged, max |dJ/d rho|, J before, J after)."""
 
 
-def all_finite(values: Array) -> bool:
-    """Whether every element is finite; the sum says so unless it overflows (then look)."""
-    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
+def all_finite(*arrays: Array) -> bool:
+    """Whether every element of the arrays is finite: their sum says so unless it overflows
+    (then each is looked at)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        if math.isfinite(sum(float(a.sum()) for a in arrays)):
+            return True
+    return all(bool(np.isfinite(a).all()) for a in arrays)
 
 
 def adapt_step(

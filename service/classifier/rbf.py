@@ -398,7 +398,7 @@ class RBFClassifier:
             report = WidthAdaptation(iterations, converged, peak, before, after)
         else:
             widths, weights, covariance, report = self.reference_adaptation(x, target)
-        if not (all_finite(widths) and all_finite(weights) and all_finite(covariance)):
+        if not all_finite(widths, weights, covariance):
             raise FloatingPointError("adaptation produced non-finite parameters; not applied")
         self.widths_, self.weights_, self.covariance_ = widths, weights, covariance
         return report

@@ -11,6 +11,7 @@ import copy
 import numpy as np
 import pytest
 
+from service.classifier.adaptation import all_finite
 from service.classifier.online import OnlineClassifier
 from service.classifier.rbf import RBFClassifier, WidthAdaptation
 from service.classifier.training import train_classifier
@@ -158,3 +159,21 @@ def test_online_steps_match_the_reference_on_real_data(which, shipped, sec5):
         if not got.unknown and reference.adapt:
             _reference_step(ref_net, reference.normaliser.normalise(x), target)
         _assert_same(fast.network, ref_net, rtol=1e-9)
+
+
+def test_non_finite_result_is_refused_and_changes_nothing():
+    X, y = _blobs()
+    net = RBFClassifier(n_hidden=12, random_state=1).fit(X, y)
+    net.weights_ = net.weights_ * 1e306  # the error and the RLS update overflow
+    before = [net.widths_.copy(), net.weights_.copy(), net.covariance_.copy()]
+    with np.errstate(all="ignore"), pytest.raises(FloatingPointError, match="not applied"):
+        net.adapt_one(X[0], np.eye(3)[1])
+    for old, new in zip(before, [net.widths_, net.weights_, net.covariance_], strict=True):
+        np.testing.assert_array_equal(old, new)
+
+
+def test_all_finite_looks_at_the_elements_when_the_sum_overflows():
+    big = np.full(4, 1e308)
+    assert all_finite(big, big)  # the sum overflows, every element is finite
+    assert not all_finite(big, np.array([1.0, np.nan]))
+    assert not all_finite(np.array([np.inf, -np.inf]))
