@@ -355,7 +355,8 @@ def report(
         "`virtual` bus with one `can.Notifier`, all in one Python process.",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores (shared with other work while",
-        f"measured), Python {platform.python_version()}, python-can {can.__version__}.",
+        f"measured: load average {os.getloadavg()[0]:.1f} at the end of the run), Python "
+        f"{platform.python_version()}, python-can {can.__version__}.",
         "",
         "## Sensor frames decoded",
         "",
@@ -532,7 +533,10 @@ def main(argv: list[str] | None = None) -> int:
         for run in sampling:
             print(run)
         hub = hub_run(args.requests)
-        text = report(throughputs, idle + loaded, detections, sampling, rig.settings, command, hub)
+        paths = answer_paths()
+        text = report(
+            throughputs, idle + loaded, detections, sampling, rig.settings, command, hub, paths
+        )
     print(text)
     if not args.no_write:
         OUT.write_text(text, encoding="utf-8")

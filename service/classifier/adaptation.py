@@ -9,10 +9,11 @@ fewer calls:
 
 - the widths descend in units of sqrt(4 alpha), v = rho / sqrt(4 alpha), in which eq. 9 reads
   v <- v + phi q (W' e) / v with q = z^2 / rho^2: the constant 4 alpha folds away;
-- -e = W phi - t (eq. 7, 8) is one product of [W, -t] with [phi, 1], and W' e one product of
-  [-W'W, W't] with it;
+- no product of two matrices (at n_h = 300 a threaded BLAS product costs milliseconds on a
+  busy machine); every product is a matrix times a vector but the RLS's a a';
+- -e = W phi - t (eq. 7, 8) is one product of [W, -t] with [phi, 1] (and W' e one more);
 - the epochs run without any test, each keeping its trial widths, its [phi, 1] and its step;
-  afterwards J of every epoch is one product, and the cost test (an epoch that raises J ends
+  afterwards J of every epoch is one call, and the cost test (an epoch that raises J ends
   the descent), the floor and ceiling and eq. 12 (max |dJ/d rho_i| <= sigma) are each a few
   calls over all epochs, which give the epoch where Fig. 4's loop stops. Only if a trial up
   to there left the floor or ceiling is the descent redone epoch by epoch with clipping
@@ -80,7 +81,7 @@ def adapt_step(
     descent = _Descent(
         neg_zc=z2 / (-(scale * scale)),  # -z^2 / (4 alpha)
         neg_error_map=neg_error_map,
-        back_map=dot(-weights.T, neg_error_map),
+        weights=weights,
         low_v=initial_widths * (width_floor_ratio / scale),
         high_v=initial_widths * (width_ceiling_ratio / scale),
         # eq. 12 on the step g = alpha * dJ/d rho / sqrt(4 alpha)
@@ -132,7 +133,7 @@ class _Descent:
         *,
         neg_zc: Array,
         neg_error_map: Array,
-        back_map: Array,
+        weights: Array,
         low_v: Array,
         high_v: Array,
         tolerance: float,
@@ -140,7 +141,7 @@ class _Descent:
     ) -> None:
         self.neg_zc = neg_zc
         self.neg_error_map = neg_error_map
-        self.back_map = back_map
+        self.weights = weights
         self.low_v = low_v
         self.high_v = high_v
         self.tolerance = tolerance
@@ -156,10 +157,10 @@ class _Descent:
         neg_error = np.dot(self.neg_error_map, ext)
         return ext, neg_q, neg_error, float(np.dot(neg_error, neg_error))
 
-    def step_of(self, ext: Array, neg_q: Array, v: Array) -> Array:
-        """g of eq. 9 as v - g: -q phi (W' e) / v."""
+    def step_of(self, ext: Array, neg_q: Array, neg_error: Array, v: Array) -> Array:
+        """The step of eq. 9 as v + step: phi (-q) (W'(-e)) / v = phi q (W' e) / v."""
         step = ext[: v.shape[0]] * neg_q
-        step *= np.dot(self.back_map, ext)
+        step *= np.dot(neg_error, self.weights)
         step /= v
         return step
 
@@ -172,31 +173,34 @@ class _Descent:
         multiply, divide, exp, dot = np.multiply, np.divide, np.exp, np.dot
         n = v0.shape[0]
         m = self.max_iterations
-        neg_zc, back_map = self.neg_zc, self.back_map
+        neg_zc, neg_error_map, weights = self.neg_zc, self.neg_error_map, self.weights
         trials = np.empty((m + 1, n))
         steps = np.empty((m + 1, n))
         exts = np.empty((m + 1, n + 1))
+        neg_errors = np.empty((m + 1, neg_error_map.shape[0]))
         exts[:, n] = 1.0
         trials[0] = v0
         trial_rows, step_rows, ext_rows = list(trials), list(steps), list(exts)
+        error_rows = list(neg_errors)
         phi_rows = list(exts[:, :n])  # first in the row: aligned for the vector loops of exp
-        v2, neg_q, back = np.empty(n), np.empty(n), np.empty(n)
+        v2, neg_q, neg_back = np.empty(n), np.empty(n), np.empty(n)
         v, step = trial_rows[0], step_rows[0]
         with np.errstate(all="ignore"):  # epochs past the stop may run wild; they are unused
             for k in range(m + 1):
                 if k:
                     v = trial_rows[k]
-                    np.subtract(trial_rows[k - 1], step, v)  # eq. 9
+                    np.add(trial_rows[k - 1], step, v)  # eq. 9
                 multiply(v, v, v2)
                 divide(neg_zc, v2, neg_q)
                 phi = phi_rows[k]
                 exp(neg_q, phi)
-                dot(back_map, ext_rows[k], back)  # W' e
+                neg_error = error_rows[k]
+                dot(neg_error_map, ext_rows[k], neg_error)  # -e
+                dot(neg_error, weights, neg_back)  # -W' e
                 step = step_rows[k]
                 multiply(phi, neg_q, step)
-                multiply(step, back, step)
+                multiply(step, neg_back, step)
                 divide(step, v, step)
-        neg_errors = dot(exts, self.neg_error_map.T)
         costs = np.einsum("ij,ij->i", neg_errors, neg_errors).tolist()  # eq. 8 per epoch
         tried = next((k for k in range(1, m + 1) if costs[k] > costs[k - 1]), m)
         iterations = tried - 1 if tried and costs[tried] > costs[tried - 1] else tried
@@ -226,16 +230,16 @@ class _Descent:
         v = v0
         ext, neg_q, neg_error, cost = self.evaluate(v)
         cost_before = cost
-        step = self.step_of(ext, neg_q, v)
+        step = self.step_of(ext, neg_q, neg_error, v)
         iterations = 0
         converged = False
         for _ in range(self.max_iterations):
-            trial = np.minimum(np.maximum(v - step, self.low_v), self.high_v)  # eq. 9
+            trial = np.minimum(np.maximum(v + step, self.low_v), self.high_v)  # eq. 9
             trial_ext, trial_neg_q, trial_neg_error, trial_cost = self.evaluate(trial)
             if trial_cost > cost:
                 break
             v, ext, neg_error, cost = trial, trial_ext, trial_neg_error, trial_cost
-            step = self.step_of(ext, trial_neg_q, v)
+            step = self.step_of(ext, trial_neg_q, neg_error, v)
             iterations += 1
             if float(np.abs(step).max()) <= self.tolerance:  # eq. 12
                 converged = True
