@@ -1,11 +1,11 @@
 """A minimal OBD-II ECU that answers canned bytes: the transport's floor for bench.service_bench.
 
 ``python -m bench.echo_ecu -i remote -c ws://127.0.0.1:54701/ [--request-id 0x7E1]`` answers
-``01 0C``, ``03`` and ``09 02`` with fixed answers of the lengths the service gives (single
-frames, and a 20-byte multi-frame VIN) through can-isotp's own ``CanStack`` on a python-can
-bus: the standard stack used the plainest way, with nothing else in the process. The bus is
-opened with acceptance filters for its request ID (on a python-can-remote hub they apply in
-the hub), as any ECU would.
+``01 0C``, ``03`` and ``09 02`` with fixed answers shaped as the service's (single frames,
+and the 20-byte VIN in a first and two consecutive frames) through can-isotp's own
+``CanStack`` on a python-can bus: the standard stack used the plainest way, with nothing
+else in the process. The bus is opened with acceptance filters for its request ID (on a
+python-can-remote hub they apply in the hub), as any ECU would.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from service.bus.obd_server import isotp_params
 
 ANSWERS = {
     b"\x01\x0c": bytes.fromhex("410c1a04"),
-    b"\x03": bytes.fromhex("4301 0106".replace(" ", "")),
+    b"\x03": bytes.fromhex("43010106"),
     b"\x09\x02": bytes.fromhex("490201") + b"WF0XXXGCDX1234567",
 }
 
