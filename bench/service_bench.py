@@ -16,7 +16,11 @@ sampler, classifier adapting on every sample, DTC memory, OBD server) in one pro
 3. **detection latency**: simulated time from the fault's onset to the pending and the
    confirmed DTC, per fault family, with the shipped model and the default debouncing;
 4. **sampling**: the spread of the samples and the verdicts with the period mean (the
-   default) and with the latest value (docs/service.md says why the mean).
+   default) and with the latest value (docs/service.md says why the mean);
+5. **OBD latency against the transport's floor** (``bench.hub_latency``): ``fdi-service run``
+   and a minimal echo ECU (``bench.echo_ecu``) as separate processes on a python-can-remote
+   hub with the simulator at real time, one can-isotp tester timing both in turn, idle and
+   under 4,000 frames/s of other traffic (``bench.bus_load``); p50/p99 of both and their ratio.
 
 It prints the figures and writes them to ``docs/service-bench.md``.
 """
@@ -38,6 +42,8 @@ from typing import Any
 
 import can
 
+from bench.answer_path import answer_path_lines, answer_paths
+from bench.hub_latency import LOAD_FPS, HubRun, hub_run, nearest_rank
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
 from dbc.states import FaultFamily
@@ -210,8 +216,7 @@ class Latency:
     values_ms: list[float]
 
     def quantile(self, q: float) -> float:
-        ordered = sorted(self.values_ms)
-        return ordered[min(len(ordered) - 1, math.ceil(q * len(ordered)) - 1)]
+        return nearest_rank(self.values_ms, q)
 
 
 def latencies(rig: Rig, condition: str, count: int) -> list[Latency]:
@@ -338,6 +343,8 @@ def report(
     sampling: list[SamplingRun],
     settings: ServiceSettings,
     command: str,
+    hub: HubRun | None = None,
+    paths: list[tuple[str, str, list[float]]] | None = None,
 ) -> str:
     lines = [
         "# Diagnostic service benchmark",
@@ -348,7 +355,8 @@ def report(
         "`virtual` bus with one `can.Notifier`, all in one Python process.",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores (shared with other work while",
-        f"measured), Python {platform.python_version()}, python-can {can.__version__}.",
+        f"measured: load average {os.getloadavg()[0]:.1f} at the end of the run), Python "
+        f"{platform.python_version()}, python-can {can.__version__}.",
         "",
         "## Sensor frames decoded",
         "",
@@ -432,7 +440,83 @@ def report(
         "the debouncing has to absorb.",
         "",
     ]
+    if hub is not None:
+        lines += hub_section(hub, paths or [])
     return "\n".join(lines)
+
+
+def hub_section(hub: HubRun, paths: list[tuple[str, str, list[float]]]) -> list[str]:
+    """The service against the echo ECU through the hub (bench.hub_latency)."""
+    lines = [
+        "## OBD answers against the transport's floor (python-can-remote hub)",
+        "",
+        "Separate processes on one python-can-remote hub: `engine-sim run --noise` at real",
+        "time, `fdi-service run` diagnosing its frames (a sample every 0.5 s, the shipped",
+        "model adapting), the echo ECU `python -m bench.echo_ecu` (can-isotp's `CanStack`,",
+        "canned answers shaped as the service's, nothing else in its process) and, for the loaded",
+        f"rows, `python -m bench.bus_load --fps {LOAD_FPS:.0f}` (other IDs). One can-isotp",
+        "tester in the benchmark's process asks both ECUs in turn (order alternating, 0-10 ms",
+        "random pause); latency = the request's single frame handed to `bus.send` to the",
+        "first answer frame at the tester's Notifier (for `09 02` the first frame of the VIN).",
+        f"Every process's bus is opened with acceptance filters, which the hub applies. n = "
+        f"{len(hub.comparisons[0].echo_ms)} per request, ECU and condition.",
+        "",
+        "| condition | request | echo ECU p50 / p99 ms | fdi-service p50 / p99 ms "
+        "| ratio p50 / p99 |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for c in hub.comparisons:
+        e50, e99, s50, s99 = c.figures()
+        lines.append(
+            f"| {c.condition} | `{c.request.hex(' ')}` | {_ms(e50)} / {_ms(e99)} "
+            f"| {_ms(s50)} / {_ms(s99)} | {s50 / e50:.2f} / {s99 / e99:.2f} |"
+        )
+    lines += [
+        "",
+        f"The service while measured: {hub.service_status}.",
+        f"The load process: {hub.load_report or 'no report'}.",
+        "",
+        "What was in the service's way, and what was done (docs/service.md, threads):",
+        "",
+        "- *Other traffic*: the service filtered its frames with `bus.set_filters` after",
+        "  opening the bus, which on a remote bus filters in the client: every frame of the",
+        "  4,000/s crossed the websocket and was parsed in the service's Notifier thread.",
+        "  `fdi-service run` now opens the bus with `can_filters`, which the hub applies",
+        "  ('ignored_frames' above: what still reaches the process).",
+        "- *Thread hand-offs*: can-isotp's threaded `TransportLayer` passed each request",
+        "  through a relay thread and a worker thread to the answering thread and the answer",
+        "  back to the worker, four wake-ups each waiting for the GIL; the answering thread",
+        "  now runs can-isotp's state machine (`TransportLayerLogic`) itself: one hand-off",
+        "  (the table below).",
+        "- *The GIL against the diagnosis thread*: it holds the GIL for at most one classifier",
+        "  step (docs/classifier-bench.md), twice a second; numpy's larger operations release",
+        "  it. The table's 'diagnosis thread busy' rows are the worst case, a step back to back.",
+        "- *The Notifier*: one thread for every listener; with the filters in the hub it sees",
+        "  only the 150 sensor frames/s and the OBD requests.",
+        "",
+        "On a shared 2-core machine the tails (p99) of both ECUs are the scheduler's: every",
+        "process of the run (hub, simulator, service, echo ECU, load, tester) competes with",
+        "the other work for the cores (load average in the header).",
+        "",
+    ]
+    if paths:
+        lines += [
+            "Where the service's time went: the answer path inside one process "
+            "(`python -m bench.answer_path`),",
+            "from the router's hand-off of a `01 0C` request frame to the first answer frame "
+            "at the send function,",
+            f"n = {len(paths[0][2])} each: the server as it is (its thread runs can-isotp's "
+            "`TransportLayerLogic`),",
+            "and can-isotp's threaded `TransportLayer` fed the same way (the server before: "
+            "relay thread, worker thread,",
+            "answering thread, worker again), with the process idle and with a thread "
+            "stepping the shipped classifier",
+            "back to back (every sample learned).",
+            "",
+            *answer_path_lines(paths),
+            "",
+        ]
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -440,7 +524,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=60_000, help="frames of the unpaced flood")
     parser.add_argument("--requests", type=int, default=200, help="OBD requests per kind")
     parser.add_argument("--no-write", action="store_true", help="print only")
+    parser.add_argument(
+        "--hub-only", action="store_true", help="only the hub comparison (section 5), printed"
+    )
     args = parser.parse_args(argv)
+    if args.hub_only:
+        print("\n".join(hub_section(hub_run(args.requests), answer_paths())))
+        return 0
     command = "python -m bench.service_bench"
     with tempfile.TemporaryDirectory() as scratch:
         rig = Rig(Path(scratch) / "flood")
@@ -464,7 +554,11 @@ def main(argv: list[str] | None = None) -> int:
         ]
         for run in sampling:
             print(run)
-        text = report(throughputs, idle + loaded, detections, sampling, rig.settings, command)
+        hub = hub_run(args.requests)
+        paths = answer_paths()
+        text = report(
+            throughputs, idle + loaded, detections, sampling, rig.settings, command, hub, paths
+        )
     print(text)
     if not args.no_write:
         OUT.write_text(text, encoding="utf-8")
