@@ -184,7 +184,7 @@ def _table(
 def real_service_runs(quick: bool) -> list[str]:
     """The shipped model in the real service at 30 deg (see the module docstring)."""
     lines = [
-        "## The real service, shipped model, 30 deg",
+        "## The real service, shipped (residual) model, 30 deg",
         "",
         "Simulator and service on a python-can virtual bus (`bench.service_bench.detection`), "
         f"fault from t = {ONSET_S:g} s, {RUN_S:g} s each, default debouncing.",
