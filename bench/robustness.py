@@ -27,8 +27,10 @@ Per cell: confirmed with the right DTC or not, time from onset to confirmation, 
 samples after it that name the right family and the right Table 1 size class (for a size
 between two Table 1 sizes either neighbour counts), the reported size's error; fault-free:
 pending and confirmed DTCs per hour (counted after the learning phase, in every
-configuration alike). Tasks (one per operating condition) run in worker processes;
-results do not depend on their number.
+configuration alike). Each engine's pass through the pipeline is a task for a worker process;
+results do not depend on their number, nor on where they run: ``--scheduler tcp://HOST:8786``
+runs the engines on a Dask distributed cluster instead of local processes (the ``dask``
+extra), with the same results (tests/bench/test_robustness.py compares the two).
 """
 
 from __future__ import annotations
@@ -38,8 +40,9 @@ import copy
 import os
 import platform
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -344,7 +347,7 @@ def run_engines(
     runs: Sequence[EngineRun],
     duration_s: float,
     configs: Sequence[str] = CONFIGS,
-    pool: ProcessPoolExecutor | None = None,
+    pool: Executor | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> list[dict[str, Trace]]:
     """Every configuration's trace for each run: the frames simulated in batches, sampled,
@@ -503,6 +506,56 @@ def init_models(raw_path: str, residual_path: str) -> None:
     _MODELS = Models(load_model(raw_path), load_model(residual_path))
 
 
+def init_models_from_bytes(raw: bytes, residual: bytes) -> None:
+    """:func:`init_models` from the files' contents (a remote worker sees no local file)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        raw_path, residual_path = Path(tmp) / "raw.npz", Path(tmp) / "residual.npz"
+        raw_path.write_bytes(raw)
+        residual_path.write_bytes(residual)
+        init_models(str(raw_path), str(residual_path))
+
+
+@contextmanager
+def open_executor(
+    workers: int, scheduler: str | None, raw_path: Path, residual_path: Path
+) -> Iterator[Executor]:
+    """Local worker processes, or the workers of a Dask distributed cluster at ``scheduler``
+    (``tcp://HOST:8786``; needs the ``dask`` extra), each given the models. Results are the
+    same whatever runs them: every engine's job is a pure function of its inputs, and the
+    results come back in submission order."""
+    if scheduler is None:
+        with ProcessPoolExecutor(
+            workers, initializer=init_models, initargs=(str(raw_path), str(residual_path))
+        ) as pool:
+            yield pool
+        return
+    with dask_executor(scheduler, raw_path.read_bytes(), residual_path.read_bytes()) as pool:
+        yield pool
+
+
+@contextmanager
+def dask_executor(address: object, raw: bytes, residual: bytes) -> Iterator[Executor]:
+    """A concurrent.futures executor on a Dask cluster (a scheduler address or a
+    ``distributed.LocalCluster``) whose workers, also those that join later, hold the
+    models."""
+    try:
+        from distributed import Client, WorkerPlugin
+    except ImportError:
+        raise SystemExit(
+            "--scheduler needs Dask: pip install 'airpath-fdi[dask]' (dask[distributed])"
+        ) from None
+
+    class _Models(WorkerPlugin):
+        def setup(self, worker: object) -> None:
+            init_models_from_bytes(raw, residual)
+
+    with Client(address) as client:
+        client.register_plugin(_Models(), name="airpath-fdi-models")
+        yield client.get_executor()
+
+
 def _models() -> Models:
     if _MODELS is None:
         raise RuntimeError("worker not initialised with the models")
@@ -542,7 +595,7 @@ def grid_cells(
     grid: Sequence[Condition],
     cases: Sequence[FaultCase] | None = None,
     configs: Sequence[str] = CONFIGS,
-    pool: ProcessPoolExecutor | None = None,
+    pool: Executor | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> list[Cell]:
     """Every fault case (default: all) on every condition, in every configuration."""
@@ -559,7 +612,7 @@ def grid_cells(
 def drive_cells(
     drives: Sequence[Condition],
     duration_s: float,
-    pool: ProcessPoolExecutor | None = None,
+    pool: Executor | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> list[Cell]:
     """The fault-free drives (counted after the learning phase, ``ONSET_S``)."""
@@ -575,7 +628,7 @@ def drive_cells(
 
 def slow_leaks(
     slow: Sequence[Condition],
-    pool: ProcessPoolExecutor | None = None,
+    pool: Executor | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> list[SlowLeak]:
     """A leak growing from 0 to 20 % over 10 minutes from ``ONSET_S``: its size when its
@@ -832,7 +885,13 @@ def report(
         "Generated by `python -m bench.robustness"
         + (" --quick" if args.quick else "")
         + f" --seed {args.seed}` "
-        f"({wall_s:.0f} s wall, {args.workers} worker processes, {platform.python_version()}, "
+        f"({wall_s:.0f} s wall, "
+        + (
+            f"Dask cluster {args.scheduler}"
+            if args.scheduler
+            else f"{args.workers} worker processes"
+        )
+        + f", {platform.python_version()}, "
         f"{platform.machine()}). What it runs: the module docstring of `bench/robustness.py`.",
         "",
         f"- raw model: {raw_origin}",
@@ -904,7 +963,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--quick", action="store_true", help="a reduced grid, printed only")
     parser.add_argument("--seed", type=int, default=0, help="training data seed (0)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, help="local worker processes"
+    )
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the engines on a Dask distributed cluster (tcp://HOST:8786) instead",
+    )
     parser.add_argument("--residual-model", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=None, help=f"report file (default {OUT})")
     args = parser.parse_args(argv)
@@ -934,9 +1000,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             Path(tmp), args.seed, args.residual_model
         )
         with (
-            ProcessPoolExecutor(
-                args.workers, initializer=init_models, initargs=(str(raw_path), str(residual_path))
-            ) as pool,
+            open_executor(args.workers, args.scheduler, raw_path, residual_path) as pool,
             tqdm(total=total, desc="robustness", unit="engine") as bar,
         ):
             cells = grid_cells(grid, pool=pool, progress=bar.update)

@@ -52,3 +52,25 @@ def test_adaptive_is_never_worse_than_fixed(cells: list[robustness.Cell]) -> Non
         adaptive = by[(condition, case, "residual-adaptive")]
         if cell.confirmed_after_s is not None:
             assert adaptive.confirmed_after_s is not None
+
+
+def test_a_sweep_on_a_dask_cluster_equals_the_local_run() -> None:
+    """The same cells, byte for byte, from a LocalCluster of two worker processes as from
+    the engines run here one after the other."""
+    distributed = pytest.importorskip("distributed")  # the test extra installs it
+    import json
+    from dataclasses import asdict
+
+    cases = [c for c in robustness.fault_cases() if c.label in ("none", "leak-10", "egr-60-closed")]
+    grid = (robustness.Condition("PID sine 2.0-3.8 krpm", "pid", "pid:sine:2.0:3.8:30"),)
+    raw, residual = default_model_path("raw"), default_model_path("residual")
+    robustness.init_models(str(raw), str(residual))
+    local = robustness.grid_cells(grid, cases)
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster,
+        robustness.dask_executor(cluster, raw.read_bytes(), residual.read_bytes()) as pool,
+    ):
+        remote = robustness.grid_cells(grid, cases, pool=pool)
+    as_json = [json.dumps([asdict(c) for c in cells], sort_keys=True) for cells in (local, remote)]
+    assert as_json[0] == as_json[1]
+    assert len(local) == len(cases) * len(robustness.CONFIGS)
