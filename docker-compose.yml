@@ -14,7 +14,11 @@
 #
 # Simulator options (fault, noise, speed) through SIM_ARGS, e.g.
 #       SIM_ARGS="--noise --fault pressure-sensor:1.2@30s" docker compose up -d
-name: airpath-fdi
+#
+# One file for Docker Compose v2 (`docker compose`) and Debian's docker-compose 1.29: only
+# what both accept (no top-level `name:`, which 1.29 rejects; the project is named after the
+# directory, or -p NAME). scripts/docker/stack-test.sh runs it in CI with docker-compose 1.29.
+# Health checks every FDI_HEALTH_INTERVAL (default 30s; CI uses less to finish sooner).
 
 x-image: &image
   image: airpath-fdi:latest
@@ -40,7 +44,7 @@ services:
     healthcheck:
       test: ["CMD", "python", "-c",
              "import can; can.Bus(interface='remote', channel='ws://127.0.0.1:54701/').shutdown()"]
-      interval: 30s
+      interval: ${FDI_HEALTH_INTERVAL:-30s}
       timeout: 10s
       start_period: 10s
 
@@ -50,7 +54,7 @@ services:
     command: engine-sim run ${SIM_ARGS:---noise --fault egr:1.0@60s}
     healthcheck:
       test: ["CMD", "fdi-healthcheck", "--frame-id", "0x120", "--timeout", "5"]
-      interval: 30s
+      interval: ${FDI_HEALTH_INTERVAL:-30s}
       timeout: 10s
       start_period: 30s
 
@@ -60,7 +64,13 @@ services:
     command: fdi-service -v run ${SERVICE_ARGS:-}
     volumes:
       - fdi-state:/var/lib/airpath-fdi
-    # Healthy = its 0x3D0 fault frame is on the bus (the image's HEALTHCHECK).
+    # Healthy = its 0x3D0 fault frame is on the bus (the image's HEALTHCHECK, made explicit
+    # here for its interval).
+    healthcheck:
+      test: ["CMD", "fdi-healthcheck", "--frame-id", "0x3D0", "--timeout", "5"]
+      interval: ${FDI_HEALTH_INTERVAL:-30s}
+      timeout: 10s
+      start_period: 30s
 
   scan:
     <<: *on-bus
