@@ -18,7 +18,8 @@
 # One file for Docker Compose v2 (`docker compose`) and Debian's docker-compose 1.29: only
 # what both accept (no top-level `name:`, which 1.29 rejects; the project is named after the
 # directory, or -p NAME). scripts/docker/stack-test.sh runs it in CI with docker-compose 1.29.
-# Health checks every FDI_HEALTH_INTERVAL (default 30s; CI uses less to finish sooner).
+# Health checks every FDI_HEALTH_INTERVAL (default 30s; CI uses less to finish sooner), each
+# given FDI_HEALTH_TIMEOUT (default 10s; more under emulation).
 
 x-image: &image
   image: airpath-fdi:latest
@@ -45,7 +46,7 @@ services:
       test: ["CMD", "python", "-c",
              "import can; can.Bus(interface='remote', channel='ws://127.0.0.1:54701/').shutdown()"]
       interval: ${FDI_HEALTH_INTERVAL:-30s}
-      timeout: 10s
+      timeout: ${FDI_HEALTH_TIMEOUT:-10s}
       start_period: 10s
 
   simulator:
@@ -55,7 +56,7 @@ services:
     healthcheck:
       test: ["CMD", "fdi-healthcheck", "--frame-id", "0x120", "--timeout", "5"]
       interval: ${FDI_HEALTH_INTERVAL:-30s}
-      timeout: 10s
+      timeout: ${FDI_HEALTH_TIMEOUT:-10s}
       start_period: 30s
 
   service:
@@ -69,7 +70,7 @@ services:
     healthcheck:
       test: ["CMD", "fdi-healthcheck", "--frame-id", "0x3D0", "--timeout", "5"]
       interval: ${FDI_HEALTH_INTERVAL:-30s}
-      timeout: 10s
+      timeout: ${FDI_HEALTH_TIMEOUT:-10s}
       start_period: 30s
 
   scan:

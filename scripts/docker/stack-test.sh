@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The compose stack for real, on this host's Docker (scripts/docker/provision.sh first):
 # builds the image, brings up hub + simulator + service with hub.env (the hub profile: the
-# parts meet on a python-can-remote hub, since this kernel has no CAN), waits until all three
-# are healthy, and checks with `obd-scan dtc --json` in a container of its own that the
+# parts meet on a python-can-remote hub, since this kernel has no CAN) -- or, with
+# STACK_BUS=socketcan, simulator + service on the host's network and its vcan0 (as in the
+# SocketCAN VM, scripts/vm/docker-in-vm.sh) --, waits until they are healthy, and checks with `obd-scan dtc --json` in a container of its own that the
 # simulator's fault (EGR stuck, SIM_ARGS) is the service's confirmed DTC (P0401). Then the
 # simulator is stopped and the service container *recreated* (a new container, so only the
 # state volume can carry the DTC over) and the DTC must still be there. Then everything stops
@@ -14,6 +15,9 @@
 #                  "docker compose" for Compose v2)
 #   STACK_PROJECT  compose project name (default airpath-fdi-ci; removed at the end)
 #   STACK_TIMEOUT  seconds for each wait (default 180)
+#   STACK_BUS      hub (default: hub.env) or socketcan (network_mode host, CAN_CHANNEL or vcan0)
+#   STACK_BUILD    1 (default) builds the image; 0 uses airpath-fdi:latest as it is (loaded)
+#   FDI_HEALTH_INTERVAL, FDI_HEALTH_TIMEOUT  the health checks' (default here 3s and 10s)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
@@ -24,10 +28,20 @@ PROJECT=${STACK_PROJECT:-airpath-fdi-ci}
 TIMEOUT=${STACK_TIMEOUT:-180}
 EXPECTED_DTC=P0401
 # Sooner than the defaults, so that CI waits less: the fault from t = 5 s, checks every 3 s.
-export SIM_ARGS="--noise --fault egr:1.0@5s" FDI_HEALTH_INTERVAL=3s
+export SIM_ARGS="--noise --fault egr:1.0@5s"
+export FDI_HEALTH_INTERVAL=${FDI_HEALTH_INTERVAL:-3s} FDI_HEALTH_TIMEOUT=${FDI_HEALTH_TIMEOUT:-10s}
+BUS=${STACK_BUS:-hub}
+case "$BUS" in
+hub) env_file=(--env-file hub.env) parts=(hub simulator service) ;;
+socketcan)
+    env_file=() parts=(simulator service)
+    export CAN_INTERFACE=socketcan CAN_CHANNEL=${CAN_CHANNEL:-vcan0} FDI_NETWORK_MODE=host
+    ;;
+*) echo "docker-stack: STACK_BUS=$BUS: hub or socketcan" >&2; exit 2 ;;
+esac
 
 read -r -a compose_cmd <<<"$COMPOSE"
-compose() { "${compose_cmd[@]}" --env-file hub.env -p "$PROJECT" "$@"; }
+compose() { "${compose_cmd[@]}" "${env_file[@]}" -p "$PROJECT" "$@"; }
 start=$(date +%s)
 say() { echo "docker-stack [$(($(date +%s) - start)) s]: $*"; }
 
@@ -113,17 +127,20 @@ check_clean_exit() {
 say "using $("${compose_cmd[@]}" version --short 2>/dev/null || "${compose_cmd[@]}" version | head -1)"
 # The build reaches the package index through the host's network (no registry, no proxy
 # inside Docker's bridge here); users build with `docker compose build` as usual.
-docker build --network host -q -t airpath-fdi:latest . >/dev/null
-say "image airpath-fdi:latest built ($(docker image inspect -f '{{.Size}}' airpath-fdi:latest | awk '{printf "%.0f MB", $1/1e6}'))"
+if [ "${STACK_BUILD:-1}" = 1 ]; then
+    docker build --network host -q -t airpath-fdi:latest . >/dev/null
+fi
+say "image airpath-fdi:latest ready ($(docker image inspect -f '{{.Size}}' airpath-fdi:latest | awk '{printf "%.0f MB", $1/1e6}'))"
 
 compose down -v --remove-orphans >/dev/null 2>&1 || true
 compose up -d --no-build
-wait_healthy hub simulator service
-for part in hub simulator service; do
+say "bus: $BUS"
+wait_healthy "${parts[@]}"
+for part in "${parts[@]}"; do
     uid=$(docker exec "$(container "$part")" id -u)
     [ "$uid" = 10001 ] || fail "$part runs as uid $uid, not 10001"
 done
-say "all three parts run as uid 10001"
+say "${parts[*]}: uid 10001"
 
 wait_for_dtc
 say "obd-scan (in its own container) reads $EXPECTED_DTC, the simulator's EGR fault, from the service"
@@ -145,7 +162,7 @@ say "obd-scan still reads $EXPECTED_DTC from the recreated service (no simulator
 
 compose stop >/dev/null
 check_clean_exit service
-check_clean_exit hub "0 143"
+if [ "$BUS" = hub ]; then check_clean_exit hub "0 143"; fi
 compose down -v --remove-orphans
 left=$(docker ps -a -q --filter "label=com.docker.compose.project=$PROJECT")
 [ -z "$left" ] || fail "containers left after down: $left"
