@@ -60,7 +60,12 @@ on_exit() {
 trap on_exit EXIT
 fail() { echo "docker-stack: $*" >&2; exit 1; }
 
-container() { compose ps -q "$1"; }
+# Containers by compose's labels through the docker CLI: one compose call costs a Python start
+# (about a minute under the VM's emulation), a docker call does not.
+container() {
+    docker ps -a -q --filter "label=com.docker.compose.project=$PROJECT" \
+        --filter "label=com.docker.compose.service=$1" --filter "label=com.docker.compose.oneoff=False"
+}
 service_log() { docker logs "$(container "$1")" 2>&1; }
 
 wait_healthy() {
