@@ -44,13 +44,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from service.classifier.training import train_classifier
 
 from bench.service_bench import detection, simulated_run
 from dbc.states import STATES, FaultFamily
 from service.bus.sampling import Sample, SampleAssembler
 from service.classifier.model_io import default_model_path, load_model
 from service.classifier.online import OnlineClassifier
+from service.classifier.training import train_classifier
 from service.diagnostics.memory import DebounceConfig
 from simulator.broadcast import SIGNAL_SOURCES
 from simulator.datasets import Dataset, build_dataset, frame_cycles_ms

@@ -14,6 +14,7 @@ from typing import Any
 import can
 import can.cli
 
+from dbc.reopening_bus import close_bus
 from scantool.client import DEFAULT_TIMEOUT_S, RESPONSE_IDS, ObdClient
 from scantool.scan import ScanResult
 
@@ -112,10 +113,9 @@ def open_bus(args: argparse.Namespace) -> Iterator[can.BusABC]:
     try:
         yield bus
     finally:
-        try:
-            bus.shutdown()
-        except (can.CanError, OSError) as exc:  # e.g. a remote hub that went away first
-            log.warning("closing the bus: %s", exc)
+        problem = close_bus(bus)  # e.g. a remote hub that went away first
+        if problem is not None:
+            log.warning("closing the bus: %s", problem)
 
 
 # Answers come on 0x7E8-0x7EF: 0x7E8 with the low three bits free.

@@ -36,7 +36,9 @@ import can
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
+from dbc.reopening_bus import BusLostError
 from dbc.states import FaultFamily
+from service.bus.frame_time import stamp_text
 from service.bus.frames_rx import RateLimitedLog, SensorFrameListener
 from service.bus.obd_server import ObdServer
 from service.bus.sampling import Sample, SampleAssembler, StaleSignals, WallClockWatchdog
@@ -92,6 +94,7 @@ class ServiceCounters:
     fault_frames: int = 0
     send_errors: int = 0
     bus_errors: int = 0
+    bus_losses: int = 0
     internal_errors: int = 0
     saves: int = 0
 
@@ -354,13 +357,31 @@ class Service:
     # --- bus -----------------------------------------------------------------------------
 
     def send(self, msg: can.Message) -> None:
-        """Put one frame on the bus (thread-safe); a refused frame is counted, not raised."""
+        """Put one frame on the bus (thread-safe); a refused frame is counted, not raised.
+
+        While the bus is lost (:meth:`bus_lost`) frames are counted silently: the loss was
+        said once. An interface that fails with an OSError rather than a CanError (a remote
+        bus's broken pipe) is counted the same way.
+        """
         try:
             with self._send_lock:
                 self.bus.send(msg, timeout=0.1)
-        except can.CanError as exc:
+        except BusLostError:
+            self.counters.send_errors += 1
+        except (can.CanError, OSError) as exc:
             self.counters.send_errors += 1
             self._error_log.warning("frame 0x%03X not sent: %s", msg.arbitration_id, exc)
+
+    def bus_lost(self, reason: str) -> None:
+        """The bus went away (dbc.reopening_bus.ReopeningBus reopens it): said once."""
+        self.counters.bus_losses += 1
+        with self._lock:
+            kept = ",".join(d.code for d in self.memory.confirmed_dtcs()) or "none confirmed"
+        log.warning("bus lost (%s): DTC memory kept: %s; reopening with back-off", reason, kept)
+
+    def bus_back(self, downtime_s: float, attempts: int) -> None:
+        """The lost bus is open again: diagnosis and OBD answers go on by themselves."""
+        log.info("bus back after %.1f s (%d attempts to reopen it)", downtime_s, attempts)
 
     def _on_valid_frame(self, frame_id: int, t_s: float, values: Mapping[str, float]) -> None:
         # Notifier thread: keep it short, and never let an error out to the Notifier.
@@ -375,7 +396,9 @@ class Service:
                 self._outcomes.put(outcome)
         except Exception:
             self.counters.internal_errors += 1
-            log.exception("failed to use frame 0x%03X at t=%.3f s; carrying on", frame_id, t_s)
+            log.exception(
+                "failed to use frame 0x%03X of %s; carrying on", frame_id, stamp_text(t_s)
+            )
 
     # --- diagnosis -----------------------------------------------------------------------
 
@@ -447,8 +470,8 @@ class Service:
             end_s = outcome.end_s
             if not self.communication_lost:
                 log.warning(
-                    "t=%.2f s: sensor frames stale (%s): no sample, lost communication",
-                    end_s,
+                    "%s: sensor frames stale (%s): no sample, lost communication",
+                    stamp_text(end_s),
                     ", ".join(outcome.signals),
                 )
         else:
@@ -465,7 +488,7 @@ class Service:
         and whether the fault frame is due."""
         with self._lock:
             if period.sample is not None and self.communication_lost:
-                log.info("t=%.2f s: sensor frames back", period.end_s)
+                log.info("%s: sensor frames back", stamp_text(period.end_s))
             self.communication_lost = period.sample is None
             if period.diagnosis is not None:
                 self.last_diagnosis = period.diagnosis
@@ -482,7 +505,7 @@ class Service:
         self.counters.dtc_events += len(events)
         self._save_dtc_snapshot(snapshot)
         for event in events:
-            log.info("t=%.2f s: DTC %s", end_s, event)
+            log.info("%s: DTC %s", stamp_text(end_s), event)
 
     def _publish(self, report: SampleReport) -> None:
         """Wake ``wait_for_sample`` and tell the observers."""

@@ -18,6 +18,7 @@ import can
 import can.cli
 import can.util
 
+from dbc.reopening_bus import ReopeningBus
 from simulator import options
 from simulator.broadcast import SensorBroadcaster, describe_fault
 from simulator.datasets import DEFAULT_NOISE
@@ -120,7 +121,9 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     return parser
 
 
-def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser) -> can.BusABC:
+def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser) -> ReopeningBus:
+    """The bus of the options; lost while running (hub restarted, interface deleted), it is
+    opened anew with the same options (dbc/reopening_bus.py) and the engine runs on."""
     try:
         can.util.load_config(
             config={k: getattr(args, k) for k in ("interface", "channel") if k in args}
@@ -131,10 +134,18 @@ def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser) -> can.
             "set CAN_INTERFACE, or write a python-can config file"
         )
     try:
-        return can.cli.create_bus_from_namespace(args)
+        return ReopeningBus(
+            lambda: can.cli.create_bus_from_namespace(args),
+            on_lost=lambda reason: log.warning("bus lost (%s): reopening with back-off", reason),
+            on_back=lambda downtime_s, attempts: log.info(
+                "bus back after %.1f s (%d attempts to reopen it)", downtime_s, attempts
+            ),
+        )
     except argparse.ArgumentError as exc:
         cause = exc.__cause__ or exc
         parser.error(f"bus options (--interface/--channel/--bitrate): cannot open the bus: {cause}")
+    except (can.CanError, OSError, ValueError) as exc:
+        parser.error(f"cannot open the CAN bus: {exc}")
 
 
 def simulation_from_args(
@@ -216,4 +227,6 @@ def _broadcast(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         bus.shutdown()
+        if bus.shutdown_problem is not None:
+            log.info("bus already gone at shutdown (%s)", bus.shutdown_problem)
     return 0

@@ -25,6 +25,7 @@ from typing import Any
 import can
 import can.cli
 
+from dbc.reopening_bus import ReopeningBus
 from service.classifier.model_io import ModelFileError
 from service.runtime import Service
 from service.settings import ServiceSettings, SettingsError, load_settings
@@ -139,7 +140,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"fdi-service run: {exc}", file=sys.stderr)
         return 2
     try:
-        bus = can.cli.create_bus_from_namespace(args)
+        # Lost while running (adapter unplugged, interface deleted, hub restarted), the bus
+        # is opened anew with the same options: see dbc/reopening_bus.py.
+        bus = ReopeningBus(lambda: can.cli.create_bus_from_namespace(args))
     except (can.CanError, ValueError, OSError, ImportError) as exc:
         print(f"fdi-service run: cannot open the CAN bus: {exc}", file=sys.stderr)
         return 2
@@ -149,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
         except (ModelFileError, StateFileError, SettingsError) as exc:
             print(f"fdi-service run: {exc}", file=sys.stderr)
             return 2
+        bus.on_lost, bus.on_back = service.bus_lost, service.bus_back
         stop = threading.Event()
 
         def on_signal(signum: int, _frame: types.FrameType | None) -> None:
@@ -166,4 +170,6 @@ def run(args: argparse.Namespace) -> int:
                 signal.signal(sig, handler)
     finally:
         bus.shutdown()
+        if bus.shutdown_problem is not None:
+            log.info("bus already gone at shutdown (%s); state saved", bus.shutdown_problem)
     return 0
