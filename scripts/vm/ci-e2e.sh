@@ -19,4 +19,7 @@ export VM_OUT
 MPLCONFIGDIR="$VM_OUT/matplotlib" .venv/bin/python -c "import matplotlib.font_manager"
 
 VM_TIMEOUT=${VM_TIMEOUT:-1800} bash scripts/vm/run-in-vm.sh scripts/vm/guest-e2e.sh
+# Written by tests/e2e/test_e2e_socketcan.py: vcan0 deleted and created anew, bus back -> first
+# OBD answer (emulated time: behaviour, not speed).
+cat "$VM_OUT/bus-loss-vcan0.txt" 2>/dev/null || echo "ci-e2e: no bus-loss measure written"
 echo "ci-e2e: real-SocketCAN end-to-end step passed in $(($(date +%s) - start)) s"

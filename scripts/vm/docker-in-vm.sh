@@ -24,6 +24,8 @@ VM_OUT=$(mktemp -d /tmp/airpath-vm.XXXXXX)
 export VM_OUT
 docker save -o "$VM_OUT/image.tar" airpath-fdi:latest
 echo "docker-in-vm: image saved ($(du -m "$VM_OUT/image.tar" | cut -f1) MB) after $(($(date +%s) - start)) s"
-VM_MEMORY=${VM_MEMORY:-4G} VM_TIMEOUT=${VM_TIMEOUT:-2400} \
+# Debian's kernel enables AppArmor, and dockerd then wants to load its docker-default profile
+# with apparmor_parser, which the host (and so the guest) does not have: boot without it.
+VM_MEMORY=${VM_MEMORY:-4G} VM_TIMEOUT=${VM_TIMEOUT:-2400} VM_APPEND="apparmor=0" \
     bash scripts/vm/run-in-vm.sh scripts/vm/guest-docker.sh
 echo "docker-in-vm: passed in $(($(date +%s) - start)) s"

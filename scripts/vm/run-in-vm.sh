@@ -15,6 +15,7 @@
 #   VM_TIMEOUT     seconds before the VM is stopped and the run fails (default 900)
 #   VM_MEMORY      guest memory (default 2G)
 #   VM_OUT         directory for the guest's log and status (default: a new temporary one)
+#   VM_APPEND      extra kernel boot options (default none)
 set -euo pipefail
 
 [ "$#" -ge 1 ] || { echo "usage: $0 SCRIPT [ARG...]" >&2; exit 2; }
@@ -64,8 +65,11 @@ echo "run-in-vm: booting $(basename "$kernel") (no KVM, ${VM_MEMORY}, limit ${VM
 export PATH="$VNG_VENV/bin:$PATH"  # vng runs its helper virtme-run by name
 start=$(date +%s)
 vng_rc=0
+append=()
+[ -n "${VM_APPEND:-}" ] && append=(--append "$VM_APPEND")
 timeout --kill-after=20 "$VM_TIMEOUT" "$VNG_VENV/bin/vng" --disable-kvm --memory "$VM_MEMORY" \
-    --rwdir "$out" --run "$kernel" --exec "$out/guest.sh" >"$out/vng.txt" 2>&1 || vng_rc=$?
+    "${append[@]}" --rwdir "$out" --run "$kernel" --exec "$out/guest.sh" >"$out/vng.txt" 2>&1 ||
+    vng_rc=$?
 elapsed=$(($(date +%s) - start))
 
 if [ -f "$out/log.txt" ]; then

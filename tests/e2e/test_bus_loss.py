@@ -45,6 +45,9 @@ def test_service_and_simulator_survive_a_hub_restart(processes: ProcessGroup, tm
     assert log.count("bus lost") == 1 and log.count("bus back") == 1, log[-3000:]
     assert f"DTC memory kept: {CODE}" in log, log[-3000:]
     assert not TRACEBACK.search(log), log[-3000:]
+    # The hub stamps frames with the wall clock: DTC events name that time as a person reads it.
+    assert re.search(rf"\d{{4}}-\d\d-\d\d \d\d:\d\d:\d\d\.\d\d UTC: DTC {CODE}", log), log[-3000:]
+    assert not re.search(r"t=\d{9,}", log), log[-3000:]
 
     # OBD answers from the DTC memory it kept, then diagnosis goes on by itself.
     ecu = scenario.dtcs()

@@ -24,6 +24,7 @@ from pathlib import Path
 import can
 import pytest
 
+from scantool.client import ObdClient
 from tests.e2e.scenario import CODE, Scenario, only_lost_communication_besides
 from tests.e2e.support import REPO, BusConfig, ProcessGroup, process_group, run_command, wait_for
 
@@ -182,6 +183,51 @@ def test_scenario_on_vcan0_with_can_utils_and_an_interface_fault(processes, tmp_
         30 * TIME_SCALE,
     )
     service.assert_alive()
+
+    # Interface gone, as a USB adapter unplugged: vcan0 deleted, then a new vcan0. The service
+    # and the simulator reopen their buses by themselves; the time from the new vcan0 being up
+    # to the service's first OBD answer is measured (written beside the VM's log), not asserted:
+    # timing under emulation says little.
+    before_delete = len(service.log())
+
+    def since_delete() -> str:
+        return service.log()[before_delete:]
+
+    subprocess.run(["ip", "link", "delete", CHANNEL], check=True)
+    wait_for(
+        "the service to lose its bus", lambda: "bus lost" in since_delete() or None, 30 * TIME_SCALE
+    )
+    time.sleep(2)
+    subprocess.run(["ip", "link", "add", "dev", CHANNEL, "type", "vcan"], check=True)
+    subprocess.run(["ip", "link", "set", "up", CHANNEL], check=True)
+    back = time.monotonic()
+    with can.Bus(interface="socketcan", channel=CHANNEL) as tester, ObdClient(
+        tester, timeout=0.05
+    ) as obd:
+        while not obd.request(bytes([0x01, 0x00]), ecu=0x7E8):
+            assert time.monotonic() - back < 60 * TIME_SCALE, "no OBD answer after vcan0 came back"
+    first_answer_s = time.monotonic() - back
+    report = (
+        f"{CHANNEL} deleted and created anew: bus back -> first OBD answer {first_answer_s:.2f} s"
+        " (emulated VM)"
+    )
+    print(report)
+    (Path(os.environ.get("VM_OUT", str(tmp_path))) / "bus-loss-vcan0.txt").write_text(report + "\n")
+    wait_for(
+        "the service to say its bus is back",
+        lambda: "bus back" in since_delete() or None,
+        30 * TIME_SCALE,
+    )
+    wait_for(
+        "sensor frames back after the new interface (the simulator reopened its bus too)",
+        lambda: "sensor frames back" in since_delete() or None,
+        30 * TIME_SCALE,
+    )
+    assert since_delete().count("bus lost") == 1, since_delete()[-3000:]
+    assert f"DTC memory kept: {CODE}" in since_delete(), since_delete()[-3000:]
+    assert "bus lost" in simulator.log() and "bus back" in simulator.log(), simulator.log()[-3000:]
+    service.assert_alive()
+    simulator.assert_alive()
 
     # State kept: P0106 still confirmed (U0100 may be there too, from the link fault).
     ecu = scenario.dtcs()
