@@ -33,6 +33,7 @@ import cantools
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
+from dbc.reopening_bus import BusLostError
 from dbc.states import Fault
 
 if TYPE_CHECKING:
@@ -372,6 +373,8 @@ class SensorBroadcaster:
     def _send(self, message: can.Message) -> None:
         try:
             self.bus.send(message)
+        except BusLostError:
+            self.send_errors += 1  # the loss itself was said once, by whoever reopens the bus
         except can.CanError as exc:
             self.send_errors += 1
             # A full transmit queue fails many frames in a row: log the first of each 1000.
