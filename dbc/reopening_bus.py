@@ -125,12 +125,19 @@ class ReopeningBus(can.BusABC):
             if self._inner is not None:
                 self._inner.set_filters(filters)
 
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The inner bus's next frame (filtered by it); None while lost or reopening.
+
+        Straight to the inner bus, without a second round of python-can's receive loop and
+        software filters: on every frame of a busy bus that costs a slow machine its margin.
+        Receive errors of any interface come up as :class:`can.CanError`.
+        """
         if self._lost_at is not None:
             self._reopen_when_due(0.1 if timeout is None else timeout)
-            return None, False
+            return None
         inner = self._inner
-        assert inner is not None
+        if inner is None:  # lost by a send in another thread meanwhile
+            return None
         try:
             msg = inner.recv(timeout)
         except Exception as exc:
@@ -139,9 +146,10 @@ class ReopeningBus(can.BusABC):
                 raise
             raise can.CanOperationError(f"{type(exc).__name__}: {exc}") from exc
         self._failing_since = None
-        # Not every interface applies filters set after it opened (a remote bus sends them
-        # to its hub only when it connects): python-can filters once more in software.
-        return msg, False
+        return msg
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(timeout), True
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._lost_at is not None:

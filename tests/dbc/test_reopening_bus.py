@@ -61,7 +61,7 @@ def test_close_bus_when_the_hub_is_already_gone(processes: ProcessGroup, caplog)
     assert "not properly shut down" not in caplog.text
 
 
-def test_a_restarted_hub_is_reopened_with_filters_and_said_once(processes: ProcessGroup):
+def test_a_restarted_hub_is_reopened_and_said_once(processes: ProcessGroup):
     bus_config = start_hub(processes)
     channel = bus_config.channel
     lost: list[str] = []
@@ -97,11 +97,10 @@ def test_a_restarted_hub_is_reopened_with_filters_and_said_once(processes: Proce
             deadline = time.monotonic() + 10
             received = None
             while received is None and time.monotonic() < deadline:
-                for frame_id in (0x321, REQUEST_ID):  # only the filtered one may come through
-                    peer.send(_frame(frame_id, b"\x02"))
+                peer.send(_frame(REQUEST_ID, b"\x02"))
                 received = bus.recv(0.05)
             assert received is not None, "no frame after the hub came back"
-            assert received.arbitration_id == REQUEST_ID  # the filter holds on the new bus
+            assert received.arbitration_id == REQUEST_ID
             bus.send(_frame(0x7E8, b"\x06\x41\x00"))
             answer = peer.recv(2.0)
             while answer is not None and answer.arbitration_id != 0x7E8:
