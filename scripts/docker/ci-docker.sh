@@ -3,7 +3,7 @@
 # compose stack end to end (stack-test.sh: image built, stack healthy, DTC read across
 # containers and kept across a recreated service container, down with nothing left).
 # A daemon started here is stopped again at the end. Never skips: fails when Docker cannot
-# be had. It took about 2 minutes on a fresh machine here (see README.md).
+# be had. It took 162 s on a fresh machine here (see README.md).
 set -euo pipefail
 cd "$(dirname "$0")"
 

@@ -4,7 +4,7 @@
 # Never skips: if the VM cannot be had, it says so and fails.
 #
 # Time budget: VM_TIMEOUT seconds for the VM (default 1800 = 30 min; the test inside has
-# 1500 s); it took 7-11 minutes here on a loaded 2-core machine. Provisioning a fresh machine
+# 1500 s); it took 7-17 minutes here on a loaded 2-core machine. Provisioning a fresh machine
 # (apt packages, virtme-ng, the 70 MB kernel package) comes on top, about a minute.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
