@@ -27,6 +27,7 @@ import can
 
 from dbc.codec import FrameCodec
 from dbc.states import FaultFamily
+from service.bus.frame_time import stamp_text
 from service.bus.frames_rx import RateLimitedLog, SensorFrameListener
 from service.bus.sampling import Sample, SampleAssembler, StaleSignals
 from service.bus.signal_map import CLASSIFIER_INPUTS, SignalMap
@@ -205,7 +206,9 @@ class DiagnosisPipeline:
                 self._emit(outcome)
         except Exception:
             self.counters.internal_errors += 1
-            log.exception("failed to use frame 0x%03X at t=%.3f s; carrying on", frame_id, t_s)
+            log.exception(
+                "failed to use frame 0x%03X of %s; carrying on", frame_id, stamp_text(t_s)
+            )
 
     def classify(self, sample: Sample) -> Period | None:
         """Diagnose (and adapt on) one sample; None when it cannot be classified."""
@@ -247,17 +250,17 @@ class DiagnosisPipeline:
             return
         if self._trims_were_learning and not trims.learning:
             log.info(
-                "t=%.2f s: baseline trims learnt (%s); air-path monitors ready",
-                end_s,
+                "%s: baseline trims learnt (%s); air-path monitors ready",
+                stamp_text(end_s),
                 trims_text(trims),
             )
         self._trims_were_learning = bool(trims.learning)
         at_limit = bool(step.verdict.adaptation_at_limit)
         if at_limit and not self._trims_limit_reported:
             log.warning(
-                "t=%.2f s: baseline trims at their bound +-%.1f %% (%s): the engine has drifted "
+                "%s: baseline trims at their bound +-%.1f %% (%s): the engine has drifted "
                 "further than the adaptation absorbs (P1110)",
-                end_s,
+                stamp_text(end_s),
                 100.0 * trims.config.bound,
                 trims_text(trims),
             )
@@ -274,10 +277,10 @@ class DiagnosisPipeline:
             if expected and count > _FAST_FRAMES_FACTOR * expected:
                 self._fast_frames_reported = True
                 log.warning(
-                    "t=%.2f s: %s arrives %.1fx faster than its DBC cycle: each %.2f s sample "
+                    "%s: %s arrives %.1fx faster than its DBC cycle: each %.2f s sample "
                     "averages about %.1f s of engine time (a log or simulator replayed faster "
                     "than real time?); the speed model and the trims assume real time",
-                    sample.end_s,
+                    stamp_text(sample.end_s),
                     name,
                     count / expected,
                     period,

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
+from service.bus.frame_time import stamp_text
 from service.bus.log_source import LogCounters, file_size, read_log
 from service.bus.sampling import Sample
 from service.diagnostics.memory import DtcEvent, DtcEventKind, DtcMemory
@@ -148,7 +149,7 @@ class _Replay:
                     size,
                 )
             )
-            log.info("t=%.2f s: DTC %s", t_s, event)
+            log.info("%s: DTC %s", stamp_text(t_s), event)
 
     def end(self) -> None:
         """The end of the log ends the operation cycle, as the service's stop does."""

@@ -26,6 +26,7 @@ import can
 import can.cli
 import pydantic
 
+from dbc.reopening_bus import ReopeningBus
 from service.bus.obd_server import OBD_FUNCTIONAL_ID
 from service.classifier.model_io import ModelFileError
 from service.runtime import Service, sensor_filters
@@ -172,7 +173,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"fdi-service run: {exc}", file=sys.stderr)
         return 2
     try:
-        bus = can.cli.create_bus_from_namespace(args, can_filters=acceptance_filters(settings))
+        # Lost while running (adapter unplugged, interface deleted, hub restarted), the bus
+        # is opened anew with the same options and filters: see dbc/reopening_bus.py.
+        filters = acceptance_filters(settings)
+        bus = ReopeningBus(lambda: can.cli.create_bus_from_namespace(args, can_filters=filters))
     except (can.CanError, ValueError, OSError, ImportError) as exc:
         print(f"fdi-service run: cannot open the CAN bus: {exc}", file=sys.stderr)
         return 2
@@ -182,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
         except (ModelFileError, StateFileError, SettingsError) as exc:
             print(f"fdi-service run: {exc}", file=sys.stderr)
             return 2
+        bus.on_lost, bus.on_back = service.bus_lost, service.bus_back
         stop = threading.Event()
 
         def on_signal(signum: int, _frame: types.FrameType | None) -> None:
@@ -201,4 +206,6 @@ def run(args: argparse.Namespace) -> int:
                 signal.signal(sig, handler)
     finally:
         bus.shutdown()
+        if bus.shutdown_problem is not None:
+            log.info("bus already gone at shutdown (%s); state saved", bus.shutdown_problem)
     return 0
