@@ -420,7 +420,6 @@ class Cell:
 def score(
     condition: Condition, case: FaultCase, config: str, trace: Trace, onset_s: float, end_s: float
 ) -> Cell:
-    after = trace.end_s > onset_s
     if case.family is FaultFamily.NONE:
         kinds = [kind for t, kind, _ in trace.events if t > onset_s]
         return Cell(
@@ -466,7 +465,6 @@ def score(
     family_ok = np.array([f is case.family for f in trace.family])[post]
     class_ok = np.isin(trace.state[post], case.states)
     errors = np.abs(trace.size[post][family_ok] - case.size_percent)
-    del after
     return Cell(
         condition.name,
         condition.group,
