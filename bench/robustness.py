@@ -18,8 +18,9 @@ Four configurations on the same frames:
 The grid: constant throttle every 1 deg from 20 to 40, random throttle steps, ramps, sines,
 PID speed control (fixed, sine and saw references 2.0-3.8 krpm), load sine and saw +-20 %,
 ageing +1/+2/+3 % displacement, five production-batch engines never used in training. Each
-cell runs a healthy learning phase (``ONSET_S``) and then a fault (every Table 1 state and the
-sizes between: leak 7.5 / 12.5 %, EGR 40 / 60 %, sensor factors 0.85 / 1.15) or none. Then
+cell runs healthy for ``ONSET_S`` (the trims' learning phase, then tracking) and then a fault
+(every Table 1 state and the sizes between: leak 7.5 / 12.5 %, EGR 40 / 60 %, sensor factors
+0.85 / 1.15) or none. Then
 hours of fault-free random PID driving with random load changes across the aged and batch
 engines, and a leak growing from 0 to 20 % over 10 minutes.
 
@@ -894,7 +895,8 @@ def report(
         "",
         f"- raw model: {raw_origin}",
         f"- residual model: {residual_origin}",
-        f"- each cell: healthy learning phase {ONSET_S:g} s, then the fault for {FAULT_S:g} s; "
+        f"- each cell: {ONSET_S:g} s healthy (the trims' learning phase, then tracking), then the "
+        f"fault for {FAULT_S:g} s; "
         f"{NOISE:.0%} noise per frame; default debouncing (pending after 3, confirmed after 10 "
         "samples of 0.5 s)",
         "",
