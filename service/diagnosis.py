@@ -12,7 +12,7 @@ what the benchmarks and the log replay run: the same object, no bus, no threads,
   RBF, eq. 5-12) decides on them. The fault size comes from the residual of the decided
   family (:func:`residual_size_percent`), averaged over the last ``SIZE_WINDOW`` samples that
   decided that family: the residuals measure the size directly, at any size, where the
-  network's outputs only interpolate between the four trained ones (docs/classifier.md,
+  network's outputs only interpolate between the four trained ones (docs/diagnosis.md,
   departures).
 
 The verdict for DTC memory (``service.diagnostics.verdict.verdict_for``) is *unknown* (the
