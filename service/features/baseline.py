@@ -10,12 +10,14 @@ bound is reached. The trims here do the same for the four residuals of
 
 1. **Learning phase** (first start, or after a repair when the trims are reset): the first
    ``warmup_samples`` samples are learnt whatever the classifier says, as their running
-   mean. Gated from the start (learning only what the classifier calls healthy), the trims
-   would never move on exactly the engines that need them: their offsets make the classifier
-   call them faulty. Only a sample with a residual beyond ``gross_limit`` (twice the bound:
-   no production spread or ageing goes there) is counted but not learnt, so that a gross
-   fault present at first start is not half-learnt away. During this phase the air-path
-   monitors are not ready (no DTC is set from them).
+   mean; all residuals but the speed, which the load of those seconds moves as much as the
+   engine's own offset does (its trim is learnt by tracking only). Gated from the start
+   (learning only what the classifier calls healthy), the trims would never move on exactly
+   the engines that need them: their offsets make the classifier call them faulty. Only a
+   sample with a residual beyond ``gross_limit`` (twice the bound: no production spread or
+   ageing goes there) is counted but not learnt, so that a gross fault present at first
+   start is not half-learnt away. During this phase the air-path monitors are not ready (no
+   DTC is set from them).
 2. **Tracking**: afterwards only confident no-fault samples are learnt, by an exponentially
    weighted mean with a time constant of ``time_constant_samples`` (an hour by default: a
    leak that grows over minutes is reported long before the trims could follow it; ageing
@@ -55,6 +57,10 @@ class BaselineConfig:
     learnt after the learning phase."""
     gross_factor: float = 2.0
     """Learning-phase samples with a residual beyond ``gross_factor * bound`` are not learnt."""
+    learnt_in_phase: tuple[bool, ...] = (True, True, True, False)
+    """Which residuals the learning phase learns (pressure, temperature, air flow, speed):
+    not the speed, which the load moves as much as an engine's own offset (+-20 % load,
+    +-5 % speed) and which a 10 s phase cannot tell apart; its trim is learnt by tracking."""
 
     def __post_init__(self) -> None:
         if self.warmup_samples < 1:
@@ -131,6 +137,9 @@ class BaselineTrims:
             np.where(track, 1.0 / self.config.time_constant_samples, 0.0),
         )
         step = np.where(np.isfinite(r), r - self.trims, 0.0)
+        in_phase = np.asarray(self.config.learnt_in_phase, dtype=bool)
+        if in_phase.shape == (self.n_residuals,):
+            step = np.where(learn_warm[..., None] & ~in_phase, 0.0, step)
         self.trims = np.clip(self.trims + gain[..., None] * step, -bound, bound)
         self.learnt_samples = np.where(warm | track, count, self.learnt_samples)
 

@@ -135,8 +135,10 @@ def test_learning_phase_takes_the_mean_of_every_sample() -> None:
         assert trims.learning
         trims.learn(r, confident_healthy=False)  # unconditional in the learning phase
     assert not trims.learning
-    np.testing.assert_allclose(trims.trims, samples.mean(axis=0), atol=1e-15)
-    np.testing.assert_allclose(trims.correct(samples[0]), samples[0] - samples.mean(axis=0))
+    expected = samples.mean(axis=0)
+    expected[3] = 0.0  # the speed trim is left to tracking: the load moves it as much
+    np.testing.assert_allclose(trims.trims, expected, atol=1e-15)
+    np.testing.assert_allclose(trims.correct(samples[0]), samples[0] - expected)
 
 
 def test_after_learning_only_confident_healthy_samples_move_the_trims() -> None:
@@ -173,7 +175,7 @@ def test_batch_trims_learn_per_engine() -> None:
     trims.learn(np.array([[0.01] * 4, [0.02] * 4]), confident_healthy=[False, False])
     trims.learn(np.array([[0.03] * 4, [0.03] * 4]), confident_healthy=[True, False])
     assert trims.learnt_samples.tolist() == [2, 1]
-    assert trims.trims[1].tolist() == [0.02] * 4
+    assert trims.trims[1].tolist() == [0.02, 0.02, 0.02, 0.0]
 
 
 def test_trims_round_trip_and_reject_malformed_state() -> None:
