@@ -18,13 +18,14 @@ what the benchmarks and the log replay run: the same object, no bus, no threads,
 The verdict for DTC memory (``service.diagnostics.verdict.verdict_for``) is *unknown* (the
 monitors do not run) for an input unlike anything trained, for every sample of the trims'
 learning phase (a production ECU reports its monitors "not complete" until its adaptations
-are learnt), and, with residual features, for a sample whose residuals moved by more than
-:data:`STEADY_LIMITS` since the previous one: the enable condition of an OBD monitor that
-runs only in quasi-steady conditions. A period mean across a fast transient mixes operating
-points and the manifold's own thermal and filling dynamics, which the quasi-static nominal
-engine leaves out; and for a second or two after a leak starts, its lost torque has not yet
-slowed the engine, so it looks like a pressure sensor reading low. After the learning
-phase, a trim held at its bound fails the adaptation monitor (P1110).
+are learnt), and, with residual features, unless the residuals moved by less than
+:data:`STEADY_LIMITS` at each of the last :data:`STEADY_SAMPLES` samples: the enable
+condition of an OBD monitor that runs only in quasi-steady conditions. A period mean across
+a fast transient mixes operating points and the manifold's own thermal and filling dynamics,
+which the quasi-static nominal engine leaves out; and for a second or two after a leak
+starts, its lost torque has not yet slowed the engine, so it looks like a pressure sensor
+reading low. After the learning phase, a trim held at its bound fails the adaptation monitor
+(P1110).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from service.features.residuals import ResidualFrontEnd
 __all__ = [
     "SIZE_WINDOW",
     "STEADY_LIMITS",
+    "STEADY_SAMPLES",
     "DiagnosisStep",
     "EngineDiagnosis",
     "check_raw",
@@ -60,6 +62,10 @@ STEADY_LIMITS = (0.03, 0.025, 0.05, 0.016)
 """The largest change of each residual (pressure, temperature, air flow, speed) from one
 sample to the next in which the monitors run: about 4 standard deviations of the change that
 the 2 % frame noise alone gives a 0.5 s sample (docs/diagnosis.md)."""
+
+STEADY_SAMPLES = 2
+"""Consecutive quasi-steady changes before the monitors run again: the sample right after a
+transient still carries its tail (the manifold's temperature, the speed settling)."""
 
 SIZE_WINDOW = 10
 """Samples (5 s) averaged into the reported size: the EGR estimate's 3-point noise per sample
@@ -145,6 +151,7 @@ class EngineDiagnosis:
     _size_family: FaultFamily = field(init=False, default=FaultFamily.NONE, repr=False)
     _sizes: deque[float] = field(init=False, default_factory=lambda: deque(maxlen=SIZE_WINDOW))
     _previous: Array | None = field(init=False, default=None, repr=False)
+    _steady_run: int = field(init=False, default=0, repr=False)
 
     @property
     def features(self) -> str:
@@ -157,6 +164,7 @@ class EngineDiagnosis:
         self._size_family = FaultFamily.NONE
         self._sizes.clear()
         self._previous = None
+        self._steady_run = 0
 
     def step(self, x_raw: ArrayLike, residuals: ArrayLike | None = None) -> DiagnosisStep:
         """Diagnose one raw sample ``[alpha_deg, p_bar, T_k, n_krpm]``.
@@ -176,9 +184,11 @@ class EngineDiagnosis:
         trimmed = r if self.trims is None else self.trims.correct(r)
         ready = self.trims is None or not bool(self.trims.learning)
         previous, self._previous = self._previous, r
-        steady = previous is not None and bool(
+        quiet = previous is not None and bool(
             np.all(np.abs(r - previous) <= np.asarray(STEADY_LIMITS))
         )
+        self._steady_run = self._steady_run + 1 if quiet else 0
+        steady = self._steady_run >= STEADY_SAMPLES
         # The network adapts (Fig. 4) only on trimmed inputs (not in the learning phase) in
         # quasi-steady conditions.
         diagnosis = self.classifier.step(trimmed, learn=ready and steady)

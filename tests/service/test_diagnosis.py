@@ -66,11 +66,11 @@ def test_a_jump_in_the_residuals_is_not_a_verdict(engine: EngineDiagnosis) -> No
     for _ in range(6):
         engine.step(x)
     faulty, _ = _settled_residuals(healthy, pressure=1.2)
-    first = engine.step(faulty)
-    assert not first.steady and first.verdict.family is None
-    second = engine.step(faulty)
-    assert second.steady and second.verdict.family is FaultFamily.PRESSURE_SENSOR
-    assert second.size_percent == pytest.approx(20.0, abs=0.5)
+    jump, settling, settled = (engine.step(faulty) for _ in range(3))
+    assert not jump.steady and jump.verdict.family is None
+    assert not settling.steady and settling.verdict.family is None  # STEADY_SAMPLES = 2
+    assert settled.steady and settled.verdict.family is FaultFamily.PRESSURE_SENSOR
+    assert settled.size_percent == pytest.approx(20.0, abs=0.5)
 
 
 def test_a_non_finite_sample_changes_nothing(engine: EngineDiagnosis) -> None:
