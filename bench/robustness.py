@@ -44,7 +44,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -216,7 +216,6 @@ class Trace:
     family: list[FaultFamily]
     state: np.ndarray
     size: np.ndarray
-    ready: np.ndarray
     events: list[tuple[float, str, str]] = field(default_factory=list)  # (t, kind, dtc)
 
 
@@ -327,7 +326,7 @@ def _run_config(
     classifier.reset()
     memory = DtcMemory()
     n = len(ends)
-    trace = Trace(ends, [], np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n, dtype=bool))
+    trace = Trace(ends, [], np.zeros(n, dtype=np.int64), np.zeros(n))
     for i in range(n):
         step = pipeline.step(x[i], None if config.startswith("raw") else residuals[i])
         live = LiveValues(x[i, 1], x[i, 2], x[i, 3], x[i, 0], True, True)
@@ -337,7 +336,6 @@ def _run_config(
         trace.family.append(step.diagnosis.family)
         trace.state[i] = step.diagnosis.state
         trace.size[i] = step.size_percent
-        trace.ready[i] = step.ready
     return trace
 
 
@@ -399,14 +397,14 @@ class Cell:
     config: str
     family: str
     size_percent: float
-    confirmed_after_s: float | None  # right DTC confirmed, seconds after onset
-    wrong_dtcs: tuple[str, ...]  # other DTCs pending or confirmed after onset
-    right_family: float | None  # share of samples after confirmation
-    right_class: float | None
-    size_errors: tuple[float, ...]  # |reported - true| after confirmation, right family
-    pending: int  # fault-free: pending DTCs after the learning phase
-    confirmed: int
-    fault_free_s: float
+    confirmed_after_s: float | None = None  # right DTC confirmed, seconds after onset
+    wrong_dtcs: tuple[str, ...] = ()  # other DTCs pending or confirmed after onset
+    right_family: float | None = None  # share of samples after confirmation
+    right_class: float | None = None
+    size_errors: tuple[float, ...] = ()  # |reported - true| after confirmation, right family
+    pending: int = 0  # fault-free: pending DTCs after the learning phase
+    confirmed: int = 0
+    fault_free_s: float = 0.0
 
     @property
     def large(self) -> bool:
@@ -421,23 +419,21 @@ class Cell:
 def score(
     condition: Condition, case: FaultCase, config: str, trace: Trace, onset_s: float, end_s: float
 ) -> Cell:
+    cell = Cell(
+        condition.name,
+        condition.group,
+        case.label,
+        config,
+        case.family.value,
+        case.size_percent,
+    )
     if case.family is FaultFamily.NONE:
         kinds = [kind for t, kind, _ in trace.events if t > onset_s]
-        return Cell(
-            condition.name,
-            condition.group,
-            case.label,
-            config,
-            "none",
-            0.0,
-            None,
-            (),
-            None,
-            None,
-            (),
-            kinds.count("pending"),
-            kinds.count("confirmed"),
-            end_s - onset_s,
+        return replace(
+            cell,
+            pending=kinds.count("pending"),
+            confirmed=kinds.count("confirmed"),
+            fault_free_s=end_s - onset_s,
         )
     dtc = str(FAMILY_DTC[case.family])
     confirmed = [
@@ -445,42 +441,19 @@ def score(
     ]
     wrong = tuple(sorted({code for t, _, code in trace.events if t > onset_s and code != dtc}))
     if not confirmed:
-        return Cell(
-            condition.name,
-            condition.group,
-            case.label,
-            config,
-            case.family.value,
-            case.size_percent,
-            None,
-            wrong,
-            None,
-            None,
-            (),
-            0,
-            0,
-            0.0,
-        )
+        return replace(cell, wrong_dtcs=wrong)
     at = confirmed[0]
     post = trace.end_s >= at
     family_ok = np.array([f is case.family for f in trace.family])[post]
     class_ok = np.isin(trace.state[post], case.states)
     errors = np.abs(trace.size[post][family_ok] - case.size_percent)
-    return Cell(
-        condition.name,
-        condition.group,
-        case.label,
-        config,
-        case.family.value,
-        case.size_percent,
-        at - onset_s,
-        wrong,
-        float(family_ok.mean()),
-        float(class_ok.mean()),
-        tuple(np.round(errors, 3).tolist()),
-        0,
-        0,
-        0.0,
+    return replace(
+        cell,
+        confirmed_after_s=at - onset_s,
+        wrong_dtcs=wrong,
+        right_family=float(family_ok.mean()),
+        right_class=float(class_ok.mean()),
+        size_errors=tuple(np.round(errors, 3).tolist()),
     )
 
 

@@ -140,14 +140,12 @@ class DiagnosisStep:
 class EngineDiagnosis:
     """The per-sample diagnosis of one engine (see the module docstring).
 
-    ``front_end`` None means raw features. ``trims`` None means none (a fixed front end);
-    ``learn_trims`` False keeps given trims as they are.
+    ``front_end`` None means raw features. ``trims`` None means none (a fixed front end).
     """
 
     classifier: OnlineClassifier
     front_end: ResidualFrontEnd | None = None
     trims: BaselineTrims | None = None
-    learn_trims: bool = True
     _size_family: FaultFamily = field(init=False, default=FaultFamily.NONE, repr=False)
     _sizes: deque[float] = field(init=False, default_factory=lambda: deque(maxlen=SIZE_WINDOW))
     _previous: Array | None = field(init=False, default=None, repr=False)
@@ -192,7 +190,7 @@ class EngineDiagnosis:
         # The network adapts (Fig. 4) only on trimmed inputs (not in the learning phase) in
         # quasi-steady conditions.
         diagnosis = self.classifier.step(trimmed, learn=ready and steady)
-        if self.trims is not None and self.learn_trims and (steady or not ready):
+        if self.trims is not None and (steady or not ready):
             confident = (
                 diagnosis.family is FaultFamily.NONE
                 and not diagnosis.unknown

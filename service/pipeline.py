@@ -155,17 +155,13 @@ class DiagnosisPipeline:
         settings: ServiceSettings,
         sensor_codec: FrameCodec,
         signal_map: SignalMap,
-        diagnosis: EngineDiagnosis | OnlineClassifier,
+        diagnosis: EngineDiagnosis,
         counters: PipelineCounts,
         emit: Callable[[Outcome], None],
         *,
         on_frame: Callable[[], None] | None = None,
     ) -> None:
         self.signal_map = signal_map
-        if not isinstance(diagnosis, EngineDiagnosis):
-            if diagnosis.features != "raw":
-                raise ValueError("a residual-input classifier needs its EngineDiagnosis")
-            diagnosis = EngineDiagnosis(diagnosis)
         self.diagnosis = diagnosis
         self.classifier: OnlineClassifier = self.diagnosis.classifier
         self.last_step: DiagnosisStep | None = None
