@@ -21,7 +21,7 @@ from types import TracebackType
 import can
 import isotp
 
-from scantool.decoders import NegativeResponse, negative_response
+from scantool.decoders import NegativeResponse, answers_request, negative_response
 
 __all__ = [
     "FUNCTIONAL_REQUEST_ID",
@@ -120,6 +120,8 @@ class ObdClient:
         self._stacks: dict[int, isotp.NotifierBasedCanStack] = {}
         self._functional: isotp.NotifierBasedCanStack | None = None
         self.isotp_errors = 0
+        self.late_answers = 0
+        """Answers dropped because they answered an earlier request (decoders.answers_request)."""
 
     # -- lifecycle ----------------------------------------------------------------------
 
@@ -228,8 +230,8 @@ class ObdClient:
                     f"request {bytes(payload).hex(' ')} not sent on {self.bus_name}: {exc}"
                 ) from exc
             if ecu is None:
-                return self._collect(self._stacks, window, enough)
-            return self._collect({ecu: self._stacks[ecu]}, window, enough or bool)
+                return self._collect(self._stacks, bytes(payload), window, enough)
+            return self._collect({ecu: self._stacks[ecu]}, bytes(payload), window, enough or bool)
 
     def _drain(self) -> None:
         """Drop late answers to an earlier request, so they are not taken for this one."""
@@ -240,6 +242,7 @@ class ObdClient:
     def _collect(
         self,
         stacks: dict[int, isotp.NotifierBasedCanStack],
+        request: bytes,
         window: float,
         enough: Callable[[list[EcuAnswer]], bool] | None,
     ) -> list[EcuAnswer]:
@@ -251,6 +254,16 @@ class ObdClient:
             for ecu_id, stack in stacks.items():
                 while (data := stack.recv()) is not None:
                     answer = EcuAnswer(ecu_id, bytes(data))
+                    if not answers_request(request, answer.payload):
+                        # late answer to an earlier request, which timed out
+                        self.late_answers += 1
+                        log.info(
+                            "0x%03X: dropped %s, not an answer to %s",
+                            ecu_id,
+                            answer.payload.hex(" "),
+                            request.hex(" "),
+                        )
+                        continue
                     nrc = answer.negative
                     if nrc is not None and nrc.pending:
                         deadlines[ecu_id] = now + P2_STAR_CAN_S

@@ -101,6 +101,29 @@ def negative_response(payload: bytes) -> NegativeResponse | None:
     return None
 
 
+# Modes whose answer echoes the request's first byte after the mode (PID, MID, InfoType);
+# mode 02 requests come as (PID, frame) pairs.
+_ECHOING_MODES = {0x01: 1, 0x02: 2, 0x05: 1, 0x06: 1, 0x08: 1, 0x09: 1}
+
+
+def answers_request(request: bytes, answer: bytes) -> bool:
+    """Whether ``answer`` can be the answer to ``request`` (SAE J1979): its mode + 0x40 and,
+    for the modes that echo one, a requested PID / MID / InfoType; or a negative response to
+    the request's service. An answer that is not is a late answer to an earlier request.
+    A mode 01 answer to several PIDs starts with the first of them the ECU supports."""
+    if not request or not answer:
+        return False
+    mode = request[0]
+    if answer[0] == NEGATIVE_RESPONSE_SID:
+        return len(answer) >= 2 and answer[1] == mode
+    if answer[0] != (mode + POSITIVE_OFFSET) & 0xFF:
+        return False
+    stride = _ECHOING_MODES.get(mode)
+    if stride is None or len(request) < 2:
+        return True
+    return len(answer) >= 2 and answer[1] in request[1::stride]
+
+
 def _expect(payload: bytes, mode: int, minimum: int) -> None:
     if not payload or payload[0] != mode + POSITIVE_OFFSET:
         got = f"0x{payload[0]:02X}" if payload else "nothing"

@@ -214,3 +214,27 @@ def test_truncated_answers_raise_decode_errors() -> None:
         decoders.decode_current_data(bytes.fromhex("410C1A"))
     with pytest.raises(decoders.DecodeError, match="expected a mode 0x01"):
         decoders.decode_current_data(bytes.fromhex("430100"))
+
+
+@pytest.mark.parametrize(
+    ("request_hex", "answer_hex", "matches"),
+    [
+        ("010c", "410c1af8", True),
+        ("010c", "410d32", False),  # a late answer to 01 0D
+        ("010c0d", "410d32", True),  # several PIDs: the first one the ECU supports
+        ("0902", "490201574657", True),
+        ("0902", "490a01", False),
+        ("03", "430101280000", True),
+        ("03", "470100", False),
+        ("020200", "42020001", True),
+        ("0600", "4600bfff", True),
+        ("010c", "7f0112", True),  # refused: a negative answer to service 01
+        ("010c", "7f0312", False),  # a refusal of service 03
+        ("04", "44", True),
+        ("010c", "", False),
+    ],
+)
+def test_answers_request(request_hex: str, answer_hex: str, matches: bool) -> None:
+    assert (
+        decoders.answers_request(bytes.fromhex(request_hex), bytes.fromhex(answer_hex)) is matches
+    )

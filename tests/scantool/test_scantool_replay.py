@@ -303,3 +303,12 @@ def test_late_answer_is_not_taken_for_the_next_request(replay, client) -> None:
     assert client.request(b"\x01\x0c", ecu=0x7E8) == []
     time.sleep(0.25)  # the late 41 0C arrives now
     assert [a.payload.hex() for a in client.request(b"\x01\x0b", ecu=0x7E8)] == ["410b26"]
+
+
+def test_late_answer_inside_the_next_window_is_dropped(replay, client) -> None:
+    """The late 41 0C arrives while the client waits for 01 0B's answer: it is not 01 0B's."""
+    replay({b"\x01\x0c": ["+0.3", "7E8 04 41 0C 1A F8"], b"\x01\x0b": ["7E8 03 41 0B 26"]})
+    assert client.request(b"\x01\x0c", ecu=0x7E8) == []  # 0.2 s window: nothing yet
+    answers = client.request(b"\x01\x0b", ecu=0x7E8, timeout=0.5)
+    assert [a.payload.hex() for a in answers] == ["410b26"]
+    assert client.late_answers == 1
