@@ -23,10 +23,14 @@ broadcaster measures, and the true fault magnitudes at every tick.
 from __future__ import annotations
 
 import math
+import multiprocessing
+import multiprocessing.context
+import os
 from collections.abc import Iterator, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
+from multiprocessing import shared_memory
 
 import numpy as np
 
@@ -54,6 +58,15 @@ _FUEL_HISTORY_S = 1.0
 _NOISE_BLOCK = 256
 # One thread draws every batch's next block of noise, in the order the blocks are asked for.
 _NOISE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="batch-noise")
+
+
+def _new_noise_pool() -> None:
+    # A forked child inherits the pool but not its thread: it would wait on it for ever.
+    global _NOISE_POOL
+    _NOISE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="batch-noise")
+
+
+os.register_at_fork(after_in_child=_new_noise_pool)
 # Float values a chunk of simulate_frames may hold while it runs (8 per engine and tick).
 _CHUNK_VALUES = 2**24
 _COMPONENT = (FaultFamily.LEAK, FaultFamily.EGR)
@@ -252,8 +265,11 @@ class BatchSimulation:
         self._integral = self._throttle[self._closed].copy()
         self._fuel_start = start[:, 4].copy()
         slots = int(math.ceil(_FUEL_HISTORY_S / step_s)) + 2
-        # filled with the starting fuel so that no read before t = 0 meets garbage
-        self._fuel_history = np.tile(self._fuel_start, (slots, 1))
+        # A ring of `slots` steps, kept twice over (row j and j + slots hold the same step) so
+        # that the delayed reads index it without a modulo; filled with the starting fuel so
+        # that no read before t = 0 meets garbage.
+        self._fuel_slots = slots
+        self._fuel_history = np.tile(self._fuel_start, (2 * slots, 1))
         self._columns = np.arange(n)
         self._delay_steps = self._delay_k / step_s
         self._max_delay_s = float(self._delay_k.max()) / 0.3
@@ -271,8 +287,8 @@ class BatchSimulation:
         self._noise_std[:, 0] = 0.0
         self._noisy = [k for k, r in enumerate(self.runs) if r.noise_fraction > 0.0]
         self._rngs = {k: np.random.default_rng(self.runs[k].seed) for k in self._noisy}
-        # (engine, block, 4): one generator call fills an engine's next block of draws
-        self._noise = np.zeros((n, _NOISE_BLOCK, 4))
+        # (block, engine, 4), scaled: one generator call fills an engine's next block of draws
+        self._noise = np.zeros((_NOISE_BLOCK, n, 4))
         self._noise_used = _NOISE_BLOCK
         self._next_noise: Future[np.ndarray] | None = None
 
@@ -399,14 +415,17 @@ class BatchSimulation:
         stage.set_load(self._loads.at(t))
 
         y0 = self._y
-        port0 = stage.port(y0)
-        present_fuel = port0 * stage.fuel_coef
-        self._fuel_history[k % self._fuel_history.shape[0]] = present_fuel
+        charge0 = stage.charge(y0)
+        present_fuel = stage.port(y0, charge0)
+        present_fuel *= stage.fuel_coef
+        slot = k % self._fuel_slots
+        self._fuel_history[slot] = present_fuel
+        self._fuel_history[slot + self._fuel_slots] = present_fuel
         stage.set_fuel(self._delayed_fuel(t, k, y0[2], present_fuel))
         half = 0.5 * h
         k1, k2, k3, k4 = stage.k
         y = stage.y
-        stage.rates(y0, k1, port0)
+        stage.rates(y0, k1, charge0)
         np.multiply(k1, half, out=y)
         y += y0
         stage.rates(y, k2)
@@ -430,25 +449,29 @@ class BatchSimulation:
     ) -> np.ndarray:
         """m_f(t - dtau_d): the step-start fuel history, interpolated (as EngineSimulation)."""
         h = self.step_s
-        slots = self._fuel_history.shape[0]
+        slots = self._fuel_slots
+        n = self.size
         # In steps: when = t - delay = (k - q) h lies between history entries k - c and
-        # k - c + 1 with c = ceil(q), at the weight c - q from the earlier one.
+        # k - c + 1 with c = ceil(q), at the weight c - q from the earlier one. Entry k - c
+        # is row (k mod slots) + slots - c of the doubled ring, 1 <= c <= slots - 2.
         steps = self._delay_steps / np.maximum(speed, 0.3)
         if self._delay_capped:
             steps = np.minimum(steps, slots - 2)
         back = np.ceil(steps)
         weight = back - steps
         back = np.maximum(back, 1.0)  # no delay (zero revolutions): overwritten below
-        index = k - back.astype(np.intp)
+        behind = back.astype(np.intp)
         flat = self._fuel_history.ravel()
-        n = self.size
-        earlier = flat[(index % slots) * n + self._columns]
-        later = flat[((index + 1) % slots) * n + self._columns]
+        at = behind * -n
+        at += self._columns + (k % slots + slots) * n
+        earlier = flat[at]
+        at += n
+        later = flat[at]
         later -= earlier
         later *= weight
         fuel = earlier + later
         if t < self._max_delay_s:
-            before = index < 0
+            before = behind > k
             if before.any():
                 # Before t = 0 the engine ran at its starting steady state: the history
                 # holds (-1 s, that fuel) and (0 s, the fuel of the first step), as
@@ -484,10 +507,15 @@ class BatchSimulation:
         return code, size
 
     def _draw_noise_block(self) -> np.ndarray:
+        """The next block of every engine's noise, scaled, tick-major: (block, N, 4)."""
         block = np.zeros((self.size, _NOISE_BLOCK, 4))
         for j in self._noisy:
             self._rngs[j].standard_normal(out=block[j])
-        return block
+        # Each engine fills its own rows (its generator's stream); a tick then reads one
+        # contiguous (N, 4) slice instead of N rows a block apart.
+        scaled = np.empty((_NOISE_BLOCK, self.size, 4))
+        np.multiply(block.transpose(1, 0, 2), self._noise_std, out=scaled)
+        return scaled
 
     def true_values(self) -> np.ndarray:
         """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
@@ -513,7 +541,7 @@ class BatchSimulation:
                 self._noise = pending.result()
                 self._next_noise = _NOISE_POOL.submit(self._draw_noise_block)
                 self._noise_used = 0
-            values += self._noise[:, self._noise_used, :] * self._noise_std
+            values += self._noise[self._noise_used]
             self._noise_used += 1
         return values
 
@@ -523,8 +551,9 @@ class _Stage:
 
     The per-step coefficients fold the sub-models of simulator.model into a few products
     (m_at = c_t beta2, inflow = m_at (1 + e), enthalpy in = m_at (T_a + e T_EGR) with e the
-    EGR ratio left by the valve, the losses of eq. 3 as one cubic in n), so that a stage is
-    about fifty array operations.
+    EGR ratio left by the valve, the losses of eq. 3 as one cubic in n, the inertia into every
+    term of eq. 3), and eq. 2 is written through eq. 1's bracket, so that a stage is about
+    forty-five array operations.
     """
 
     def __init__(self, sim: BatchSimulation) -> None:
@@ -532,16 +561,22 @@ class _Stage:
         self.sim = sim
         self.k = tuple(np.empty((3, n)) for _ in range(4))
         self.y = np.empty((3, n))
-        self._w = [np.empty(n) for _ in range(6)]
+        self._w = [np.empty(n) for _ in range(4)]
         self._ratio = np.empty(n)
         self._pc_max = float(sim._pc.max())
         # per engine, constant
         self._throttle_k = sim._throttle_k * _BETA2_SCALE
-        self._km1 = sim._kappa - 1.0
-        self._c1 = 0.272 * sim._friction_k
-        self._c2 = 0.0135 * sim._friction_k
-        self._c0 = 1.673 * sim._friction_k + sim._pumping_k * sim._pa
-        self._inv_inertia = 1.0 / sim._inertia
+        # T_i m_ap = k_ap max(eta_v p_i - offset, 0) n (model.port_flow_kg_s times T_i)
+        self._charge_slope = sim._port_k * sim._slope
+        self._charge_offset = sim._port_k * sim._offset
+        inv_inertia = 1.0 / sim._inertia
+        self._inv_inertia = inv_inertia
+        self._c1 = 0.272 * sim._friction_k * inv_inertia
+        self._c2 = 0.0135 * sim._friction_k * inv_inertia
+        self._c0 = (1.673 * sim._friction_k + sim._pumping_k * sim._pa) * inv_inertia
+        self._pumping = sim._pumping_k * inv_inertia
+        self._load_k = sim._load_k * inv_inertia
+        self._fuel_k = sim._hu_eta_lambda * inv_inertia
         # per step
         self.leak: np.ndarray | None = None
         self.egr_closed: np.ndarray | None = None
@@ -554,10 +589,12 @@ class _Stage:
         s = self.sim
         self.leak, self.egr_closed = leak, egr_closed
         ratio = s._egr_ratio * (1.0 - egr_closed)
-        self.inflow_coef = 1.0 + ratio
+        inflow_coef = 1.0 + ratio
         self.enthalpy_coef = s._t_ambient + ratio * s._t_egr
-        self.leak_coef = leak * self.inflow_coef
-        self.fuel_coef = s._inv_afr / self.inflow_coef
+        self.leak_coef = leak * inflow_coef
+        # eq. 2's own term: R/V (leak - 1)(1 + e), the inflow less the leak, per m_at T_i
+        self.mixing_coef = (self.leak_coef - inflow_coef) * s._r_v
+        self.fuel_coef = s._inv_afr / inflow_coef
 
     def set_throttle(self, throttle_deg: np.ndarray) -> None:
         """beta1 of the throttle angle (model.throttle_angle_coefficient) into c_t."""
@@ -567,30 +604,33 @@ class _Stage:
         np.multiply(beta1, self._throttle_k, out=self.throttle_coef)
 
     def set_load(self, load_factor: np.ndarray) -> None:
-        np.multiply(load_factor, self.sim._load_k, out=self.cubic)
+        np.multiply(load_factor, self._load_k, out=self.cubic)
         self.cubic += self._c2
 
     def set_fuel(self, fuel: np.ndarray) -> None:
-        np.multiply(fuel, self.sim._hu_eta_lambda, out=self.fuel_power)
+        """H_u eta_lambda m_f(t - dtau) / I: eq. 3's fuel power per inertia."""
+        np.multiply(fuel, self._fuel_k, out=self.fuel_power)
 
-    def port(self, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Speed-density port flow (model.port_flow_kg_s)."""
-        s = self.sim
-        charge = np.multiply(s._slope, y[0], out=out)
-        charge -= s._offset
+    def charge(self, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """T_i m_ap: the speed-density port flow (model.port_flow_kg_s) times T_i, the form
+        eq. 1 and 2 use it in."""
+        charge = np.multiply(self._charge_slope, y[0], out=out)
+        charge -= self._charge_offset
         np.maximum(charge, 0.0, out=charge)
-        charge *= s._port_k
         charge *= np.maximum(y[2], 0.0)
-        charge /= y[1]
         return charge
 
-    def rates(self, y: np.ndarray, out: np.ndarray, port: np.ndarray | None = None) -> None:
+    def port(self, y: np.ndarray, charge: np.ndarray) -> np.ndarray:
+        """m_ap (model.port_flow_kg_s) from :meth:`charge`."""
+        return charge / y[1]
+
+    def rates(self, y: np.ndarray, out: np.ndarray, charge: np.ndarray | None = None) -> None:
         """``out`` (3, N) = dp_i/dt (eq. 1 and 4), dT_i/dt (eq. 2), dn/dt (eq. 3)."""
         s = self.sim
         p, temp, n = y[0], y[1], y[2]
-        w0, w1, w2, w3, w4, w5 = self._w
-        if port is None:
-            port = self.port(y, out=w5)
+        w0, w1, w2, w3 = self._w
+        if charge is None:
+            charge = self.charge(y, out=w3)
         ratio = np.multiply(p, s._inv_pa, out=self._ratio)
         # beta2 * 0.7404 (model.pressure_ratio_coefficient; the 1/0.7404 is in c_t): the
         # square-root law on the ratio clipped into its band, then the choked and the
@@ -612,27 +652,25 @@ class _Stage:
         throttle = np.multiply(beta2, self.throttle_coef, out=w0)
         if s._throttle_leak_any:
             throttle += s._throttle_leak
-        enthalpy = np.multiply(throttle, self.enthalpy_coef, out=w1)
-        outflow = np.multiply(throttle, self.leak_coef, out=w2)
-        outflow += port
-        # eq. 1 / eq. 4 (the leak leaves at T_i like the port flow).
-        np.multiply(outflow, temp, out=w3)
-        np.subtract(enthalpy, w3, out=w3)
-        np.multiply(w3, s._kappa_r_v, out=out[0])
-        # eq. 2: -out (k-1) T + m_at (k T_a - T) + m_egr (k T_egr - T), regrouped as
-        # R T / (p V) (k enthalpy in - T ((k-1) out + in)).
-        outflow *= self._km1
-        np.multiply(throttle, self.inflow_coef, out=w3)
-        outflow += w3
-        outflow *= temp
-        enthalpy *= s._kappa
-        enthalpy -= outflow
-        np.multiply(temp, s._r_v, out=w3)
-        w3 /= p
-        np.multiply(w3, enthalpy, out=out[1])
-        # eq. 3: I n dn/dt = H_u eta_i m_f(t - dtau) - (P_f + P_p + P_b).
+        # eq. 1 / eq. 4: kR/V (m_at (T_a + e T_EGR) - T_i (m_at leak (1 + e) + m_ap)); the
+        # leak leaves at T_i like the port flow.
+        bracket = np.multiply(temp, self.leak_coef, out=w1)
+        np.subtract(self.enthalpy_coef, bracket, out=bracket)
+        bracket *= throttle
+        bracket -= charge
+        np.multiply(bracket, s._kappa_r_v, out=out[0])
+        # eq. 2: R T_i / (p_i V) (k enthalpy in - T_i ((k-1) out + in)), which is
+        # T_i / p_i (dp_i/dt + R/V T_i (m_at (leak - 1)(1 + e) + m_ap)).
+        mixing = np.multiply(temp, self.mixing_coef, out=w2)
+        mixing *= throttle
+        np.multiply(charge, s._r_v, out=w1)
+        mixing += w1
+        mixing += out[0]
+        mixing *= temp
+        np.divide(mixing, p, out=out[1])
+        # eq. 3: n dn/dt = (H_u eta_i m_f(t - dtau) - (P_f + P_p + P_b)) / I.
         slow = np.maximum(n, 0.05, out=w0)
-        eta = np.log(slow, out=w1)
+        eta = np.log(slow, out=w1)  # n^-0.36 as exp(-0.36 ln n): faster than np.power here
         eta *= -0.36
         np.exp(eta, out=eta)
         eta *= -0.558 * 0.392
@@ -645,21 +683,20 @@ class _Stage:
         if s._undelayed_any:
             # no torque delay: the fuel follows the stage's own port flow
             fuel_power = np.where(
-                s._undelayed, port * self.fuel_coef * s._hu_eta_lambda, self.fuel_power
+                s._undelayed, self.port(y, charge) * self.fuel_coef * self._fuel_k, self.fuel_power
             )
             eta *= fuel_power
         else:
             eta *= self.fuel_power
-        # losses: n (1.673 k_f + k_p p_a - k_p p_i + n (0.272 k_f + n (0.0135 k_f + k_b)))
+        # losses / I: n (1.673 k_f + k_p p_a - k_p p_i + n (0.272 k_f + n (0.0135 k_f + k_b)))
         loss = np.multiply(n, self.cubic, out=w2)
         loss += self._c1
         loss *= n
-        np.multiply(p, s._pumping_k, out=w3)
+        np.multiply(p, self._pumping, out=w3)
         loss -= w3
         loss += self._c0
         loss *= n
         eta -= loss
-        eta *= self._inv_inertia
         np.divide(eta, slow, out=out[2])
 
 
@@ -727,11 +764,13 @@ def simulate_frames(
     ``fault_magnitudes`` every family's magnitude too, with ``true_values`` the physics.
 
     Runs are integrated ``chunk`` engines at a time (fewer for long runs, so that a chunk's
-    working arrays stay near 128 MB), the chunks on ``workers`` threads: engine k's trace is
-    the same whatever the batch, the chunk or the number of workers. The result takes about
-    33 bytes per engine and 10 ms tick (4 signals, family and size), 32 more with
-    ``fault_magnitudes`` and 32 more with ``true_values``: a thousand engines for 60 s are
-    some 200 MB; split longer grids into several calls (the traces do not depend on it).
+    working arrays stay near 128 MB), the chunks in this process or, with ``workers`` > 1,
+    in that many worker processes that write their rows of the result into shared memory:
+    engine k's trace is the same whatever the batch, the chunk or the number of workers. The
+    result takes about 33 bytes per engine and 10 ms tick (4 signals, family and size), 32
+    more with ``fault_magnitudes`` and 32 more with ``true_values``: a thousand engines for
+    60 s are some 200 MB; split longer grids into several calls (the traces do not depend on
+    it).
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration {duration_s!r} s must be a finite time >= 0")
@@ -743,71 +782,171 @@ def simulate_frames(
         cycles_ms = frame_cycles_ms()
     tick_ms = math.gcd(*cycles_ms.values())
     ticks_ms = np.arange(0, int(math.floor(duration_s * 1000.0 + 1e-6)) + 1, tick_ms)
-    columns = Measurement.COLUMNS
-    due = {c: ticks_ms % cycles_ms[c] == 0 for c in columns}
-    n, count = len(runs), ticks_ms.size
-    values = {c: np.empty((n, int(due[c].sum()))) for c in columns}
-    family = np.zeros((n, count), dtype=np.int8)
-    size = np.zeros((n, count))
-    families = (*_COMPONENT, *_SENSOR)
-    magnitudes = {f: np.empty((n, count)) for f in families} if fault_magnitudes else {}
-    truth = np.empty((n, count, 4)) if true_values else None
-
-    def run_chunk(members: np.ndarray) -> None:
-        sim = BatchSimulation([runs[k] for k in members], step_s=step_s)
-        # tick-major while running (each tick writes contiguous members), engine-major after
-        measured = np.empty((count, sim.size, 4))
-        codes = np.empty((count, sim.size), dtype=np.int8)
-        sizes = np.empty((count, sim.size))
-        by_family = {f: np.empty((count, sim.size)) for f in magnitudes}
-        physics = np.empty((count, sim.size, 4)) if truth is not None else None
-        previous: list[np.ndarray] = []
-        for i, t_ms in enumerate(ticks_ms):
-            sim.advance_to(t_ms / 1000.0)
-            measured[i] = sim.measure()
-            now = [sim._families[f].at(sim.t_s)[0] for f in families]
-            if i and all(a is b for a, b in zip(now, previous, strict=True)):
-                # piecewise constant between onsets (ramps recompute): as the last tick
-                codes[i], sizes[i] = codes[i - 1], sizes[i - 1]
-                for f in magnitudes:
-                    by_family[f][i] = by_family[f][i - 1]
-            else:
-                codes[i], sizes[i] = sim.fault_truth()
-                for f, m in zip(families, now, strict=True):
-                    if f in by_family:
-                        by_family[f][i] = m
-            previous = now
-            if physics is not None:
-                physics[i] = sim.true_values()
-        for j, c in enumerate(columns):
-            values[c][members] = measured[due[c], :, j].T
-        family[members] = codes.T
-        size[members] = sizes.T
-        for f in magnitudes:
-            magnitudes[f][members] = by_family[f].T
-        if truth is not None and physics is not None:
-            truth[members] = physics.transpose(1, 0, 2)
-
-    chunk = max(1, min(chunk, _CHUNK_VALUES // (count * 8)))
+    layout = _TraceLayout(
+        ticks_ms=ticks_ms,
+        due={c: ticks_ms % cycles_ms[c] == 0 for c in Measurement.COLUMNS},
+        fault_magnitudes=fault_magnitudes,
+        true_values=true_values,
+        step_s=step_s,
+    )
+    n = len(runs)
+    chunk = max(1, min(chunk, _CHUNK_VALUES // (ticks_ms.size * 8)))
     # Engines of one kind of input side by side: their profiles and PIDs are array slices.
     order = order_by_inputs(runs)
     chunks = [np.array(order[first : first + chunk]) for first in range(0, n, chunk)]
     if workers > 1 and len(chunks) > 1:
-        # numpy releases the GIL inside its array loops: chunks overlap on several cores.
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            for done in pool.map(run_chunk, chunks):
-                del done
+        arrays = _fill_in_processes(runs, chunks, layout, workers)
     else:
+        arrays = layout.allocate(n)
         for members in chunks:
-            run_chunk(members)
+            _fill_chunk([runs[k] for k in members], members, layout, arrays)
+    columns = Measurement.COLUMNS
     return FrameTraces(
         runs=tuple(runs),
         tick_times_s=ticks_ms / 1000.0,
-        times_s={c: ticks_ms[due[c]] / 1000.0 for c in columns},
-        values=values,
-        fault_family=family,
-        fault_size_percent=size,
-        magnitudes=magnitudes,
+        times_s={c: ticks_ms[layout.due[c]] / 1000.0 for c in columns},
+        values={c: arrays[f"values:{c}"] for c in columns},
+        fault_family=arrays["family"],
+        fault_size_percent=arrays["size"],
+        magnitudes={f: arrays[f"magnitude:{f.value}"] for f in _FAMILIES if fault_magnitudes},
         cycles_ms=dict(cycles_ms),
-        true_values=truth,
+        true_values=arrays.get("truth"),
     )
+
+
+_FAMILIES = (*_COMPONENT, *_SENSOR)
+
+
+@dataclass(frozen=True)
+class _TraceLayout:
+    """What a chunk of :func:`simulate_frames` needs to fill its engines' rows: the ticks,
+    the ticks each frame is due at, which optional arrays are kept, the step."""
+
+    ticks_ms: np.ndarray
+    due: dict[str, np.ndarray]
+    fault_magnitudes: bool
+    true_values: bool
+    step_s: float
+
+    def shapes(self, n: int) -> dict[str, tuple[tuple[int, ...], type]]:
+        count = self.ticks_ms.size
+        shapes: dict[str, tuple[tuple[int, ...], type]] = {
+            f"values:{c}": ((n, int(self.due[c].sum())), np.float64) for c in self.due
+        }
+        shapes["family"] = ((n, count), np.int8)
+        shapes["size"] = ((n, count), np.float64)
+        if self.fault_magnitudes:
+            for f in _FAMILIES:
+                shapes[f"magnitude:{f.value}"] = ((n, count), np.float64)
+        if self.true_values:
+            shapes["truth"] = ((n, count, 4), np.float64)
+        return shapes
+
+    def nbytes(self, n: int) -> int:
+        return sum(_aligned(_nbytes(shape, dtype)) for shape, dtype in self.shapes(n).values())
+
+    def allocate(self, n: int, buffer: memoryview | None = None) -> dict[str, np.ndarray]:
+        """The result arrays by name, fresh or laid out one after another in ``buffer``."""
+        if buffer is None:
+            return {name: np.empty(shape, dtype) for name, (shape, dtype) in self.shapes(n).items()}
+        arrays, offset = {}, 0
+        for name, (shape, dtype) in self.shapes(n).items():
+            arrays[name] = np.ndarray(shape, dtype, buffer=buffer, offset=offset)
+            offset += _aligned(_nbytes(shape, dtype))
+        return arrays
+
+
+def _nbytes(shape: tuple[int, ...], dtype: type) -> int:
+    return int(np.prod(shape)) * np.dtype(dtype).itemsize
+
+
+def _aligned(nbytes: int) -> int:
+    return -(-nbytes // 64) * 64
+
+
+def _fill_chunk(
+    runs: Sequence[EngineRun],
+    members: np.ndarray,
+    layout: _TraceLayout,
+    out: dict[str, np.ndarray],
+) -> None:
+    """Simulate one chunk of engines and write their rows (``members``) of ``out``."""
+    sim = BatchSimulation(runs, step_s=layout.step_s)
+    count = layout.ticks_ms.size
+    # tick-major while running (each tick writes contiguous members), engine-major after
+    measured = np.empty((count, sim.size, 4))
+    codes = np.empty((count, sim.size), dtype=np.int8)
+    sizes = np.empty((count, sim.size))
+    by_family = {f: np.empty((count, sim.size)) for f in _FAMILIES if layout.fault_magnitudes}
+    physics = np.empty((count, sim.size, 4)) if layout.true_values else None
+    previous: list[np.ndarray] = []
+    for i, t_ms in enumerate(layout.ticks_ms):
+        sim.advance_to(t_ms / 1000.0)
+        measured[i] = sim.measure()
+        now = [sim._families[f].at(sim.t_s)[0] for f in _FAMILIES]
+        if i and all(a is b for a, b in zip(now, previous, strict=True)):
+            # piecewise constant between onsets (ramps recompute): as the last tick
+            codes[i], sizes[i] = codes[i - 1], sizes[i - 1]
+            for f in by_family:
+                by_family[f][i] = by_family[f][i - 1]
+        else:
+            codes[i], sizes[i] = sim.fault_truth()
+            for f, m in zip(_FAMILIES, now, strict=True):
+                if f in by_family:
+                    by_family[f][i] = m
+        previous = now
+        if physics is not None:
+            physics[i] = sim.true_values()
+    for j, c in enumerate(Measurement.COLUMNS):
+        out[f"values:{c}"][members] = measured[layout.due[c], :, j].T
+    out["family"][members] = codes.T
+    out["size"][members] = sizes.T
+    for f in by_family:
+        out[f"magnitude:{f.value}"][members] = by_family[f].T
+    if physics is not None:
+        out["truth"][members] = physics.transpose(1, 0, 2)
+
+
+def _fill_in_processes(
+    runs: Sequence[EngineRun], chunks: list[np.ndarray], layout: _TraceLayout, workers: int
+) -> dict[str, np.ndarray]:
+    """:func:`_fill_chunk` for every chunk in worker processes, into one shared block."""
+    n = len(runs)
+    block = shared_memory.SharedMemory(create=True, size=max(layout.nbytes(n), 1))
+    try:
+        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=_worker_context()) as pool:
+            pending = [
+                pool.submit(
+                    _fill_shared_chunk, block.name, n, layout, [runs[k] for k in members], members
+                )
+                for members in chunks
+            ]
+            for future in pending:
+                future.result()
+        shared = layout.allocate(n, block.buf)
+        arrays = {name: array.copy() for name, array in shared.items()}
+        del shared
+        return arrays
+    finally:
+        block.close()
+        block.unlink()
+
+
+def _fill_shared_chunk(
+    name: str, n: int, layout: _TraceLayout, runs: list[EngineRun], members: np.ndarray
+) -> None:
+    block = shared_memory.SharedMemory(name=name)
+    try:
+        out = layout.allocate(n, block.buf)
+        _fill_chunk(runs, members, layout, out)
+        del out
+    finally:
+        block.close()
+
+
+def _worker_context() -> multiprocessing.context.BaseContext:
+    """Worker processes forked from a server that has imported this module and numpy
+    (fast to start, and clear of the caller's threads, which a plain fork would copy)."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["simulator.batch"])
+    return context

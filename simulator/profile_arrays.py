@@ -44,6 +44,10 @@ class ProfileArray:
             self._base[k] = profiles[k](0.0)
         self._steps = self._group(profiles, by_kind.get(Step), ("initial", "final", "at_s"))
         self._sines = self._group(profiles, by_kind.get(Sine), ("low", "high", "period_s"))
+        if self._sines is not None:
+            # Sine.__call__'s mid and half amplitude, computed once (the same arithmetic)
+            index, (low, high, period) = self._sines
+            self._sines = index, [0.5 * (low + high), 0.5 * (high - low), period]
         self._saws = self._group(profiles, by_kind.get(Sawtooth), ("low", "high", "period_s"))
         self._random_index = rows(by_kind.get(RandomSteps, []))
         self._random = [p for p in profiles if isinstance(p, RandomSteps)]
@@ -82,9 +86,8 @@ class ProfileArray:
             index, (initial, final, at) = self._steps
             values[index] = np.where(t_s >= at, final, initial)
         if self._sines is not None:
-            index, (low, high, period) = self._sines
-            mid = 0.5 * (low + high)
-            values[index] = mid + 0.5 * (high - low) * np.sin(2.0 * math.pi * t_s / period)
+            index, (mid, amplitude, period) = self._sines
+            values[index] = mid + amplitude * np.sin(2.0 * math.pi * t_s / period)
         if self._saws is not None:
             index, (low, high, period) = self._saws
             values[index] = low + (high - low) * ((t_s / period) % 1.0)

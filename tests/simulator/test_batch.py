@@ -110,10 +110,18 @@ def test_engine_trace_is_identical_alone_and_in_a_batch_of_100():
         )
         for k in range(100)
     ]
-    together = simulate_frames(runs, 3.0, chunk=37)
-    on_threads = simulate_frames(runs, 3.0, chunk=16, workers=2)
+    together = simulate_frames(runs, 3.0, chunk=37, fault_magnitudes=True, true_values=True)
+    in_processes = simulate_frames(
+        runs, 3.0, chunk=16, workers=2, fault_magnitudes=True, true_values=True
+    )
     for column in Measurement.COLUMNS:
-        assert np.array_equal(on_threads.values[column], together.values[column])
+        assert np.array_equal(in_processes.values[column], together.values[column])
+    assert np.array_equal(in_processes.fault_family, together.fault_family)
+    assert np.array_equal(in_processes.fault_size_percent, together.fault_size_percent)
+    assert np.array_equal(in_processes.true_values, together.true_values)
+    assert in_processes.magnitudes.keys() == together.magnitudes.keys()
+    for family, magnitude in together.magnitudes.items():
+        assert np.array_equal(in_processes.magnitudes[family], magnitude)
     for k in (0, 41, 99):
         alone = simulate_frames([runs[k]], 3.0)
         for column in Measurement.COLUMNS:
