@@ -5,7 +5,7 @@ Measures, in one run:
 - the batch simulator's aggregate speed (engine-seconds per wall-second) against the batch
   size N = 1, 10, 100, 1,000, 10,000, in the broadcaster's pattern (advance 10 ms, measure
   every engine), and the same through ``simulate_frames`` (which also records the true
-  faults) at N = 4,000 on one and two threads; the single-engine ``EngineSimulation``
+  faults) at N = 4,000 in one and in two processes; the single-engine ``EngineSimulation``
   beside them, and where the time of a step goes;
 - the wall and CPU time to build ``sec5`` and all the paper's data sets together.
 
@@ -120,15 +120,34 @@ def step_profile(count: int, repeats: int = 200) -> list[tuple[str, float]]:
     return rows
 
 
-def frames_speed(count: int, seconds: float, workers: int) -> tuple[int, float, int, float, float]:
-    """simulate_frames in chunks of 2,000 engines on ``workers`` threads."""
+def frames_speed(
+    count: int, seconds: float, workers: int
+) -> tuple[int, float, int, float, float | None]:
+    """simulate_frames in chunks of count / 2 engines, in this process or on ``workers``
+    worker processes (their server started beforehand: :func:`start_workers`)."""
     runs = bench_runs(count)
-    wall, cpu = _timed(lambda: simulate_frames(runs, seconds, chunk=2_000, workers=workers))
+    chunk = count // 2
+    wall, cpu = _timed(lambda: simulate_frames(runs, seconds, chunk=chunk, workers=workers))
     print(
-        f"simulate_frames N={count}, {workers} thread(s): "
+        f"simulate_frames N={count}, {workers} process(es): "
         f"{count * seconds / wall:9.0f} x real time (wall)"
     )
-    return count, seconds, workers, count * seconds / wall, count * seconds / cpu
+    # The workers' CPU time is not this process's: only the one-process row has it.
+    return (
+        count,
+        seconds,
+        workers,
+        count * seconds / wall,
+        count * seconds / cpu if workers == 1 else None,
+    )
+
+
+def start_workers() -> float:
+    """Wall seconds for the first simulate_frames on worker processes: it starts the server
+    that forks them (numpy and the simulator imported once), which later calls reuse."""
+    wall, _ = _timed(lambda: simulate_frames(bench_runs(4), 0.1, chunk=2, workers=2))
+    print(f"worker server started in {wall:.2f} s")
+    return wall
 
 
 def scalar_speed(seconds: float) -> tuple[float, float]:
@@ -173,7 +192,8 @@ def dataset_times() -> list[tuple[str, int, float, float]]:
 def write_report(
     path: Path,
     speeds: list[tuple[int, float, float, float, float]],
-    frames: list[tuple[int, float, int, float, float]],
+    frames: list[tuple[int, float, int, float, float | None]],
+    worker_start_s: float,
     scalar: tuple[float, float],
     datasets: list[tuple[str, int, float, float]],
     profile: list[tuple[str, float]],
@@ -181,14 +201,21 @@ def write_report(
 ) -> None:
     step_us = dict(profile)["whole step (4 stages and the above)"]
     measure_us = dict(profile)["measurement (factors, noise drawn per engine)"]
-    per_engine_ns = (2 * step_us + measure_us) / profile_n * 1000.0 / 2
+    tick_ns = (2 * step_us + measure_us) / profile_n * 1000.0
+    one_core = 0.01e9 / tick_ns
+    best = max(wall for *_, wall, _cpu in frames)
+    load = os.getloadavg()[0]
     lines = [
         "# Simulator benchmark",
         "",
         "Written by `python -m bench.simulator_bench` "
         f"({datetime.now(UTC):%Y-%m-%d %H:%M} UTC; Python {platform.python_version()}, "
-        f"{os.cpu_count()} CPUs shared with other jobs, so the figures are indicative; "
-        "one process, one thread).",
+        f"{os.cpu_count()} CPUs shared with other jobs, load average {load:.1f} at the end, "
+        "so the figures are indicative).",
+        "",
+        f"**Best aggregate speed: {best:,.0f} x real time** (`simulate_frames`, "
+        f"{max(frames, key=lambda r: r[3])[2]} process(es), below); target 50,000 x at "
+        "N >= 1,000.",
         "",
         f"Fixed-step RK4, {DEFAULT_STEP_S * 1000:g} ms step. The batch simulator "
         "(simulator/batch.py) integrates N engines as numpy arrays; each engine has its own "
@@ -197,7 +224,7 @@ def write_report(
         "of 5-20 % from 1 s and a load sine; 2 % noise). Pattern: advance every engine 10 ms, "
         "measure every engine (one noise draw each), as the broadcaster does.",
         "",
-        "## Aggregate speed against the batch size",
+        "## Aggregate speed against the batch size (one process)",
         "",
         "| N | simulated [s] | setup [s] | x real time (wall) | x real time (CPU) |",
         "| ---: | ---: | ---: | ---: | ---: |",
@@ -208,18 +235,26 @@ def write_report(
         f"| 1 (`EngineSimulation`, floats) | {SCALAR_SECONDS:g} | - | {scalar[0]:,.0f} "
         f"| {scalar[1]:,.0f} |",
         "",
-        "`simulate_frames` (the benchmarks' API: also stores every frame and the true faults "
-        "per tick), chunks of 2,000 engines:",
+        "Setup is the starting steady states (Brent searches of simulator/model.py, cached "
+        "per distinct engine, start input and fault) and the per-engine constants.",
         "",
-        "| N | simulated [s] | threads | x real time (wall) | x real time (CPU, all threads) |",
+        "## `simulate_frames` on one and two cores",
+        "",
+        "`simulate_frames` is the benchmarks' API: it also keeps every frame and the true "
+        "faults per tick, and includes the setup. Two chunks of N / 2 engines, in this "
+        "process or in worker processes that write their rows into shared memory:",
+        "",
+        "| N | simulated [s] | processes | x real time (wall) | x real time (CPU) |",
         "| ---: | ---: | ---: | ---: | ---: |",
         *(
-            f"| {n:,} | {sec:g} | {workers} | {wall:,.0f} | {cpu:,.0f} |"
+            f"| {n:,} | {sec:g} | {workers} | {wall:,.0f} | "
+            f"{'-' if cpu is None else f'{cpu:,.0f}'} |"
             for n, sec, workers, wall, cpu in frames
         ),
         "",
-        "Setup is the starting steady states (Brent searches of simulator/model.py, cached "
-        "per distinct engine, start input and fault) and the per-engine constants.",
+        f"The worker processes fork from a server started once per Python process "
+        f"({worker_start_s:.2f} s here, before the timed rows: a sweep pays it once). The "
+        "workers' CPU time is not the caller's, so their rows show wall time only.",
         "",
         f"## Where the time goes (N = {profile_n:,}, CPU time per call)",
         "",
@@ -227,18 +262,19 @@ def write_report(
         "| --- | ---: | ---: |",
         *(f"| {label} | {us:,.0f} | {us / profile_n * 1000:.0f} |" for label, us in profile),
         "",
-        f"A 5 ms step and half a measurement cost {per_engine_ns:.0f} ns per engine, i.e. "
-        f"{DEFAULT_STEP_S * 1e9 / per_engine_ns:,.0f} x real time for one core; 50,000 x "
-        "needs 100 ns. An RK4 stage is about fifty numpy operations (six of them "
-        "transcendental) on N-long arrays, each costing a fixed ~0.3-1 us of dispatch plus "
-        "0.5-1 ns per element; at N of a few thousand (the arrays in L2) that is the floor "
-        "of this formulation on one core. The noise is four normal draws per engine and tick "
-        "from each engine's own generator (the stream EngineSimulation uses, so the data sets "
-        "are unchanged), a generator call per engine every 256 ticks, drawn ahead on a helper "
-        "thread (the measurement row above times draws and use back to back, so it includes "
-        "them; CPU times count every thread). The machine's two cores are shared with other "
-        "jobs: when they are busy the wall figures fall below the CPU ones and a second "
-        "thread gains nothing.",
+        f"A 10 ms tick (two 5 ms steps and a measurement) costs {tick_ns:.0f} ns per engine, "
+        f"i.e. {one_core:,.0f} x real time for one core; 50,000 x on one core needs 200 ns, "
+        "on two cores 400 ns each. An RK4 stage is about forty-five numpy operations (six of "
+        "them exp, log or sqrt) on N-long arrays, each costing a fixed ~0.5 us of dispatch "
+        "plus 0.3-2 ns per element: at N of a few thousand (arrays in L2) that is the floor "
+        "of this formulation, and the rest of a step (inputs, PID, delayed fuel, the RK4 "
+        "sums) adds a third. Going further needs compiled code (one fused loop per engine), "
+        "which the project does not take on for a benchmark. The noise is four normal draws "
+        "per engine and tick from each engine's own generator (the stream EngineSimulation "
+        "uses), drawn ahead in blocks of 256 ticks on a helper thread (the measurement row "
+        "times draws and use back to back; CPU times count every thread). The two cores are "
+        "shared with other jobs: when they are busy, wall falls below CPU and the second "
+        "process gains less.",
         "",
         "## Data set generation (default noise 2 %, seed 0)",
         "",
@@ -266,12 +302,13 @@ def main(argv: list[str] | None = None) -> int:
     if not args.sizes or min(args.sizes) < 1:
         parser.error("--sizes: give batch sizes >= 1")
     speeds = batch_speeds(tuple(args.sizes))
+    worker_start_s = start_workers()
     frames = [frames_speed(4_000, 5.0, workers) for workers in (1, 2)]
     scalar = scalar_speed(SCALAR_SECONDS)
     datasets = dataset_times()
     profile_n = 2_000
     profile = step_profile(profile_n)
-    write_report(args.out, speeds, frames, scalar, datasets, profile, profile_n)
+    write_report(args.out, speeds, frames, worker_start_s, scalar, datasets, profile, profile_n)
     print(f"wrote {args.out}")
     return 0
 

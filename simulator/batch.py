@@ -261,6 +261,7 @@ class BatchSimulation:
 
         start = self._start_values(modes)
         self._y = np.array([start[:, 0], start[:, 1], start[:, 2]])
+        self._y_spare = np.empty_like(self._y)
         self._throttle = start[:, 3].copy()
         self._integral = self._throttle[self._closed].copy()
         self._fuel_start = start[:, 4].copy()
@@ -441,7 +442,8 @@ class BatchSimulation:
         k2 += k1
         k2 += k4
         k2 *= h / 6.0
-        self._y = y0 + k2
+        # the next state into the other buffer: y0 stays valid for whoever holds it
+        self._y, self._y_spare = np.add(y0, k2, out=self._y_spare), y0
         self._k = k + 1
 
     def _delayed_fuel(
@@ -561,7 +563,7 @@ class _Stage:
         self.sim = sim
         self.k = tuple(np.empty((3, n)) for _ in range(4))
         self.y = np.empty((3, n))
-        self._w = [np.empty(n) for _ in range(4)]
+        self._w = [np.empty(n) for _ in range(5)]
         self._ratio = np.empty(n)
         self._pc_max = float(sim._pc.max())
         # per engine, constant
@@ -617,7 +619,7 @@ class _Stage:
         charge = np.multiply(self._charge_slope, y[0], out=out)
         charge -= self._charge_offset
         np.maximum(charge, 0.0, out=charge)
-        charge *= np.maximum(y[2], 0.0)
+        charge *= np.maximum(y[2], 0.0, out=self._w[4])
         return charge
 
     def port(self, y: np.ndarray, charge: np.ndarray) -> np.ndarray:
@@ -628,7 +630,7 @@ class _Stage:
         """``out`` (3, N) = dp_i/dt (eq. 1 and 4), dT_i/dt (eq. 2), dn/dt (eq. 3)."""
         s = self.sim
         p, temp, n = y[0], y[1], y[2]
-        w0, w1, w2, w3 = self._w
+        w0, w1, w2, w3, _ = self._w
         if charge is None:
             charge = self.charge(y, out=w3)
         ratio = np.multiply(p, s._inv_pa, out=self._ratio)
