@@ -231,12 +231,14 @@ class BatchSimulation:
         self.size = n = len(self.runs)
         self._k = 0
         self._constants([r.params for r in self.runs])
-        self._families = {
-            family: _FamilyArray(
-                family, [[f for f in r.faults if f.family is family] for r in self.runs]
-            )
-            for family in (*_COMPONENT, *_SENSOR)
+        by_family: dict[FaultFamily, list[list[Fault]]] = {
+            family: [[] for _ in range(n)] for family in (*_COMPONENT, *_SENSOR)
         }
+        for j, run in enumerate(self.runs):
+            for fault in run.faults:
+                if fault.family in by_family:
+                    by_family[fault.family][j].append(fault)
+        self._families = {family: _FamilyArray(family, f) for family, f in by_family.items()}
         modes = [r.mode for r in self.runs]
         self._loads = ProfileArray([m.load for m in modes])
         closed = [k for k, m in enumerate(modes) if m.closed_loop]
@@ -265,16 +267,20 @@ class BatchSimulation:
         self._throttle = start[:, 3].copy()
         self._integral = self._throttle[self._closed].copy()
         self._fuel_start = start[:, 4].copy()
-        slots = int(math.ceil(_FUEL_HISTORY_S / step_s)) + 2
+        self._delay_steps = self._delay_k / step_s
+        # The longest delay is at the lowest speed the model allows (0.3 krpm); reads reach
+        # no further back than it, nor than the history EngineSimulation keeps.
+        self._max_delay_s = float(self._delay_k.max()) / 0.3
+        kept = int(math.ceil(_FUEL_HISTORY_S / step_s))
+        self._delay_capped = self._max_delay_s / step_s > kept
+        slots = min(kept, int(math.ceil(self._max_delay_s / step_s))) + 2
         # A ring of `slots` steps, kept twice over (row j and j + slots hold the same step) so
         # that the delayed reads index it without a modulo; filled with the starting fuel so
         # that no read before t = 0 meets garbage.
         self._fuel_slots = slots
-        self._fuel_history = np.tile(self._fuel_start, (2 * slots, 1))
+        self._fuel_history = np.empty((2 * slots, n))
+        self._fuel_history[:] = self._fuel_start
         self._columns = np.arange(n)
-        self._delay_steps = self._delay_k / step_s
-        self._max_delay_s = float(self._delay_k.max()) / 0.3
-        self._delay_capped = self._max_delay_s / step_s > slots - 2
         self._stage = _Stage(self)
 
         self._noise_std = np.array(
@@ -287,11 +293,14 @@ class BatchSimulation:
         )
         self._noise_std[:, 0] = 0.0
         self._noisy = [k for k, r in enumerate(self.runs) if r.noise_fraction > 0.0]
-        self._rngs = {k: np.random.default_rng(self.runs[k].seed) for k in self._noisy}
+        # made by the noise thread with the first block (they cost some 10 us each)
+        self._rngs: dict[int, np.random.Generator] = {}
         # (block, engine, 4), scaled: one generator call fills an engine's next block of draws
         self._noise = np.zeros((_NOISE_BLOCK, n, 4))
         self._noise_used = _NOISE_BLOCK
-        self._next_noise: Future[np.ndarray] | None = None
+        self._next_noise: Future[np.ndarray] | None = (
+            _NOISE_POOL.submit(self._draw_noise_block) if self._noisy else None
+        )
 
     def _constants(self, params: Sequence[EngineParameters]) -> None:
         def column(values: Iterator[float]) -> np.ndarray:
@@ -511,6 +520,8 @@ class BatchSimulation:
     def _draw_noise_block(self) -> np.ndarray:
         """The next block of every engine's noise, scaled, tick-major: (block, N, 4)."""
         block = np.zeros((self.size, _NOISE_BLOCK, 4))
+        if not self._rngs:
+            self._rngs = {k: np.random.default_rng(self.runs[k].seed) for k in self._noisy}
         for j in self._noisy:
             self._rngs[j].standard_normal(out=block[j])
         # Each engine fills its own rows (its generator's stream); a tick then reads one
