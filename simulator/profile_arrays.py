@@ -43,6 +43,8 @@ class ProfileArray:
         for k in by_kind.get(Constant, []):
             self._base[k] = profiles[k](0.0)
         self._steps = self._group(profiles, by_kind.get(Step), ("initial", "final", "at_s"))
+        self._step_times = np.unique(self._steps[1][2]) if self._steps is not None else np.zeros(0)
+        self._steps_passed = -1
         self._sines = self._group(profiles, by_kind.get(Sine), ("low", "high", "period_s"))
         if self._sines is not None:
             # Sine.__call__'s mid and half amplitude, computed once (the same arithmetic)
@@ -84,7 +86,11 @@ class ProfileArray:
         values = self._base
         if self._steps is not None:
             index, (initial, final, at) = self._steps
-            values[index] = np.where(t_s >= at, final, initial)
+            # the steps' values change only when t passes one of their times
+            passed = int(np.searchsorted(self._step_times, t_s, side="right"))
+            if passed != self._steps_passed:
+                values[index] = np.where(t_s >= at, final, initial)
+                self._steps_passed = passed
         if self._sines is not None:
             index, (mid, amplitude, period) = self._sines
             values[index] = mid + amplitude * np.sin(2.0 * math.pi * t_s / period)
