@@ -5,7 +5,7 @@ Measures, in one run:
 - the batch simulator's aggregate speed (engine-seconds per wall-second) against the batch
   size N = 1, 10, 100, 1,000, 10,000, in the broadcaster's pattern (advance 10 ms, measure
   every engine), and the same through ``simulate_frames`` (which also records the true
-  faults) at N = 4,000 in one and in two processes; the single-engine ``EngineSimulation``
+  faults) at N = 10,000 in one and in two processes; the single-engine ``EngineSimulation``
   beside them, and where the time of a step goes;
 - the wall and CPU time to build ``sec5`` and all the paper's data sets together.
 
@@ -303,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--sizes: give batch sizes >= 1")
     speeds = batch_speeds(tuple(args.sizes))
     worker_start_s = start_workers()
-    frames = [frames_speed(4_000, 5.0, workers) for workers in (1, 2)]
+    frames = [frames_speed(10_000, 4.0, workers) for workers in (1, 2)]
     scalar = scalar_speed(SCALAR_SECONDS)
     datasets = dataset_times()
     profile_n = 2_000

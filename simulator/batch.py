@@ -527,7 +527,9 @@ class BatchSimulation:
         # Each engine fills its own rows (its generator's stream); a tick then reads one
         # contiguous (N, 4) slice instead of N rows a block apart.
         scaled = np.empty((_NOISE_BLOCK, self.size, 4))
-        np.multiply(block.transpose(1, 0, 2), self._noise_std, out=scaled)
+        for first in range(0, self.size, 64):  # in tiles: the transposed copy stays in cache
+            tile = slice(first, first + 64)
+            np.multiply(block[tile].transpose(1, 0, 2), self._noise_std[tile], out=scaled[:, tile])
         return scaled
 
     def true_values(self) -> np.ndarray:
