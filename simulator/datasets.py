@@ -45,6 +45,7 @@ from simulator.batch import BatchSimulation, EngineRun
 from simulator.modes import Constant, OperatingMode, Profile, RandomSteps, Sawtooth, Sine, Step
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.simulation import EngineSimulation, Measurement, reference_measurement
+from simulator.sweep import Sweep, split
 
 __all__ = [
     "Dataset",
@@ -463,6 +464,25 @@ def _window_means(
     return out
 
 
+MIN_RUNS_PER_TASK = 32
+"""Fewer engines than this in a task would lose more of the batch simulator's speed than a
+second worker gains."""
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """A task of a build: some runs of one sample-time grid, measured as one batch."""
+
+    runs: tuple[EngineRun, ...]
+    sample_times: tuple[float, ...]
+    period_ms: int
+    cycles: tuple[int, ...]
+
+
+def _measure_chunk(chunk: _Chunk) -> np.ndarray:
+    return _measure_batch(chunk.runs, chunk.sample_times, chunk.period_ms, chunk.cycles)
+
+
 def _measure_batch(
     runs: Sequence[EngineRun], times_s: Sequence[float], period_ms: int, cycles: Sequence[int]
 ) -> np.ndarray:
@@ -533,13 +553,16 @@ def build_dataset(
     states: Iterable[int] | None = None,
     params: EngineParameters | None = None,
     period_mean_s: float | None = None,
+    sweep: Sweep | None = None,
 ) -> Dataset:
     """Simulate the named data set; ``progress(k)`` is called as each batch of k runs ends.
 
     ``set_ids`` and ``states`` restrict the build to some sets / Table 1 states (rows keep
     the full build's order). ``params`` is the nominal engine (the aged sets age it).
     ``period_mean_s`` gives each row as the service samples it, the mean of the frames of
-    that period (module docstring). The same arguments give the same data.
+    that period (module docstring). ``sweep`` runs the batches on its workers
+    (:mod:`simulator.sweep`; default here). The same arguments give the same data, whatever
+    runs it.
     """
     selection = {name: (set_ids, states)}
     return build_datasets(
@@ -550,6 +573,7 @@ def build_dataset(
         params=params,
         period_mean_s=period_mean_s,
         selection=selection,
+        sweep=sweep,
     )[0]
 
 
@@ -562,11 +586,14 @@ def build_datasets(
     params: EngineParameters | None = None,
     period_mean_s: float | None = None,
     selection: dict[str, tuple[Iterable[int] | None, Iterable[int] | None]] | None = None,
+    sweep: Sweep | None = None,
 ) -> list[Dataset]:
     """Several data sets at once: every run of every set that shares a sample-time grid is
     one engine of one batch (simulator.batch), so the Sec. 6 sets cost little more together
     than one of them. Each data set is the one :func:`build_dataset` builds with the same
-    arguments; ``selection`` maps a name to its (set_ids, states) restriction."""
+    arguments; ``selection`` maps a name to its (set_ids, states) restriction. With a
+    ``sweep``, each grid's runs are split into up to ``sweep.workers`` tasks of at least
+    ``MIN_RUNS_PER_TASK`` runs."""
     specs = [get_spec(n) for n in names]
     if not (np.isfinite(noise) and 0.0 <= noise <= 0.5):
         raise ValueError(f"noise {noise!r} must be a fraction in [0, 0.5]")
@@ -590,27 +617,36 @@ def build_datasets(
         for set_spec in sets:
             for state in picked_states:
                 groups.setdefault(set_spec.sample_times_s, []).append((spec.name, set_spec, state))
-    measured: dict[tuple[str, int, int], np.ndarray] = {}
+    # Engine k's rows do not depend on the batch around it (simulator.batch), so the chunks
+    # (one per grid in this process, a few per grid for workers) give the same data.
+    keys: list[tuple[str, int, int]] = []
+    chunks: list[_Chunk] = []
     for sample_times, members in groups.items():
-        runs = [
-            EngineRun(
-                params=nominal.aged() if set_spec.aged else nominal,
-                mode=set_spec.mode,
-                faults=_run_fault(
-                    state,
-                    spread[name],
-                    _run_seed(seed, name, set_spec.set_id, state.index),
-                ),
-                noise_fraction=noise,
-                seed=_run_seed(seed, name, set_spec.set_id, state.index),
+        parts = 1 if sweep is None else sweep.workers
+        for part in split(members, parts, at_least=MIN_RUNS_PER_TASK):
+            keys += [(name, set_spec.set_id, state.index) for name, set_spec, state in part]
+            runs = tuple(
+                EngineRun(
+                    params=nominal.aged() if set_spec.aged else nominal,
+                    mode=set_spec.mode,
+                    faults=_run_fault(
+                        state,
+                        spread[name],
+                        _run_seed(seed, name, set_spec.set_id, state.index),
+                    ),
+                    noise_fraction=noise,
+                    seed=_run_seed(seed, name, set_spec.set_id, state.index),
+                )
+                for name, set_spec, state in part
             )
-            for name, set_spec, state in members
-        ]
-        rows = _measure_batch(runs, sample_times, period_ms, cycles)
-        for (name, set_spec, state), block in zip(members, rows, strict=True):
-            measured[(name, set_spec.set_id, state.index)] = block
+            chunks.append(_Chunk(runs, sample_times, period_ms, tuple(cycles)))
+    results = map(_measure_chunk, chunks) if sweep is None else sweep.map(_measure_chunk, chunks)
+    blocks: list[np.ndarray] = []
+    for chunk, rows in zip(chunks, results, strict=True):
+        blocks += list(rows)
         if progress is not None:
-            progress(len(runs))
+            progress(len(chunk.runs))
+    measured = dict(zip(keys, blocks, strict=True))
     return [
         _assemble(spec, sets, picked_states, measured, seed, noise, nominal, period_mean_s, cycles)
         for spec, sets, picked_states in picked

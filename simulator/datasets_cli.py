@@ -10,6 +10,7 @@ from tqdm import tqdm
 from simulator.datasets import DATASETS, DEFAULT_NOISE, Dataset, build_dataset, get_spec
 from simulator.engines import load_engine_file
 from simulator.params import EngineParameters
+from simulator.sweep import add_options, sweep_from_options
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -48,9 +49,17 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="the nominal engine: a JSON/TOML table of EngineParameters fields (the aged sets "
         "age it); default the calibrated engine",
     )
+    add_sweep_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run, parser=parser)
     return parser
+
+
+def add_sweep_options(parser: argparse.ArgumentParser) -> None:
+    """``--workers`` / ``--scheduler`` of a build (also ``fdi-service train --build``). One
+    process by default: a build of the paper's sets takes seconds, less than starting
+    workers costs (docs/simulator-bench.md)."""
+    add_options(parser, 1, "build's engine batches")
 
 
 def simulate(
@@ -64,8 +73,10 @@ def simulate(
     set_ids: list[int] | None = None,
     quiet: bool = False,
     params: EngineParameters | None = None,
+    sweep_args: argparse.Namespace | None = None,
 ) -> Dataset:
-    """Check the data set options, then build it with a progress bar.
+    """Check the data set options, then build it with a progress bar, on the workers of
+    ``sweep_args`` (the options of :func:`add_sweep_options`; default in this process).
 
     Shared by ``engine-sim dataset`` and ``fdi-service train --build``; a bad value exits
     through ``parser.error`` naming ``option`` (or the option that holds it).
@@ -82,7 +93,11 @@ def simulate(
         total = spec.runs(set_ids)
     except ValueError as exc:
         parser.error(f"--sets: {exc}")
-    with tqdm(total=total, unit="run", desc=spec.name, disable=quiet) as bar:
+    sweep_args = sweep_args or argparse.Namespace(workers=1, scheduler=None)
+    with (
+        sweep_from_options(parser, sweep_args) as sweep,
+        tqdm(total=total, unit="run", desc=spec.name, disable=quiet) as bar,
+    ):
         try:
             return build_dataset(
                 spec.name,
@@ -92,6 +107,7 @@ def simulate(
                 set_ids=set_ids,
                 period_mean_s=period_mean_s,
                 params=params,
+                sweep=sweep,
             )
         except ValueError as exc:
             parser.error(f"{option} {name}: {exc}")
@@ -130,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         set_ids=set_ids,
         quiet=args.quiet,
         params=params,
+        sweep_args=args,
     )
     try:
         if args.csv:

@@ -32,7 +32,7 @@ from simulator.datasets import (
     Dataset,
     load_dataset,
 )
-from simulator.datasets_cli import simulate
+from simulator.datasets_cli import add_sweep_options, simulate
 
 PAPER_TEST_STEPS = ((26.0, 34.0), (34.0, 26.0))
 """Sec. 5.2: the acceleration and deceleration sets kept for testing."""
@@ -110,6 +110,7 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser.add_argument("--residual-window", type=int, default=1, help="M of eq. 10 (1)")
     parser.add_argument("--threshold", type=float, default=0.5, help="r_t of eq. 11 (0.5)")
     parser.add_argument("--no-score", action="store_true", help="skip scoring the test sets")
+    add_sweep_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar for --build")
     parser.set_defaults(func=run, parser=parser)
     return parser
@@ -122,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
             ("--noise", args.noise != DEFAULT_NOISE),
             ("--period-mean", args.period_mean is not None),
             ("--data-seed", args.data_seed != 0),
+            ("--workers", args.workers != 1),
+            ("--scheduler", args.scheduler is not None),
         ):
             if given:
                 parser.error(f"{option} applies to --build only (a --data file is as it was built)")
@@ -201,4 +204,5 @@ def _build(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Dataset
         noise=args.noise,
         period_mean_s=args.period_mean,
         quiet=args.quiet,
+        sweep_args=args,
     )
