@@ -28,10 +28,11 @@ Per cell: confirmed with the right DTC or not, time from onset to confirmation, 
 samples after it that name the right family and the right Table 1 size class (for a size
 between two Table 1 sizes either neighbour counts), the reported size's error; fault-free:
 pending and confirmed DTCs per hour (counted after the learning phase, in every
-configuration alike). Each engine's pass through the pipeline is a task for a worker process;
-results do not depend on their number, nor on where they run: ``--scheduler tcp://HOST:8786``
-runs the engines on a Dask distributed cluster instead of local processes (the ``dask``
-extra), with the same results (tests/bench/test_robustness.py compares the two).
+configuration alike). Each engine's pass through the pipeline is a task for a worker process
+(``simulator.sweep``; each worker loads the models first); results do not depend on their
+number, nor on where they run: ``--scheduler tcp://HOST:8786`` runs the engines on a Dask
+distributed cluster instead of local processes (the ``dask`` extra), with the same results
+(tests/bench/test_robustness.py compares the two).
 """
 
 from __future__ import annotations
@@ -41,10 +42,9 @@ import copy
 import os
 import platform
 import time
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +66,7 @@ from simulator.engines import production_batch
 from simulator.faults import Fault
 from simulator.modes import parse_mode
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
+from simulator.sweep import Sweep, add_options, sweep_from_options
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "robustness.md"
@@ -346,12 +347,12 @@ def run_engines(
     runs: Sequence[EngineRun],
     duration_s: float,
     configs: Sequence[str] = CONFIGS,
-    pool: Executor | None = None,
+    sweep: Sweep | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> list[dict[str, Trace]]:
     """Every configuration's trace for each run: the frames simulated in batches, sampled,
     the residuals computed for the whole batch (the front end's own code, one row per
-    engine), then each engine through the pipeline (in ``pool``'s workers if given)."""
+    engine), then each engine through the pipeline (on ``sweep``'s workers if given)."""
     quantise = _quantiser()
     out: list[dict[str, Trace]] = []
     for first in range(0, len(runs), BATCH):
@@ -362,10 +363,10 @@ def run_engines(
         front_end = ResidualFrontEnd()
         residuals = np.stack([front_end(x[:, i, :]) for i in range(len(ends))], axis=1)
         jobs = [(tuple(configs), x[k], residuals[k], ends) for k in range(len(x))]
-        if pool is None:
+        if sweep is None:
             out += [_engine_job(job) for job in jobs]
         else:
-            out += list(pool.map(_engine_job, jobs, chunksize=8))
+            out += list(sweep.map(_engine_job, jobs, chunksize=8))
         if progress is not None:
             progress(len(jobs))
     return out
@@ -489,45 +490,6 @@ def init_models_from_bytes(raw: bytes, residual: bytes) -> None:
         init_models(str(raw_path), str(residual_path))
 
 
-@contextmanager
-def open_executor(
-    workers: int, scheduler: str | None, raw_path: Path, residual_path: Path
-) -> Iterator[Executor]:
-    """Local worker processes, or the workers of a Dask distributed cluster at ``scheduler``
-    (``tcp://HOST:8786``; needs the ``dask`` extra), each given the models. Results are the
-    same whatever runs them: every engine's job is a pure function of its inputs, and the
-    results come back in submission order."""
-    if scheduler is None:
-        with ProcessPoolExecutor(
-            workers, initializer=init_models, initargs=(str(raw_path), str(residual_path))
-        ) as pool:
-            yield pool
-        return
-    with dask_executor(scheduler, raw_path.read_bytes(), residual_path.read_bytes()) as pool:
-        yield pool
-
-
-@contextmanager
-def dask_executor(address: object, raw: bytes, residual: bytes) -> Iterator[Executor]:
-    """A concurrent.futures executor on a Dask cluster (a scheduler address or a
-    ``distributed.LocalCluster``) whose workers, also those that join later, hold the
-    models."""
-    try:
-        from distributed import Client, WorkerPlugin
-    except ImportError:
-        raise SystemExit(
-            "--scheduler needs Dask: pip install 'airpath-fdi[dask]' (dask[distributed])"
-        ) from None
-
-    class _Models(WorkerPlugin):
-        def setup(self, worker: object) -> None:
-            init_models_from_bytes(raw, residual)
-
-    with Client(address) as client:
-        client.register_plugin(_Models(), name="airpath-fdi-models")
-        yield client.get_executor()
-
-
 def _models() -> Models:
     if _MODELS is None:
         raise RuntimeError("worker not initialised with the models")
@@ -567,13 +529,13 @@ def grid_cells(
     grid: Sequence[Condition],
     cases: Sequence[FaultCase] | None = None,
     configs: Sequence[str] = CONFIGS,
-    pool: Executor | None = None,
+    sweep: Sweep | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> list[Cell]:
     """Every fault case (default: all) on every condition, in every configuration."""
     cells = grid_runs(grid, fault_cases() if cases is None else cases)
     end_s = ONSET_S + FAULT_S
-    traces = run_engines([r for _, _, r in cells], end_s, configs, pool, progress)
+    traces = run_engines([r for _, _, r in cells], end_s, configs, sweep, progress)
     return [
         score(condition, case, config, per_config[config], ONSET_S, end_s)
         for (condition, case, _), per_config in zip(cells, traces, strict=True)
@@ -584,12 +546,12 @@ def grid_cells(
 def drive_cells(
     drives: Sequence[Condition],
     duration_s: float,
-    pool: Executor | None = None,
+    sweep: Sweep | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> list[Cell]:
     """The fault-free drives (counted after the learning phase, ``ONSET_S``)."""
     runs = [_run(d, (), _seed(2, j)) for j, d in enumerate(drives)]
-    traces = run_engines(runs, duration_s, CONFIGS, pool, progress)
+    traces = run_engines(runs, duration_s, CONFIGS, sweep, progress)
     none = fault_cases()[0]
     return [
         score(d, none, config, per_config[config], ONSET_S, duration_s)
@@ -600,14 +562,14 @@ def drive_cells(
 
 def slow_leaks(
     slow: Sequence[Condition],
-    pool: Executor | None = None,
+    sweep: Sweep | None = None,
     progress: Callable[[int], object] | None = None,
 ) -> list[SlowLeak]:
     """A leak growing from 0 to 20 % over 10 minutes from ``ONSET_S``: its size when its
     DTC goes pending and confirmed."""
     fault = Fault(FaultFamily.LEAK, SLOW_SIZE, ONSET_S, SLOW_RAMP_S)
     runs = [_run(c, (fault,), _seed(3, j)) for j, c in enumerate(slow)]
-    traces = run_engines(runs, ONSET_S + SLOW_RAMP_S + 60.0, CONFIGS, pool, progress)
+    traces = run_engines(runs, ONSET_S + SLOW_RAMP_S + 60.0, CONFIGS, sweep, progress)
     dtc = str(FAMILY_DTC[FaultFamily.LEAK])
     out = []
     for c, per_config in zip(slow, traces, strict=True):
@@ -848,6 +810,7 @@ def report(
     slow: Sequence[SlowLeak],
     args: argparse.Namespace,
     wall_s: float,
+    where: str,
     raw_origin: str,
     residual_origin: str,
 ) -> str:
@@ -857,13 +820,7 @@ def report(
         "Generated by `python -m bench.robustness"
         + (" --quick" if args.quick else "")
         + f" --seed {args.seed}` "
-        f"({wall_s:.0f} s wall, "
-        + (
-            f"Dask cluster {args.scheduler}"
-            if args.scheduler
-            else f"{args.workers} worker processes"
-        )
-        + f", {platform.python_version()}, "
+        f"({wall_s:.0f} s wall, {where}, {platform.python_version()}, "
         f"{platform.machine()}). What it runs: the module docstring of `bench/robustness.py`.",
         "",
         f"- raw model: {raw_origin}",
@@ -936,19 +893,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--quick", action="store_true", help="a reduced grid, printed only")
     parser.add_argument("--seed", type=int, default=0, help="training data seed (0)")
-    parser.add_argument(
-        "--workers", type=int, default=os.cpu_count() or 1, help="local worker processes"
-    )
-    parser.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="run the engines on a Dask distributed cluster (tcp://HOST:8786) instead",
-    )
+    add_options(parser, os.cpu_count() or 1, "engines' passes through the pipeline")
     parser.add_argument("--residual-model", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=None, help=f"report file (default {OUT})")
     args = parser.parse_args(argv)
-    if args.workers < 1:
-        parser.error(f"--workers {args.workers}: need at least 1")
     start = time.perf_counter()
     import tempfile
 
@@ -972,15 +920,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         raw_path, residual_path, raw_origin, residual_origin = _train_models(
             Path(tmp), args.seed, args.residual_model
         )
+        setup = partial(init_models_from_bytes, raw_path.read_bytes(), residual_path.read_bytes())
         with (
-            open_executor(args.workers, args.scheduler, raw_path, residual_path) as pool,
+            sweep_from_options(parser, args, setup) as sweep,
             tqdm(total=total, desc="robustness", unit="engine") as bar,
         ):
-            cells = grid_cells(grid, pool=pool, progress=bar.update)
-            cells += drive_cells(drives, drive_s, pool=pool, progress=bar.update)
-            slow_results = slow_leaks(slow, pool=pool, progress=bar.update)
+            where = sweep.where
+            cells = grid_cells(grid, sweep=sweep, progress=bar.update)
+            cells += drive_cells(drives, drive_s, sweep=sweep, progress=bar.update)
+            slow_results = slow_leaks(slow, sweep=sweep, progress=bar.update)
     wall = time.perf_counter() - start
-    text = report(cells, slow_results, args, wall, raw_origin, residual_origin)
+    text = report(cells, slow_results, args, wall, where, raw_origin, residual_origin)
     print(text)
     if not args.quick or args.out:
         out = args.out or OUT

@@ -68,11 +68,11 @@ class Sweep:
     workers: int
     where: str
 
-    def map(self, task: Callable[[T], R], inputs: Iterable[T]) -> Iterator[R]:
+    def map(self, task: Callable[[T], R], inputs: Iterable[T], chunksize: int = 1) -> Iterator[R]:
         """``task`` of every input, yielded in the inputs' order as they are done (all are
-        submitted at once). ``task`` must be a module-level function: it is pickled to the
-        workers."""
-        return self.executor.map(task, inputs)
+        submitted at once; ``chunksize`` of them a message to a local worker). ``task`` must
+        be a module-level function: it is pickled to the workers."""
+        return self.executor.map(task, inputs, chunksize=chunksize)
 
 
 @contextmanager

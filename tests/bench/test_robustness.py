@@ -5,11 +5,14 @@ driving and on a production-batch engine never trained on. The full grid and its
 
 from __future__ import annotations
 
+from functools import partial
+
 import pytest
 
 from bench import robustness
 from dbc.states import FaultFamily
 from service.classifier.model_io import default_model_path
+from simulator.sweep import open_sweep
 
 CASES = ("none", "leak-10", "egr-60-closed", "pressure-under-15", "temp-over-20")
 CONDITIONS = (
@@ -66,11 +69,13 @@ def test_a_sweep_on_a_dask_cluster_equals_the_local_run() -> None:
     raw, residual = default_model_path("raw"), default_model_path("residual")
     robustness.init_models(str(raw), str(residual))
     local = robustness.grid_cells(grid, cases)
+    setup = partial(robustness.init_models_from_bytes, raw.read_bytes(), residual.read_bytes())
     with (
         distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster,
-        robustness.dask_executor(cluster, raw.read_bytes(), residual.read_bytes()) as pool,
+        open_sweep(scheduler=cluster, setup=setup) as sweep,
     ):
-        remote = robustness.grid_cells(grid, cases, pool=pool)
+        assert sweep.workers == 2
+        remote = robustness.grid_cells(grid, cases, sweep=sweep)
     as_json = [json.dumps([asdict(c) for c in cells], sort_keys=True) for cells in (local, remote)]
     assert as_json[0] == as_json[1]
     assert len(local) == len(cases) * len(robustness.CONFIGS)
