@@ -31,17 +31,24 @@ Last, the real service (``bench.service_bench.detection``: simulator and ``Servi
 python-can virtual bus, constant 30 deg, 2 % noise, the shipped model, default debouncing)
 for each Table 1 fault from t = 10 s and a fault-free run, 40 s each: the confirmed DTC,
 when, and the mode 06 size. It prints the tables and writes them to ``docs/model-quality.md``.
+
+Each (scenario, state) run is a task (``simulator.sweep``: ``--workers`` local processes, or
+a Dask cluster with ``--scheduler tcp://HOST:8786``; each worker is given the models first),
+so the figures do not depend on what runs them. The data sets, the training and the real
+service's runs stay in this process.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import os
 import platform
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +67,7 @@ from simulator.broadcast import SIGNAL_SOURCES
 from simulator.datasets import Dataset, build_dataset, frame_cycles_ms
 from simulator.modes import OperatingMode, parse_mode
 from simulator.simulation import EngineSimulation
+from simulator.sweep import Sweep, add_options, sweep_from_options
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "model-quality.md"
 NOISE = 0.02
@@ -146,6 +154,41 @@ def score(model: OnlineClassifier, samples: Sequence[Sample], state: int) -> Sco
     )
 
 
+_MODELS: dict[str, OnlineClassifier] = {}
+
+
+def use_models(models: dict[str, OnlineClassifier]) -> None:
+    """The models the scenario tasks score (a sweep's worker setup)."""
+    global _MODELS
+    _MODELS = dict(models)
+
+
+def _scenario_task(task: tuple[str, int, int]) -> dict[str, Score]:
+    scenario, state, seed = task
+    samples = service_samples(parse_mode(scenario), state, seed)
+    return {name: score(model, samples, state) for name, model in _MODELS.items()}
+
+
+def scenario_scores(
+    scenarios: Sequence[str],
+    sweep: Sweep,
+    states: Sequence[int] = tuple(range(len(STATES))),
+    done: Callable[[str], object] | None = None,
+) -> dict[tuple[str, str, int], Score]:
+    """Every model's score on every (scenario, state) run, keyed (model, scenario, state),
+    the runs on ``sweep``'s workers (set up with :func:`use_models`); ``done(scenario)`` as
+    each scenario's runs are in."""
+    # seeds by position: adding a scenario at the end leaves the others' noise alone
+    tasks = [(sc, state, 1000 * k + state) for k, sc in enumerate(scenarios) for state in states]
+    scores: dict[tuple[str, str, int], Score] = {}
+    for (scenario, state, _), by_model in zip(tasks, sweep.map(_scenario_task, tasks), strict=True):
+        for name, result in by_model.items():
+            scores[(name, scenario, state)] = result
+        if done is not None and state == states[-1]:
+            done(scenario)
+    return scores
+
+
 def _train(data: Dataset, n_hidden: int) -> OnlineClassifier:
     return train_classifier(data, n_hidden=n_hidden)  # data holds the training sets only
 
@@ -214,6 +257,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="n_h 60 and 300, 30 deg only")
     parser.add_argument("--no-write", action="store_true", help=f"do not write {OUT.name}")
+    add_options(parser, os.cpu_count() or 1, "scenario runs")
     args = parser.parse_args(argv)
     started = time.perf_counter()
     training = [k for k in range(20) if k not in HELD_OUT]
@@ -238,15 +282,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "pid": () if args.quick else PID,
         "outside": () if args.quick else OUTSIDE,
     }
-    scores: dict[tuple[str, str, int], Score] = {}
-    for k, scenario in enumerate(sc for group in groups.values() for sc in group):
-        # seeds by position: adding a scenario at the end leaves the others' noise alone
-        mode = parse_mode(scenario)
-        for state in STATES:
-            samples = service_samples(mode, state.index, seed=1000 * k + state.index)
-            for name, model in models.items():
-                scores[(name, scenario, state.index)] = score(model, samples, state.index)
+    every = [sc for group in groups.values() for sc in group]
+
+    def done(scenario: str) -> None:
         print(f"scenario {scenario}: {time.perf_counter() - started:.0f} s", flush=True)
+
+    with sweep_from_options(parser, args, partial(use_models, models)) as sweep:
+        where = sweep.where
+        scores = scenario_scores(every, sweep, done=done)
 
     names = list(models)
     shipped = models["shipped-raw"]
@@ -280,7 +323,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         "pid": "PID speed control: 3.0 krpm, and a 2.5-3.5 krpm sine of 30 s",
         "outside": "Constant throttle 20 and 40 deg (outside sec5's 22-38 deg)",
     }
-    every = [sc for group in groups.values() for sc in group]
     lines += [
         "## Per scenario",
         "",
@@ -317,7 +359,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "docs/robustness.md.",
         "",
         f"Run: {time.strftime('%Y-%m-%d')}, {platform.python_version()}, "
-        f"{time.perf_counter() - started:.0f} s{' (--quick)' if args.quick else ''}.",
+        f"{time.perf_counter() - started:.0f} s{' (--quick)' if args.quick else ''}, "
+        f"scenario runs {where}.",
         "",
     ]
     text = "\n".join(lines)

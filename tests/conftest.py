@@ -59,3 +59,14 @@ def shipped_residual() -> OnlineClassifier:
 def processes(tmp_path: Path) -> Iterator[ProcessGroup]:
     """OS processes of one test: stopped, and their logs printed, at the end."""
     yield from process_group(tmp_path)
+
+
+@pytest.fixture(scope="session")
+def local_cluster() -> Iterator[object]:
+    """A Dask ``LocalCluster`` of two single-threaded worker processes (the test extra
+    installs Dask), shared by the tests that compare a sweep on it with the local run."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        yield cluster
