@@ -372,4 +372,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # main() of the module as imported, not of __main__: its tasks are then pickled by name
+    # for a Dask worker (which imports bench.model_quality), not by value with globals of
+    # their own
+    from bench.model_quality import main as imported_main
+
+    raise SystemExit(imported_main())

@@ -20,7 +20,7 @@ import multiprocessing
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -58,6 +58,16 @@ class _InProcess(Executor):
             future.set_exception(exc)
         return future
 
+    def map(
+        self,
+        fn: Callable[..., R],
+        *iterables: Iterable[Any],
+        timeout: float | None = None,
+        chunksize: int = 1,
+    ) -> Iterator[R]:
+        """Lazily, one task as each result is asked for (a caller's progress follows)."""
+        return map(fn, *iterables)
+
 
 @dataclass(frozen=True)
 class Sweep:
@@ -87,9 +97,9 @@ def open_sweep(
     ``distributed.LocalCluster``) the cluster's workers; else ``workers`` local processes, or
     this process for ``workers == 1`` (a worker process would only add its start-up time).
 
-    Raises :class:`SweepError` naming the address if no scheduler answers within
-    ``connect_timeout_s``, or telling how to install Dask if it is missing; ValueError for
-    ``workers < 1``.
+    Raises :class:`SweepError` naming the address if no scheduler answers, or it has no
+    worker, within ``connect_timeout_s``, or telling how to install Dask if it is missing;
+    ValueError for ``workers < 1``.
     """
     if scheduler is not None:
         with _dask_sweep(scheduler, setup, connect_timeout_s) as sweep:
@@ -133,7 +143,24 @@ def _dask_sweep(
         raise SweepError(f"cannot reach a Dask scheduler at {shown!r}: {exc}") from None
     name = f"airpath-fdi-sweep-{uuid.uuid4().hex[:8]}"
     with client:
-        client.register_plugin(_Setup(), name=name)
+        try:
+            client.wait_for_workers(1, timeout=connect_timeout_s)
+        except TimeoutError:
+            raise SweepError(
+                f"the Dask scheduler at {shown!r} has no workers after {connect_timeout_s:g} s "
+                f"(start some: dask worker {shown})"
+            ) from None
+        try:
+            client.register_plugin(_Setup(), name=name)
+        except Exception as exc:  # raised in a worker: shown, with what usually causes it
+            # the scheduler keeps a plugin that failed (for workers to come); the workers
+            # where it failed do not have it
+            with suppress(KeyError):
+                client.unregister_worker_plugin(name)
+            raise SweepError(
+                f"the workers of the Dask scheduler at {shown!r} could not be set up: {exc!r} "
+                "(is the project installed there, and bench/ on their PYTHONPATH?)"
+            ) from None
         try:
             threads = sum(client.nthreads().values())
             yield Sweep(client.get_executor(), max(threads, 1), f"Dask cluster {shown}")

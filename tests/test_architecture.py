@@ -130,3 +130,19 @@ def test_running_the_service_loads_no_simulator_and_no_scantool(statement: str) 
         [sys.executable, "-c", demo], cwd=REPO, capture_output=True, text=True, timeout=120
     )
     assert {"simulator.broadcast", "scantool.client"} <= set(json.loads(loaded.stdout))
+
+
+def test_running_the_service_loads_no_dask() -> None:
+    """Dask is the sweeps' optional extra: the service's run command never imports it (the
+    train command may, only when given --scheduler)."""
+    probe = (
+        "import json, sys; import service.cli; service.cli.build_parser(['run', '--help']); "
+        "import service.commands.run, service.commands.train; "
+        "print(json.dumps(sorted(m for m in sys.modules "
+        "if m.split('.')[0] in ('dask', 'distributed'))))"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout) == []

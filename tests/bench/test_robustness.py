@@ -57,10 +57,9 @@ def test_adaptive_is_never_worse_than_fixed(cells: list[robustness.Cell]) -> Non
             assert adaptive.confirmed_after_s is not None
 
 
-def test_a_sweep_on_a_dask_cluster_equals_the_local_run() -> None:
+def test_a_sweep_on_a_dask_cluster_equals_the_local_run(local_cluster) -> None:
     """The same cells, byte for byte, from a LocalCluster of two worker processes as from
     the engines run here one after the other."""
-    distributed = pytest.importorskip("distributed")  # the test extra installs it
     import json
     from dataclasses import asdict
 
@@ -70,10 +69,7 @@ def test_a_sweep_on_a_dask_cluster_equals_the_local_run() -> None:
     robustness.init_models(str(raw), str(residual))
     local = robustness.grid_cells(grid, cases)
     setup = partial(robustness.init_models_from_bytes, raw.read_bytes(), residual.read_bytes())
-    with (
-        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster,
-        open_sweep(scheduler=cluster, setup=setup) as sweep,
-    ):
+    with open_sweep(scheduler=local_cluster, setup=setup) as sweep:
         assert sweep.workers == 2
         remote = robustness.grid_cells(grid, cases, sweep=sweep)
     as_json = [json.dumps([asdict(c) for c in cells], sort_keys=True) for cells in (local, remote)]

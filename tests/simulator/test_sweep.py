@@ -108,3 +108,13 @@ def test_without_dask_the_scheduler_option_says_how_to_install_it(tmp_path) -> N
     assert result.returncode == 2
     assert "pip install 'airpath-fdi[dask]'" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_a_cluster_without_workers_is_an_error_naming_it() -> None:
+    distributed = pytest.importorskip("distributed")
+    with (
+        distributed.LocalCluster(n_workers=0, dashboard_address=None) as cluster,
+        pytest.raises(SweepError, match="has no workers"),
+        open_sweep(scheduler=cluster.scheduler_address, connect_timeout_s=1.0),
+    ):
+        pass
