@@ -67,6 +67,6 @@ def local_cluster() -> Iterator[object]:
     installs Dask), shared by the tests that compare a sweep on it with the local run."""
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
     ) as cluster:
         yield cluster

@@ -113,7 +113,7 @@ def test_without_dask_the_scheduler_option_says_how_to_install_it(tmp_path) -> N
 def test_a_cluster_without_workers_is_an_error_naming_it() -> None:
     distributed = pytest.importorskip("distributed")
     with (
-        distributed.LocalCluster(n_workers=0, dashboard_address=None) as cluster,
+        distributed.LocalCluster(n_workers=0, dashboard_address=":0") as cluster,
         pytest.raises(SweepError, match="has no workers"),
         open_sweep(scheduler=cluster.scheduler_address, connect_timeout_s=1.0),
     ):
