@@ -465,8 +465,8 @@ def _window_means(
 
 
 MIN_RUNS_PER_TASK = 32
-"""Fewer engines than this in a task would lose more of the batch simulator's speed than a
-second worker gains."""
+"""A task's fewest engines: at a few dozen engines the batch simulator's cost per step is
+almost all fixed (docs/simulator-bench.md), which smaller tasks would only repeat."""
 
 
 @dataclass(frozen=True)
