@@ -223,6 +223,10 @@ def test_train_cli_rejects_bad_options(tmp_path, capsys):
     assert code == 0 and load_model(out).network.n_hidden == 20
     code, err = run("--data", str(data), "--out", out, "--period-mean", "0.5")
     assert code == "exit 2" and "--period-mean applies to --build only" in err
+    code, err = run("--data", str(data), "--out", out, "--workers", "2")
+    assert code == "exit 2" and "--workers applies to --build only" in err
+    code, err = run("--build", "sec5", "--out", out, "--scheduler", "nowhere")
+    assert code == "exit 2" and "--scheduler" in err and "'nowhere'" in err
     code, err = run("--build", "sec9", "--out", out)
     assert code == "exit 2" and "--build" in err and "sec9" in err
     code, err = run("--build", "sec5", "--period-mean", "0", "--out", out)
