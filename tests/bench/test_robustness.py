@@ -5,11 +5,14 @@ driving and on a production-batch engine never trained on. The full grid and its
 
 from __future__ import annotations
 
+from functools import partial
+
 import pytest
 
 from bench import robustness
 from dbc.states import FaultFamily
 from service.classifier.model_io import default_model_path
+from simulator.sweep import open_sweep
 
 CASES = ("none", "leak-10", "egr-60-closed", "pressure-under-15", "temp-over-20")
 CONDITIONS = (
@@ -54,10 +57,9 @@ def test_adaptive_is_never_worse_than_fixed(cells: list[robustness.Cell]) -> Non
             assert adaptive.confirmed_after_s is not None
 
 
-def test_a_sweep_on_a_dask_cluster_equals_the_local_run() -> None:
+def test_a_sweep_on_a_dask_cluster_equals_the_local_run(local_cluster) -> None:
     """The same cells, byte for byte, from a LocalCluster of two worker processes as from
     the engines run here one after the other."""
-    distributed = pytest.importorskip("distributed")  # the test extra installs it
     import json
     from dataclasses import asdict
 
@@ -66,11 +68,10 @@ def test_a_sweep_on_a_dask_cluster_equals_the_local_run() -> None:
     raw, residual = default_model_path("raw"), default_model_path("residual")
     robustness.init_models(str(raw), str(residual))
     local = robustness.grid_cells(grid, cases)
-    with (
-        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True) as cluster,
-        robustness.dask_executor(cluster, raw.read_bytes(), residual.read_bytes()) as pool,
-    ):
-        remote = robustness.grid_cells(grid, cases, pool=pool)
+    setup = partial(robustness.init_models_from_bytes, raw.read_bytes(), residual.read_bytes())
+    with open_sweep(scheduler=local_cluster, setup=setup) as sweep:
+        assert sweep.workers == 2
+        remote = robustness.grid_cells(grid, cases, sweep=sweep)
     as_json = [json.dumps([asdict(c) for c in cells], sort_keys=True) for cells in (local, remote)]
     assert as_json[0] == as_json[1]
     assert len(local) == len(cases) * len(robustness.CONFIGS)
