@@ -56,6 +56,9 @@ _BETA2_SCALE = 1.0 / 0.7404
 _FUEL_HISTORY_S = 1.0
 # Measurements whose noise is drawn ahead per engine (one generator call per block).
 _NOISE_BLOCK = 256
+# The first blocks are shorter (16, 32, ... ticks): each is drawn while the one before is
+# used, so the first measurement waits only for a short one.
+_FIRST_NOISE_BLOCK = 16
 # One thread draws every batch's next block of noise, in the order the blocks are asked for.
 _NOISE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="batch-noise")
 
@@ -296,11 +299,10 @@ class BatchSimulation:
         # made by the noise thread with the first block (they cost some 10 us each)
         self._rngs: dict[int, np.random.Generator] = {}
         # (block, engine, 4), scaled: one generator call fills an engine's next block of draws
-        self._noise = np.zeros((_NOISE_BLOCK, n, 4))
-        self._noise_used = _NOISE_BLOCK
-        self._next_noise: Future[np.ndarray] | None = (
-            _NOISE_POOL.submit(self._draw_noise_block) if self._noisy else None
-        )
+        self._noise = np.zeros((0, n, 4))
+        self._noise_used = 0
+        self._noise_block = _FIRST_NOISE_BLOCK
+        self._next_noise: Future[np.ndarray] | None = None
 
     def _constants(self, params: Sequence[EngineParameters]) -> None:
         def column(values: Iterator[float]) -> np.ndarray:
@@ -517,20 +519,25 @@ class BatchSimulation:
             latest = np.where(faulty, onset, latest)
         return code, size
 
-    def _draw_noise_block(self) -> np.ndarray:
-        """The next block of every engine's noise, scaled, tick-major: (block, N, 4)."""
-        block = np.zeros((self.size, _NOISE_BLOCK, 4))
+    def _draw_noise_block(self, ticks: int) -> np.ndarray:
+        """The next ``ticks`` of every engine's noise, scaled, tick-major: (ticks, N, 4)."""
+        block = np.zeros((self.size, ticks, 4))
         if not self._rngs:
             self._rngs = {k: np.random.default_rng(self.runs[k].seed) for k in self._noisy}
         for j in self._noisy:
             self._rngs[j].standard_normal(out=block[j])
         # Each engine fills its own rows (its generator's stream); a tick then reads one
         # contiguous (N, 4) slice instead of N rows a block apart.
-        scaled = np.empty((_NOISE_BLOCK, self.size, 4))
+        scaled = np.empty((ticks, self.size, 4))
         for first in range(0, self.size, 64):  # in tiles: the transposed copy stays in cache
             tile = slice(first, first + 64)
             np.multiply(block[tile].transpose(1, 0, 2), self._noise_std[tile], out=scaled[:, tile])
         return scaled
+
+    def _submit_noise_block(self) -> Future[np.ndarray]:
+        ticks = self._noise_block
+        self._noise_block = min(2 * ticks, _NOISE_BLOCK)
+        return _NOISE_POOL.submit(self._draw_noise_block, ticks)
 
     def true_values(self) -> np.ndarray:
         """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
@@ -548,13 +555,13 @@ class BatchSimulation:
         np.multiply(self._y[1], temperature, out=values[:, 2])
         values[:, 3] = self._y[2]
         if self._noisy:
-            if self._noise_used == _NOISE_BLOCK:
+            if self._noise_used == len(self._noise):
                 # The next block is drawn on another thread while this one is used (numpy's
                 # generators release the GIL while filling); blocks follow one another per
                 # engine, so each engine's stream is the one EngineSimulation draws.
-                pending = self._next_noise or _NOISE_POOL.submit(self._draw_noise_block)
+                pending = self._next_noise or self._submit_noise_block()
                 self._noise = pending.result()
-                self._next_noise = _NOISE_POOL.submit(self._draw_noise_block)
+                self._next_noise = self._submit_noise_block()
                 self._noise_used = 0
             values += self._noise[self._noise_used]
             self._noise_used += 1
