@@ -112,10 +112,16 @@ def step_profile(count: int, repeats: int = 200) -> list[tuple[str, float]]:
     ]
     rows = []
     for label, action in parts:
+        # measurement: two whole 256-tick noise blocks, drawn (on the noise thread) and used
+        # back to back, after the short first blocks
+        calls = 512 if action == sim.measure else repeats
+        if action == sim.measure:
+            for _ in range(512):
+                action()
         started = time.process_time()
-        for _ in range(repeats):
+        for _ in range(calls):
             action()
-        rows.append((label, (time.process_time() - started) / repeats * 1e6))
+        rows.append((label, (time.process_time() - started) / calls * 1e6))
         print(f"N={count} {label}: {rows[-1][1]:.0f} us")
     return rows
 
@@ -262,19 +268,22 @@ def write_report(
         "| --- | ---: | ---: |",
         *(f"| {label} | {us:,.0f} | {us / profile_n * 1000:.0f} |" for label, us in profile),
         "",
-        f"A 10 ms tick (two 5 ms steps and a measurement) costs {tick_ns:.0f} ns per engine, "
-        f"i.e. {one_core:,.0f} x real time for one core; 50,000 x on one core needs 200 ns, "
-        "on two cores 400 ns each. An RK4 stage is about forty-five numpy operations (six of "
-        "them exp, log or sqrt) on N-long arrays, each costing a fixed ~0.5 us of dispatch "
-        "plus 0.3-2 ns per element: at N of a few thousand (arrays in L2) that is the floor "
-        "of this formulation, and the rest of a step (inputs, PID, delayed fuel, the RK4 "
-        "sums) adds a third. Going further needs compiled code (one fused loop per engine), "
-        "which the project does not take on for a benchmark. The noise is four normal draws "
-        "per engine and tick from each engine's own generator (the stream EngineSimulation "
-        "uses), drawn ahead in blocks of 256 ticks on a helper thread (the measurement row "
-        "times draws and use back to back; CPU times count every thread). The two cores are "
-        "shared with other jobs: when they are busy, wall falls below CPU and the second "
-        "process gains less.",
+        f"A 10 ms tick (two 5 ms steps and a measurement with its noise) costs {tick_ns:.0f} "
+        f"ns of CPU per engine, i.e. {one_core:,.0f} x real time for one core; 50,000 x "
+        "needs 200 ns per engine and tick on one core, or 400 ns on each of two. An RK4 stage "
+        "is about forty-five numpy operations on N-long arrays: six exp, log or sqrt at "
+        "1.6-2.3 ns per element (numpy's SIMD kernels), the rest at 0.3-0.7 ns per element "
+        "plus about 0.5 us of dispatch each, some 30 ns per engine and stage, eight stages a "
+        "tick. The rest of a step (inputs, PID, delayed fuel, the RK4 sums) adds about half "
+        "as much again. The noise, four normal draws per engine and tick from each engine's "
+        "own generator (the stream EngineSimulation uses), is drawn ahead in blocks of up to "
+        "256 ticks on a helper thread (the measurement row times two blocks drawn and used "
+        "back to back; CPU times count every thread). That is the floor of this formulation "
+        "on this machine: the two cores are shared with other jobs, and in the two-process "
+        "row each process's noise thread competes with the simulation for them. Fused "
+        "compiled code (numba, C) would remove most of the simple operations' cost but not "
+        "the transcendentals' unless vectorised, and would be a second implementation of "
+        "eq. 1-4 beside the scalar model: not taken on.",
         "",
         "## Data set generation (default noise 2 %, seed 0)",
         "",

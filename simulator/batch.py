@@ -302,6 +302,7 @@ class BatchSimulation:
         self._noise = np.zeros((0, n, 4))
         self._noise_used = 0
         self._noise_block = _FIRST_NOISE_BLOCK
+        self._noise_buffer = 1
         self._next_noise: Future[np.ndarray] | None = None
 
     def _constants(self, params: Sequence[EngineParameters]) -> None:
@@ -519,16 +520,20 @@ class BatchSimulation:
             latest = np.where(faulty, onset, latest)
         return code, size
 
-    def _draw_noise_block(self, ticks: int) -> np.ndarray:
-        """The next ``ticks`` of every engine's noise, scaled, tick-major: (ticks, N, 4)."""
-        block = np.zeros((self.size, ticks, 4))
+    def _draw_noise_block(self, ticks: int, into: int) -> np.ndarray:
+        """The next ``ticks`` of every engine's noise, scaled, tick-major: (ticks, N, 4), in
+        buffer ``into`` (0 or 1: one is drawn while the other is used)."""
         if not self._rngs:
             self._rngs = {k: np.random.default_rng(self.runs[k].seed) for k in self._noisy}
+            # reused block after block: fresh arrays this size cost as much in page faults
+            self._noise_draws = np.zeros((self.size, _NOISE_BLOCK, 4))
+            self._noise_scaled = np.zeros((2, _NOISE_BLOCK, self.size, 4))
+        block = self._noise_draws[:, :ticks]
         for j in self._noisy:
             self._rngs[j].standard_normal(out=block[j])
         # Each engine fills its own rows (its generator's stream); a tick then reads one
         # contiguous (N, 4) slice instead of N rows a block apart.
-        scaled = np.empty((ticks, self.size, 4))
+        scaled = self._noise_scaled[into, :ticks]
         for first in range(0, self.size, 64):  # in tiles: the transposed copy stays in cache
             tile = slice(first, first + 64)
             np.multiply(block[tile].transpose(1, 0, 2), self._noise_std[tile], out=scaled[:, tile])
@@ -537,7 +542,8 @@ class BatchSimulation:
     def _submit_noise_block(self) -> Future[np.ndarray]:
         ticks = self._noise_block
         self._noise_block = min(2 * ticks, _NOISE_BLOCK)
-        return _NOISE_POOL.submit(self._draw_noise_block, ticks)
+        self._noise_buffer = 1 - self._noise_buffer
+        return _NOISE_POOL.submit(self._draw_noise_block, ticks, self._noise_buffer)
 
     def true_values(self) -> np.ndarray:
         """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
