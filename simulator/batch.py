@@ -24,10 +24,10 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-import multiprocessing.context
 import os
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from functools import lru_cache
 from multiprocessing import shared_memory
@@ -549,18 +549,20 @@ class BatchSimulation:
         """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
         return np.column_stack([self._throttle, self._y[0], self._y[1], self._y[2]])
 
-    def measure(self) -> np.ndarray:
+    def measure(self, out: np.ndarray | None = None, *, noise: bool = True) -> np.ndarray:
         """(N, 4): sensor-fault factors active now, then one noise draw per engine (as
-        EngineSimulation.measure, from each engine's own seeded generator)."""
+        EngineSimulation.measure, from each engine's own seeded generator), into ``out`` if
+        given. ``noise=False`` leaves the noise out: a batch measured so throughout gets the
+        draws afterwards from :meth:`noise_of` (what :func:`simulate_frames` does)."""
         t = self.t_s
         pressure, _ = self._families[FaultFamily.PRESSURE_SENSOR].at(t)
         temperature, _ = self._families[FaultFamily.TEMP_SENSOR].at(t)
-        values = np.empty((self.size, 4))
+        values = np.empty((self.size, 4)) if out is None else out
         values[:, 0] = self._throttle
         np.multiply(self._y[0], pressure, out=values[:, 1])
         np.multiply(self._y[1], temperature, out=values[:, 2])
         values[:, 3] = self._y[2]
-        if self._noisy:
+        if self._noisy and noise:
             if self._noise_used == len(self._noise):
                 # The next block is drawn on another thread while this one is used (numpy's
                 # generators release the GIL while filling); blocks follow one another per
@@ -572,6 +574,15 @@ class BatchSimulation:
             values += self._noise[self._noise_used]
             self._noise_used += 1
         return values
+
+    def noise_of(self, ticks: int) -> Iterator[tuple[int, np.ndarray]]:
+        """(engine, (ticks, 4) scaled noise) for every noisy engine: the draws that ``ticks``
+        calls of :meth:`measure` would add, from a fresh generator of the engine's seed (so
+        for a batch that :meth:`measure` drew none from). One generator call per engine."""
+        for j in self._noisy:
+            draws = np.random.default_rng(self.runs[j].seed).standard_normal((ticks, 4))
+            draws *= self._noise_std[j]
+            yield j, draws
 
 
 class _Stage:
@@ -910,7 +921,7 @@ def _fill_chunk(
     previous: list[np.ndarray] = []
     for i, t_ms in enumerate(layout.ticks_ms):
         sim.advance_to(t_ms / 1000.0)
-        measured[i] = sim.measure()
+        sim.measure(measured[i], noise=False)
         now = [sim._families[f].at(sim.t_s)[0] for f in _FAMILIES]
         if i and all(a is b for a, b in zip(now, previous, strict=True)):
             # piecewise constant between onsets (ramps recompute): as the last tick
@@ -925,6 +936,10 @@ def _fill_chunk(
         previous = now
         if physics is not None:
             physics[i] = sim.true_values()
+    # Each engine's noise in one draw afterwards: the stream and the arithmetic (values +
+    # draw * std) of measuring with noise, without the tick-by-tick draws and their thread.
+    for j, noise in sim.noise_of(count):
+        measured[:, j, :] += noise
     for j, c in enumerate(Measurement.COLUMNS):
         out[f"values:{c}"][members] = measured[layout.due[c], :, j].T
     out["family"][members] = codes.T
@@ -942,15 +957,19 @@ def _fill_in_processes(
     n = len(runs)
     block = shared_memory.SharedMemory(create=True, size=max(layout.nbytes(n), 1))
     try:
-        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=_worker_context()) as pool:
-            pending = [
-                pool.submit(
-                    _fill_shared_chunk, block.name, n, layout, [runs[k] for k in members], members
-                )
-                for members in chunks
-            ]
+        pool = _worker_pool(workers)
+        pending = [
+            pool.submit(
+                _fill_shared_chunk, block.name, n, layout, [runs[k] for k in members], members
+            )
+            for members in chunks
+        ]
+        try:
             for future in pending:
                 future.result()
+        except BrokenProcessPool:
+            del _POOLS[workers]  # a worker died: the next call starts new ones
+            raise
         shared = layout.allocate(n, block.buf)
         arrays = {name: array.copy() for name, array in shared.items()}
         del shared
@@ -972,9 +991,18 @@ def _fill_shared_chunk(
         block.close()
 
 
-def _worker_context() -> multiprocessing.context.BaseContext:
-    """Worker processes forked from a server that has imported this module and numpy
-    (fast to start, and clear of the caller's threads, which a plain fork would copy)."""
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["simulator.batch"])
-    return context
+_POOLS: dict[int, ProcessPoolExecutor] = {}
+
+
+def _worker_pool(workers: int) -> ProcessPoolExecutor:
+    """``workers`` worker processes, started on the first call and kept for the next ones
+    (a worker's start, importing the caller's main module, costs a good part of a second).
+    They are forked from a server that has imported this module and numpy, so they are
+    clear of the caller's threads, which a plain fork would copy; they end with the
+    interpreter."""
+    pool = _POOLS.get(workers)
+    if pool is None:
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload(["simulator.batch"])
+        pool = _POOLS[workers] = ProcessPoolExecutor(workers, mp_context=context)
+    return pool
