@@ -106,6 +106,21 @@ def test_no_import_cycle() -> None:
         visit(module, [])
 
 
+def _modules_loaded(statement: str, roots: tuple[str, ...]) -> list[str]:
+    """The modules under ``roots`` that a fresh interpreter has loaded after ``statement``."""
+    probe = (
+        f"import json, sys; {statement}; "
+        "print(json.dumps(sorted(m for m in sys.modules "
+        f"if m.split('.')[0] in {roots!r})))"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    loaded: list[str] = json.loads(result.stdout)
+    return loaded
+
+
 @pytest.mark.parametrize(
     "statement",
     [
@@ -114,35 +129,17 @@ def test_no_import_cycle() -> None:
     ],
 )
 def test_running_the_service_loads_no_simulator_and_no_scantool(statement: str) -> None:
-    probe = (
-        f"import json, sys; {statement}; "
-        "print(json.dumps(sorted(m for m in sys.modules "
-        "if m.split('.')[0] in ('simulator', 'scantool'))))"
-    )
-    result = subprocess.run(
-        [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120
-    )
-    assert result.returncode == 0, result.stderr
-    assert json.loads(result.stdout) == []
+    assert _modules_loaded(statement, ("simulator", "scantool")) == []
     # The probe can see such modules: the demo command loads both.
-    demo = probe.replace(statement, "import service.commands.demo")
-    loaded = subprocess.run(
-        [sys.executable, "-c", demo], cwd=REPO, capture_output=True, text=True, timeout=120
-    )
-    assert {"simulator.broadcast", "scantool.client"} <= set(json.loads(loaded.stdout))
+    loaded = _modules_loaded("import service.commands.demo", ("simulator", "scantool"))
+    assert {"simulator.broadcast", "scantool.client"} <= set(loaded)
 
 
 def test_running_the_service_loads_no_dask() -> None:
     """Dask is the sweeps' optional extra: the service's run command never imports it (the
     train command may, only when given --scheduler)."""
-    probe = (
-        "import json, sys; import service.cli; service.cli.build_parser(['run', '--help']); "
-        "import service.commands.run, service.commands.train; "
-        "print(json.dumps(sorted(m for m in sys.modules "
-        "if m.split('.')[0] in ('dask', 'distributed'))))"
+    statement = (
+        "import service.cli; service.cli.build_parser(['run', '--help']); "
+        "import service.commands.run, service.commands.train"
     )
-    result = subprocess.run(
-        [sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120
-    )
-    assert result.returncode == 0, result.stderr
-    assert json.loads(result.stdout) == []
+    assert _modules_loaded(statement, ("dask", "distributed")) == []
