@@ -112,8 +112,8 @@ def open_sweep(
             setup()
         yield Sweep(_InProcess(), 1, "in this process")
         return
-    # spawn, not fork: a forked child inherits helper threads' state (simulator.batch draws
-    # noise on one) without the threads themselves
+    # spawn, not fork: a forked child inherits the caller's threads' state (a held lock)
+    # without the threads themselves
     with ProcessPoolExecutor(
         workers, mp_context=multiprocessing.get_context("spawn"), initializer=setup
     ) as pool:
