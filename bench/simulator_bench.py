@@ -283,10 +283,11 @@ def write_report(
         "stream and arithmetic, no thread to compete with its worker processes). That is "
         "the floor of this formulation on this machine, whose two cores are shared with "
         "other jobs; the two-process row also pays for sending the runs to the workers and "
-        "copying their rows out of shared memory. Fused "
-        "compiled code (numba, C) would remove most of the simple operations' cost but not "
-        "the transcendentals' unless vectorised, and would be a second implementation of "
-        "eq. 1-4 beside the scalar model: not taken on.",
+        "copying their rows out of shared memory. A compiled loop per engine is not faster "
+        "by itself: its scalar exp and log cost more than numpy's SIMD kernels. A kernel "
+        "vectorised across engines with a vector math library would be, but it is a C "
+        "build and a second implementation of eq. 1-4 beside the scalar model: not taken "
+        "on.",
         "",
         "## Data set generation (default noise 2 %, seed 0)",
         "",
