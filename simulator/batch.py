@@ -74,6 +74,7 @@ os.register_at_fork(after_in_child=_new_noise_pool)
 _CHUNK_VALUES = 2**24
 _COMPONENT = (FaultFamily.LEAK, FaultFamily.EGR)
 _SENSOR = (FaultFamily.TEMP_SENSOR, FaultFamily.PRESSURE_SENSOR)
+_FAMILIES = (*_COMPONENT, *_SENSOR)
 
 FAMILY_CODES: dict[FaultFamily, int] = {
     FaultFamily.NONE: 0,
@@ -235,7 +236,7 @@ class BatchSimulation:
         self._k = 0
         self._constants([r.params for r in self.runs])
         by_family: dict[FaultFamily, list[list[Fault]]] = {
-            family: [[] for _ in range(n)] for family in (*_COMPONENT, *_SENSOR)
+            family: [[] for _ in range(n)] for family in _FAMILIES
         }
         for j, run in enumerate(self.runs):
             for fault in run.faults:
@@ -326,7 +327,6 @@ class BatchSimulation:
         self._egr_ratio = column(model.healthy_egr_ratio(p) for p in params)
         self._t_ambient = column(p.ambient_temperature_k for p in params)
         self._t_egr = column(p.egr_temperature_k for p in params)
-        self._kappa = column(p.heat_capacity_ratio for p in params)
         self._kappa_r_v = column(
             p.heat_capacity_ratio * p.gas_constant / p.manifold_volume_m3 for p in params
         )
@@ -609,7 +609,6 @@ class _Stage:
         self._charge_slope = sim._port_k * sim._slope
         self._charge_offset = sim._port_k * sim._offset
         inv_inertia = 1.0 / sim._inertia
-        self._inv_inertia = inv_inertia
         self._c1 = 0.272 * sim._friction_k * inv_inertia
         self._c2 = 0.0135 * sim._friction_k * inv_inertia
         self._c0 = (1.673 * sim._friction_k + sim._pumping_k * sim._pa) * inv_inertia
@@ -852,8 +851,6 @@ def simulate_frames(
         true_values=arrays.get("truth"),
     )
 
-
-_FAMILIES = (*_COMPONENT, *_SENSOR)
 
 
 @dataclass(frozen=True)
