@@ -19,6 +19,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /tmp/src
 COPY pyproject.toml README.md ./
 COPY dbc/ dbc/
+COPY infra/ infra/
 COPY simulator/ simulator/
 COPY service/ service/
 COPY scantool/ scantool/
