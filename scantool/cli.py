@@ -6,7 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from dbc.logs import add_verbose_argument, configure_logging
+from infra.logs import add_verbose_argument, configure_logging
 from scantool.client import BusWriteError
 from scantool.command import BusUnavailable, ExitCode
 from scantool.commands import clear, dtc, elm327, freeze, info, live, monitors, sniff

@@ -14,7 +14,7 @@ from typing import Any
 import can
 import can.cli
 
-from dbc.reopening_bus import close_bus
+from infra.reopening_bus import close_bus
 from scantool.client import DEFAULT_TIMEOUT_S, RESPONSE_IDS, ObdClient
 from scantool.scan import ScanResult
 

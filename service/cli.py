@@ -12,7 +12,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from dbc.logs import add_verbose_argument, configure_logging
+from infra.logs import add_verbose_argument, configure_logging
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "train": (

@@ -39,7 +39,7 @@ import can
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
-from dbc.reopening_bus import BusLostError
+from infra.reopening_bus import BusLostError
 from service.bus.frame_time import stamp_text
 from service.bus.frames_rx import RateLimitedLog
 from service.bus.obd_server import ObdServer
@@ -380,7 +380,7 @@ class Service:
             self._error_log.warning("frame 0x%03X not sent: %s", msg.arbitration_id, exc)
 
     def bus_lost(self, reason: str) -> None:
-        """The bus went away (dbc.reopening_bus.ReopeningBus reopens it): said once."""
+        """The bus went away (infra.reopening_bus.ReopeningBus reopens it): said once."""
         self.counters.bus_losses += 1
         with self._lock:
             kept = ",".join(d.code for d in self.memory.confirmed_dtcs()) or "none confirmed"

@@ -33,8 +33,8 @@ import cantools
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
-from dbc.reopening_bus import BusLostError
 from dbc.states import Fault
+from infra.reopening_bus import BusLostError
 
 if TYPE_CHECKING:
     from simulator.simulation import EngineSimulation, Measurement

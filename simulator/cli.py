@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from dbc.logs import add_verbose_argument, configure_logging
+from infra.logs import add_verbose_argument, configure_logging
 from simulator import datasets_cli, engines_cli, run_cli
 
 

@@ -19,7 +19,7 @@ import can
 import can.cli
 import can.util
 
-from dbc.reopening_bus import ReopeningBus
+from infra.reopening_bus import ReopeningBus
 from simulator import options
 from simulator.broadcast import SensorBroadcaster, describe_fault
 from simulator.datasets import DEFAULT_NOISE
@@ -160,7 +160,7 @@ def _open_recorders(paths: list[Path], parser: argparse.ArgumentParser) -> list[
 
 def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser) -> ReopeningBus:
     """The bus of the options; lost while running (hub restarted, interface deleted), it is
-    opened anew with the same options (dbc/reopening_bus.py) and the engine runs on."""
+    opened anew with the same options (infra/reopening_bus.py) and the engine runs on."""
     try:
         can.util.load_config(
             config={k: getattr(args, k) for k in ("interface", "channel") if k in args}

@@ -26,7 +26,7 @@ import can
 import can.cli
 import pydantic
 
-from dbc.reopening_bus import ReopeningBus
+from infra.reopening_bus import ReopeningBus
 from service.bus.obd_server import OBD_FUNCTIONAL_ID
 from service.classifier.model_io import ModelFileError
 from service.runtime import Service, sensor_filters
@@ -174,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         # Lost while running (adapter unplugged, interface deleted, hub restarted), the bus
-        # is opened anew with the same options and filters: see dbc/reopening_bus.py.
+        # is opened anew with the same options and filters: see infra/reopening_bus.py.
         filters = acceptance_filters(settings)
         bus = ReopeningBus(lambda: can.cli.create_bus_from_namespace(args, can_filters=filters))
     except (can.CanError, ValueError, OSError, ImportError) as exc:

@@ -46,6 +46,7 @@ def test_wheel_holds_the_package_data_and_console_scripts(wheel: Path) -> None:
         entry_points = next(n for n in names if n.endswith("entry_points.txt"))
         scripts = archive.read(entry_points).decode()
     assert "dbc/engine.dbc" in names
+    assert "infra/reopening_bus.py" in names  # the shared infrastructure, not in dbc/
     assert "service/classifier/data/raw_model.npz" in names
     assert "service/classifier/data/residual_model.npz" in names
     for script in ("engine-sim", "fdi-service", "obd-scan"):

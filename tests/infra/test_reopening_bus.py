@@ -1,4 +1,4 @@
-"""dbc/reopening_bus.py on real buses: a python-can-remote hub stopped and started again.
+"""infra/reopening_bus.py on real buses: a python-can-remote hub stopped and started again.
 
 The hub is python-can-remote's server as an OS process on 127.0.0.1 (the bus of the Docker
 stack's hub profile); the peer that checks traffic is a remote bus of its own.
@@ -14,7 +14,7 @@ import time
 import can
 import pytest
 
-from dbc.reopening_bus import BusLostError, ReopeningBus, close_bus, is_gone
+from infra.reopening_bus import BusLostError, ReopeningBus, close_bus, is_gone
 from tests.e2e.support import ProcessGroup, start_hub, wait_for
 
 REQUEST_ID = 0x7E0

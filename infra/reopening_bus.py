@@ -1,8 +1,5 @@
 """A python-can bus that outlives the interface beneath it: lost, it is reopened with back-off.
 
-It lives in dbc/ beside the logging set-up, because the service and the simulator both use it
-and dbc/ is the one package the three programs import (see dbc/logs.py).
-
 A long-running node must survive its bus going away and coming back: a USB adapter unplugged
 and plugged in again, ``ip link delete vcan0`` and a new vcan0, a python-can-remote hub
 restarted. The bus object such an event leaves behind is dead for good (a SocketCAN socket

@@ -1,9 +1,4 @@
-"""The one logging set-up of the three programs' command lines (``-v`` / ``-vv``).
-
-It lives in dbc/ because that is the one package the simulator, the service and the scan tool
-all import and which imports none of them; a top-level package of its own for two functions
-would put another generic name into site-packages.
-"""
+"""The one logging set-up of the three programs' command lines (``-v`` / ``-vv``)."""
 
 from __future__ import annotations
 
