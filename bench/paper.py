@@ -13,7 +13,6 @@ import argparse
 import os
 import platform
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,6 +29,7 @@ from bench.experiments import (
     total_work,
 )
 from bench.report import Claim, analysis, check_claims, claims_table, scenario_tables
+from infra.atomic_file import write_text_atomically
 from service.classifier.rbf import RBFClassifier
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -208,22 +208,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     text = render(config, results, command, wall_s, images, image_dir, out)
     print(text)
     if out is not None:
-        _write_atomically(out, text)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_text_atomically(out, text)
         print(f"wrote {out}", file=sys.stderr)
     return 0
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; the results are not
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 if __name__ == "__main__":

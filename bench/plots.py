@@ -4,8 +4,6 @@ shaded and the samples where the classifier decided it marked."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -16,6 +14,7 @@ import numpy as np  # noqa: E402
 
 from bench.experiments import Result  # noqa: E402
 from dbc.states import STATES  # noqa: E402
+from infra.atomic_file import atomic_path  # noqa: E402
 
 __all__ = ["plot_outputs", "plot_name"]
 
@@ -55,15 +54,9 @@ def plot_outputs(result: Result, path: Path, threshold: float = 0.5) -> Path:
     )
     fig.tight_layout(rect=(0, 0, 1, 0.96), h_pad=0.1)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=72, format="png")
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a plot is not
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with atomic_path(path) as temporary:
+            fig.savefig(temporary, dpi=72, format="png")
     finally:
         plt.close(fig)
     return path

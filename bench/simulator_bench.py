@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from dbc.states import Fault, FaultFamily
+from infra.atomic_file import write_text_atomically
 from simulator.batch import BatchSimulation, EngineRun, order_by_inputs, simulate_frames
 from simulator.datasets import DATASETS, build_dataset, build_datasets
 from simulator.modes import parse_mode
@@ -300,9 +301,7 @@ def write_report(
         "",
     ]
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("\n".join(lines), encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomically(path, "\n".join(lines))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,53 +17,21 @@ import contextlib
 import json
 import logging
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
+from infra.atomic_file import fsync_directory, write_bytes_atomically
 from service.diagnostics.memory import DebounceConfig, DtcMemory
 
-__all__ = ["StateStore", "StateFileError", "DTC_MEMORY_FILE", "write_atomically"]
+__all__ = ["StateStore", "StateFileError", "DTC_MEMORY_FILE"]
 
 log = logging.getLogger(__name__)
 
 DTC_MEMORY_FILE = "dtc-memory.json"
 
 T = TypeVar("T")
-
-
-def _fsync_directory(directory: Path) -> None:
-    # Makes the rename itself durable; not every platform can open a directory.
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def write_atomically(target: Path, data: bytes) -> Path:
-    """Replace the file ``target`` with ``data`` atomically (a hidden temporary file in its
-    directory, fsync, os.replace): a reader sees the old file or the new one, never part."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    _fsync_directory(target.parent)
-    return target
 
 
 class StateFileError(ValueError):
@@ -101,8 +69,8 @@ class StateStore:
     # --- raw files -----------------------------------------------------------------------
 
     def write_bytes(self, name: str, data: bytes) -> Path:
-        """Atomically replace ``name`` with ``data`` (temp file + fsync + os.replace)."""
-        return write_atomically(self.path(name), data)
+        """Atomically replace ``name`` with ``data`` (infra/atomic_file.py)."""
+        return write_bytes_atomically(self.path(name), data)
 
     def read_bytes(self, name: str) -> bytes | None:
         """The file's content, None if it does not exist."""
@@ -145,7 +113,7 @@ class StateStore:
             serial += 1
             target = source.with_name(f"{name}.corrupt-{stamp}-{serial}")
         os.replace(source, target)
-        _fsync_directory(self.directory)
+        fsync_directory(self.directory)
         self.set_aside.append(target)
         log.error(
             "state file %s is corrupt (%s); moved to %s, starting without it",

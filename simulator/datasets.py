@@ -30,8 +30,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -41,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from dbc.states import STATES, EngineState, Fault
+from infra.atomic_file import write_bytes_atomically, write_text_atomically
 from simulator.batch import BatchSimulation, EngineRun
 from simulator.modes import Constant, OperatingMode, Profile, RandomSteps, Sawtooth, Sine, Step
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
@@ -340,7 +339,7 @@ class Dataset:
             t_s=self.t_s,
             meta=np.array(json.dumps(self.meta)),
         )
-        _write_atomically(Path(path), buffer.getvalue())
+        write_bytes_atomically(path, buffer.getvalue())
 
     def save_csv(self, path: str | Path) -> None:
         """The same as CSV: a ``# meta: {json}`` line, a header, one row per sample."""
@@ -353,22 +352,10 @@ class Dataset:
                 [int(self.set_id[k]), int(self.state[k]), repr(float(self.t_s[k]))]
                 + [repr(float(v)) for v in self.X[k]]
             )
-        _write_atomically(Path(path), out.getvalue().encode("utf-8"))
+        write_text_atomically(path, out.getvalue())
 
 
 _CSV_META = "# meta: "
-
-
-def _write_atomically(path: Path, data: bytes) -> None:
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def load_dataset(path: str | Path) -> Dataset:

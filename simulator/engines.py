@@ -12,8 +12,6 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +20,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from infra.atomic_file import write_text_atomically
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 
 __all__ = [
@@ -103,16 +102,7 @@ def load_engine_file(path: str | Path) -> EngineParameters:
 
 def write_engine_file(params: EngineParameters, path: str | Path) -> None:
     """Every field of ``params`` as JSON, written atomically."""
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent if str(p.parent) else ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            json.dump(params.model_dump(), handle, indent=2)
-            handle.write("\n")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomically(path, json.dumps(params.model_dump(), indent=2) + "\n")
 
 
 def production_batch(

@@ -2,15 +2,15 @@
 (float64, exact) and a JSON metadata member (format version, hyper-parameters, normalisation
 constants, the Table 1 state table, the on-line settings and where the model came from).
 
-Writes are atomic (temporary file in the same directory, then ``os.replace``). Any problem on
-load raises ``ModelFileError`` naming the file and what is wrong.
+Writes are atomic (infra/atomic_file.py: a temporary file in the same directory, fsync,
+``os.replace``, directory fsync). Any problem on load raises ``ModelFileError`` naming the file
+and what is wrong.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from importlib import resources
 from pathlib import Path
@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from dbc.states import STATES
+from infra.atomic_file import atomic_path
 from service.classifier.normalisation import Normaliser, ResidualScaler, SteadyStateNormaliser
 from service.classifier.online import OnlineClassifier
 from service.classifier.rbf import RBFClassifier
@@ -120,28 +121,18 @@ def save_model(
     }
     blob = np.frombuffer(json.dumps(meta, indent=1, sort_keys=True).encode(), dtype=np.uint8)
     target = Path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(
-                fh,
-                metadata=blob,
-                classes=network.classes_,
-                centres=network.centres_,
-                widths=network.widths_,
-                initial_widths=network.initial_widths_,
-                weights=network.weights_,
-                covariance=network.covariance_,
-                history=classifier.history,
-            )
-            fh.flush()
-            os.fsync(fh.fileno())
-        # mkstemp makes the file private (0600); a model is not a secret.
-        os.chmod(tmp_name, target.stat().st_mode & 0o777 if target.exists() else 0o644)
-        os.replace(tmp_name, target)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
+    with atomic_path(target) as temporary, open(temporary, "wb") as fh:
+        np.savez(
+            fh,
+            metadata=blob,
+            classes=network.classes_,
+            centres=network.centres_,
+            widths=network.widths_,
+            initial_widths=network.initial_widths_,
+            weights=network.weights_,
+            covariance=network.covariance_,
+            history=classifier.history,
+        )
     return target
 
 

@@ -8,13 +8,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from infra.atomic_file import write_text_atomically
 from service.bus.log_source import SUFFIXES, LogReadError
 from service.classifier.model_io import ModelFileError
 from service.commands.run import add_settings_arguments, settings_from_args
 from service.diagnostics.replay_plot import PlotUnavailable, plot_replay
 from service.replay import replay_log
 from service.settings import SettingsError
-from service.state_store import write_atomically
 
 __all__ = ["add_parser", "run"]
 
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     report_path = args.report or _beside(args.log, ".report.json")
     try:
         text = json.dumps(report.to_dict(), indent=1, allow_nan=False) + "\n"
-        write_atomically(report_path, text.encode("utf-8"))
+        write_text_atomically(report_path, text)
     except OSError as exc:
         print(f"{name}: --report {report_path}: {exc}", file=sys.stderr)
         return 1

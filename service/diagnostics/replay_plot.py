@@ -7,8 +7,8 @@ import io
 import math
 from pathlib import Path
 
+from infra.atomic_file import write_bytes_atomically
 from service.diagnostics.replay_report import NO_SAMPLE, UNKNOWN, ReplayReport
-from service.state_store import write_atomically
 
 __all__ = ["PlotUnavailable", "plot_replay"]
 
@@ -80,4 +80,4 @@ def plot_replay(report: ReplayReport, path: Path, *, title: str | None = None) -
     image = io.BytesIO()
     figure.savefig(image, format="png", dpi=110)
     plt.close(figure)
-    write_atomically(path, image.getvalue())
+    write_bytes_atomically(path, image.getvalue())
