@@ -1,5 +1,6 @@
-"""The package layout's rules, checked on the source: the bus contract at the bottom, no
-simulator or scan tool in the service outside ``demo`` and ``train``, no import cycle."""
+"""The package layout's rules, checked on the source: the bus contract and the shared
+infrastructure at the bottom, no simulator or scan tool in the service outside ``demo`` and
+``train``, no import cycle."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("dbc", "simulator", "service", "scantool")
+PACKAGES = ("dbc", "infra", "simulator", "service", "scantool")
 # The only service modules that may import the simulator or the scan tool: the demo runs all
 # three programs in one process, training builds the simulator's data sets.
 MAY_IMPORT_SIMULATOR = {"service.commands.demo", "service.commands.train"}
@@ -64,17 +65,24 @@ def test_the_scan_finds_the_imports_it_checks() -> None:
     assert "service.runtime" in MODULES and "dbc.states" in MODULES
     assert {"simulator.broadcast", "scantool.client"} <= imports_of("service.commands.demo")
     assert "dbc.states" in imports_of("service.diagnostics.memory")
+    assert "infra.reopening_bus" in imports_of("service.commands.run")
 
 
-def test_the_bus_contract_imports_none_of_the_programs() -> None:
+def test_the_bus_contract_imports_nothing_but_itself() -> None:
     for module in (m for m in MODULES if _top(m) == "dbc"):
         assert {_top(i) for i in imports_of(module)} <= {"dbc"}, module
+
+
+def test_the_shared_infrastructure_imports_none_of_the_programs() -> None:
+    # Nor the bus contract: infra/ stands beside dbc/, below the three programs.
+    for module in (m for m in MODULES if _top(m) == "infra"):
+        assert {_top(i) for i in imports_of(module)} <= {"infra"}, module
 
 
 @pytest.mark.parametrize("program", ["simulator", "scantool"])
 def test_simulator_and_scantool_do_not_import_each_other_or_the_service(program: str) -> None:
     for module in (m for m in MODULES if _top(m) == program):
-        assert {_top(i) for i in imports_of(module)} <= {"dbc", program}, module
+        assert {_top(i) for i in imports_of(module)} <= {"dbc", "infra", program}, module
 
 
 def test_only_demo_and_train_import_simulator_or_scantool_in_the_service() -> None:
