@@ -173,7 +173,7 @@ def test_kill_9_at_any_moment_loses_no_confirmed_dtc(tmp_path):
         assert store.set_aside == [], f"round {round_}: file corrupt after kill -9"
         assert P0401 in memory.confirmed_dtcs(), f"round {round_}: confirmed DTC lost"
         assert memory.permanent_dtcs()  # permanent DTCs survive too
-        # A kill between mkstemp and os.replace may leave a temporary file behind: the next
+        # A kill between creating the temporary file and os.replace may leave it behind: the next
         # start removes it.
         assert [p.name for p in tmp_path.iterdir()] == [DTC_MEMORY_FILE]
 
