@@ -34,6 +34,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
+from dbc import throttle
 from dbc.states import Fault, FaultFamily
 from simulator import model
 from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, PidGains
@@ -50,8 +51,7 @@ __all__ = [
     "order_by_inputs",
 ]
 
-_EDGE = 1.0 - model._LINEAR_BAND
-_BETA2_SCALE = 1.0 / 0.7404
+_BETA2_SCALE = 1.0 / throttle.CHOKED_ROOT
 # Seconds of fuel history kept for m_f(t - dtau_d), as the single-engine simulation keeps.
 _FUEL_HISTORY_S = 1.0
 # Measurements whose noise is drawn ahead per engine (one generator call per block).
@@ -635,9 +635,9 @@ class _Stage:
         self.fuel_coef = s._inv_afr / inflow_coef
 
     def set_throttle(self, throttle_deg: np.ndarray) -> None:
-        """beta1 of the throttle angle (model.throttle_angle_coefficient) into c_t."""
+        """beta1 of the throttle angle (dbc.throttle.angle_coefficient) into c_t."""
         c = np.cos(np.radians(throttle_deg))
-        beta1 = c * (0.4087 * c - 1.4073)
+        beta1 = c * (throttle.ANGLE_COS2 * c - throttle.ANGLE_COS)
         beta1 += 1.0
         np.multiply(beta1, self._throttle_k, out=self.throttle_coef)
 
@@ -670,37 +670,22 @@ class _Stage:
         if charge is None:
             charge = self.charge(y, out=w3)
         ratio = np.multiply(p, s._inv_pa, out=self._ratio)
-        # beta2 * 0.7404 (model.pressure_ratio_coefficient; the 1/0.7404 is in c_t): the
-        # square-root law on the ratio clipped into its band, then the choked and the
-        # near-ambient branches only where an engine is there.
-        np.maximum(ratio, s._pc, out=w0)
-        np.minimum(w0, _EDGE, out=w0)
-        np.log(w0, out=w0)
-        np.multiply(w0, 0.4404, out=w1)
-        np.exp(w1, out=w1)
-        w0 *= 2.3143
-        np.exp(w0, out=w0)
-        w1 -= w0
-        beta2 = np.sqrt(w1, out=w1)
-        if ratio.max() > _EDGE:
-            chord = beta2 * (np.maximum(1.0 - ratio, 0.0) / model._LINEAR_BAND)
-            beta2 = np.where(ratio > _EDGE, chord, beta2)
-        if ratio.min() <= self._pc_max:
-            beta2 = np.where(ratio <= s._pc, 0.7404, beta2)
-        throttle = np.multiply(beta2, self.throttle_coef, out=w0)
+        # beta2 * 0.7404 (dbc.throttle; the 1/0.7404 is in c_t)
+        beta2 = throttle.root_into(ratio, s._pc, (w0, w1), self._pc_max)
+        air = np.multiply(beta2, self.throttle_coef, out=w0)
         if s._throttle_leak_any:
-            throttle += s._throttle_leak
+            air += s._throttle_leak
         # eq. 1 / eq. 4: kR/V (m_at (T_a + e T_EGR) - T_i (m_at leak (1 + e) + m_ap)); the
         # leak leaves at T_i like the port flow.
         bracket = np.multiply(temp, self.leak_coef, out=w1)
         np.subtract(self.enthalpy_coef, bracket, out=bracket)
-        bracket *= throttle
+        bracket *= air
         bracket -= charge
         np.multiply(bracket, s._kappa_r_v, out=out[0])
         # eq. 2: R T_i / (p_i V) (k enthalpy in - T_i ((k-1) out + in)), which is
         # T_i / p_i (dp_i/dt + R/V T_i (m_at (leak - 1)(1 + e) + m_ap)).
         mixing = np.multiply(temp, self.mixing_coef, out=w2)
-        mixing *= throttle
+        mixing *= air
         np.multiply(charge, s._r_v, out=w1)
         mixing += w1
         mixing += out[0]

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 from scipy.optimize import brentq
 
+from dbc.throttle import angle_coefficient as throttle_angle_coefficient
+from dbc.throttle import pressure_ratio_coefficient
 from simulator.params import EngineParameters
 
 __all__ = [
@@ -43,10 +45,6 @@ __all__ = [
     "steady_throttle_for_speed",
 ]
 
-# Below this pressure ratio's distance from 1 the sqrt flow law is replaced by its chord to 0,
-# so the flow's slope (and the fixed-step integrator's stiffness) stays finite at p_r -> 1.
-_LINEAR_BAND = 0.005
-
 
 @dataclass(frozen=True, slots=True)
 class AirPathState:
@@ -71,10 +69,6 @@ class Flows:
     def inflow_kg_s(self) -> float:
         return self.throttle_kg_s + self.egr_kg_s
 
-    @property
-    def outflow_kg_s(self) -> float:
-        return self.port_kg_s + self.leak_kg_s
-
 
 @dataclass(frozen=True, slots=True)
 class Derivatives:
@@ -90,32 +84,6 @@ class SteadyState:
     state: AirPathState
     throttle_deg: float
     flows: Flows
-
-
-def throttle_angle_coefficient(throttle_deg: float) -> float:
-    """beta_1(alpha) = 1 - 1.4073 cos(alpha) + 0.4087 cos^2(alpha), alpha from closed [deg]."""
-    c = math.cos(math.radians(throttle_deg))
-    return 1.0 - 1.4073 * c + 0.4087 * c * c
-
-
-def _beta2(pressure_ratio: float) -> float:
-    return math.sqrt(max(pressure_ratio**0.4404 - pressure_ratio**2.3143, 0.0)) / 0.7404
-
-
-def pressure_ratio_coefficient(pressure_ratio: float, critical_ratio: float = 0.4125) -> float:
-    """beta_2(p_r): 1 when choked (p_r < p_c), else (1/0.7404) sqrt(p_r^0.4404 - p_r^2.3143).
-
-    No reverse flow: 0 for p_r >= 1. Within 0.5 % of p_r = 1 the chord to 0 replaces the
-    square root (its slope is infinite at 1).
-    """
-    if pressure_ratio <= critical_ratio:
-        return 1.0
-    if pressure_ratio >= 1.0:
-        return 0.0
-    edge = 1.0 - _LINEAR_BAND
-    if pressure_ratio > edge:
-        return _beta2(edge) * (1.0 - pressure_ratio) / _LINEAR_BAND
-    return _beta2(pressure_ratio)
 
 
 def throttle_flow_kg_s(

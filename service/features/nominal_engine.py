@@ -31,13 +31,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
+from dbc import throttle
+
 __all__ = ["NominalEngine", "PressureMap"]
 
 Array = NDArray[np.float64]
 
-# Within this distance of pressure ratio 1 the sqrt flow law is replaced by its chord to 0
-# (its slope is infinite at 1), as in the plant model.
-_LINEAR_BAND = 0.005
 _ETA_LAMBDA_STOICHIOMETRIC = -1.299 + 3.599 - 1.332  # lambda = 1, as the paper's engine
 
 
@@ -76,18 +75,10 @@ class NominalEngine(BaseModel):
         return (self.ambient_temperature_k + egr * self.egr_temperature_k) / (1.0 + egr)
 
     def throttle_air_kg_s(self, throttle_deg: ArrayLike, manifold_pressure_bar: ArrayLike) -> Array:
-        """Air past the throttle, Hendricks' form m_at1 p_a/sqrt(T_a) beta1(alpha) beta2(p_r)."""
-        c = np.cos(np.radians(np.asarray(throttle_deg, dtype=np.float64)))
-        beta1 = 1.0 - 1.4073 * c + 0.4087 * c * c
+        """Air past the throttle (:mod:`dbc.throttle`): m_at1 p_a/sqrt(T_a) beta1 beta2 + m_at0."""
+        beta1 = throttle.angle_coefficients(throttle_deg)
         ratio = np.asarray(manifold_pressure_bar, dtype=np.float64) / self.ambient_pressure_bar
-        edge = 1.0 - _LINEAR_BAND
-        clipped = np.clip(ratio, self.critical_pressure_ratio, edge)
-        beta2 = np.sqrt(np.maximum(clipped**0.4404 - clipped**2.3143, 0.0)) / 0.7404
-        beta2_edge = math.sqrt(edge**0.4404 - edge**2.3143) / 0.7404
-        beta2 = np.where(
-            ratio > edge, beta2_edge * np.clip(1.0 - ratio, 0.0, None) / _LINEAR_BAND, beta2
-        )
-        beta2 = np.where(ratio <= self.critical_pressure_ratio, 1.0, beta2)
+        beta2 = throttle.pressure_ratio_coefficients(ratio, self.critical_pressure_ratio)
         scale = self.throttle_flow_coefficient * self.ambient_pressure_bar
         return (
             scale / math.sqrt(self.ambient_temperature_k) * beta1 * beta2
