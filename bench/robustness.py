@@ -60,10 +60,11 @@ from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEventKind, DtcMemory
 from service.features.baseline import BaselineTrims
 from service.features.residuals import ResidualFrontEnd
-from simulator.batch import EngineRun, FrameTraces, simulate_frames
+from simulator.batch import EngineRun
 from simulator.broadcast import SIGNAL_SOURCES
 from simulator.engines import production_batch
 from simulator.faults import Fault
+from simulator.frame_traces import FrameTraces, simulate_frames
 from simulator.modes import parse_mode
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.sweep import Sweep, add_options, sweep_from_options

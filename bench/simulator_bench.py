@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from dbc.states import Fault, FaultFamily
-from simulator.batch import BatchSimulation, EngineRun, order_by_inputs, simulate_frames
+from simulator.batch import BatchSimulation, EngineRun, order_by_inputs
 from simulator.datasets import DATASETS, build_dataset, build_datasets
+from simulator.frame_traces import simulate_frames
 from simulator.modes import parse_mode
 from simulator.simulation import DEFAULT_STEP_S, EngineSimulation
 

@@ -7,74 +7,52 @@ speed reference with its own PID state), load profile, faults (onsets, sizes, ra
 noise seed. It evaluates the same equations with the same held inputs, delayed fuel, PID and
 noise draws as the single-engine simulation, so engine k of a batch agrees with an
 ``EngineSimulation`` of the same run to rounding (``tests/test_batch.py`` checks 1e-9 on every
-state), and engine k's trace is identical whatever the batch around it.
+state), and engine k's trace is identical whatever the batch around it. The faults as arrays
+are :mod:`simulator.fault_arrays`, the noise :mod:`simulator.batch_noise`.
 
 Two differences from the single-engine simulation, both documented in docs/engine-model.md:
 times are multiples of the step (``advance_to`` takes grid times; the frames' 10 ms ticks and
 the data sets' sample times are), and a component fault whose onset falls between two steps
 starts at the next step (the single engine cuts that step at the onset).
 
-:func:`simulate_frames` is the batch API the benchmarks use: per-engine arrays of the sensor
-signals at the broadcaster's frame times (``dbc/engine.dbc``: 0x120 throttle and speed every
-10 ms, 0x121 pressure and temperature every 20 ms), with one noise draw per 10 ms tick as the
-broadcaster measures, and the true fault magnitudes at every tick.
+:func:`simulator.frame_traces.simulate_frames` is the batch API the benchmarks use: per-engine
+arrays of the sensor signals at the broadcaster's frame times.
 """
 
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
 from collections.abc import Iterator, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from functools import lru_cache
-from multiprocessing import shared_memory
 
 import numpy as np
 
 from dbc import throttle
 from dbc.states import Fault, FaultFamily
 from simulator import model
+from simulator.batch_noise import BatchNoise
+from simulator.fault_arrays import FaultArray
 from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, PidGains
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.profile_arrays import ProfileArray, rows
-from simulator.simulation import DEFAULT_STEP_S, Measurement, reference_measurement
+from simulator.simulation import DEFAULT_STEP_S, reference_measurement
 
 __all__ = [
     "EngineRun",
     "BatchSimulation",
-    "FrameTraces",
-    "simulate_frames",
     "FAMILY_CODES",
+    "FAMILIES",
     "order_by_inputs",
 ]
 
 _BETA2_SCALE = 1.0 / throttle.CHOKED_ROOT
 # Seconds of fuel history kept for m_f(t - dtau_d), as the single-engine simulation keeps.
 _FUEL_HISTORY_S = 1.0
-# Measurements whose noise is drawn ahead per engine (one generator call per block).
-_NOISE_BLOCK = 256
-# The first blocks are shorter (16, 32, ... ticks): each is drawn while the one before is
-# used, so the first measurement waits only for a short one.
-_FIRST_NOISE_BLOCK = 16
-# One thread draws every batch's next block of noise, in the order the blocks are asked for.
-_NOISE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="batch-noise")
-
-
-def _new_noise_pool() -> None:
-    # A forked child inherits the pool but not its thread: it would wait on it for ever.
-    global _NOISE_POOL
-    _NOISE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="batch-noise")
-
-
-os.register_at_fork(after_in_child=_new_noise_pool)
-# Float values a chunk of simulate_frames may hold while it runs (8 per engine and tick).
-_CHUNK_VALUES = 2**24
 _COMPONENT = (FaultFamily.LEAK, FaultFamily.EGR)
 _SENSOR = (FaultFamily.TEMP_SENSOR, FaultFamily.PRESSURE_SENSOR)
-_FAMILIES = (*_COMPONENT, *_SENSOR)
+FAMILIES = (*_COMPONENT, *_SENSOR)
+"""The fault families a batch simulates, in the order of :meth:`BatchSimulation.fault_rows`."""
 
 FAMILY_CODES: dict[FaultFamily, int] = {
     FaultFamily.NONE: 0,
@@ -83,7 +61,8 @@ FAMILY_CODES: dict[FaultFamily, int] = {
     FaultFamily.TEMP_SENSOR: 3,
     FaultFamily.PRESSURE_SENSOR: 4,
 }
-"""Codes of :attr:`FrameTraces.fault_family`: the DBC's ``FaultType`` values."""
+"""Codes of :meth:`BatchSimulation.fault_truth` (and ``FrameTraces.fault_family``): the DBC's
+``FaultType`` values."""
 
 
 @dataclass(frozen=True)
@@ -147,78 +126,6 @@ def _noise_reference(params: EngineParameters) -> tuple[float, ...]:
     return tuple(float(v) for v in np.abs(reference_measurement(params).as_array()))
 
 
-# --- faults as arrays ------------------------------------------------------------------------
-
-
-class _FamilyArray:
-    """The faults of one family for N engines: (N, K) onsets, sizes and ramps, by onset."""
-
-    def __init__(self, family: FaultFamily, per_engine: Sequence[Sequence[Fault]]) -> None:
-        self.family = family
-        self.healthy = family.healthy_magnitude
-        count = max((len(f) for f in per_engine), default=0)
-        n = len(per_engine)
-        self.present = count > 0
-        self.onset = np.full((n, max(count, 1)), np.inf)
-        self.size = np.full((n, max(count, 1)), self.healthy)
-        self.ramp = np.zeros((n, max(count, 1)))
-        for j, faults in enumerate(per_engine):
-            # Stable by onset: among equal onsets the later one in the list wins, as in
-            # FaultMagnitudes.at.
-            for i, fault in enumerate(sorted(faults, key=lambda f: f.onset_s)):
-                self.onset[j, i] = fault.onset_s
-                self.size[j, i] = fault.magnitude
-                self.ramp[j, i] = fault.ramp_s
-        self.ramp_end = self.onset + self.ramp
-        self.ramp_safe = np.where(self.ramp > 0.0, self.ramp, 1.0)
-        self._healthy_row = np.full(n, self.healthy)
-        self._no_onset = np.full(n, -np.inf)
-        self._row = np.arange(n)
-        # Between two events (onsets, ramp ends) the magnitudes are constant unless a ramp
-        # is under way: those intervals' results are computed once.
-        finite = np.isfinite(self.onset)
-        self._events = np.unique(np.concatenate([self.onset[finite], self.ramp_end[finite]]))
-        starts = np.concatenate([[-np.inf], self._events])
-        growing = finite & (self.ramp > 0.0)
-        self._ramping = [
-            bool(np.any(growing & (self.onset <= t0) & (self.ramp_end > t0))) for t0 in starts
-        ]
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-    def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """(magnitude, onset of the winning fault or -inf) of every engine at ``t_s``.
-
-        The arrays returned are shared: do not write to them.
-        """
-        if not self.present:
-            return self._healthy_row, self._no_onset
-        interval = int(np.searchsorted(self._events, t_s, side="right"))
-        if self._ramping[interval]:
-            return self._compute(t_s)
-        cached = self._cache.get(interval)
-        if cached is None:
-            cached = self._cache[interval] = self._compute(t_s)
-        return cached
-
-    def _compute(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        progress = np.maximum(t_s - self.onset, 0.0) / self.ramp_safe
-        value = np.where(
-            t_s >= self.ramp_end, self.size, self.healthy + (self.size - self.healthy) * progress
-        )
-        active = t_s >= self.onset
-        if self.onset.shape[1] == 1:
-            return (
-                np.where(active[:, 0], value[:, 0], self.healthy),
-                np.where(active[:, 0], self.onset[:, 0], -np.inf),
-            )
-        latest = active.sum(axis=1) - 1
-        pick = np.maximum(latest, 0)
-        return (
-            np.where(latest >= 0, value[self._row, pick], self.healthy),
-            np.where(latest >= 0, self.onset[self._row, pick], -np.inf),
-        )
-
-
 # --- the batch ---------------------------------------------------------------------------------
 
 
@@ -236,13 +143,13 @@ class BatchSimulation:
         self._k = 0
         self._constants([r.params for r in self.runs])
         by_family: dict[FaultFamily, list[list[Fault]]] = {
-            family: [[] for _ in range(n)] for family in _FAMILIES
+            family: [[] for _ in range(n)] for family in FAMILIES
         }
         for j, run in enumerate(self.runs):
             for fault in run.faults:
                 if fault.family in by_family:
                     by_family[fault.family][j].append(fault)
-        self._families = {family: _FamilyArray(family, f) for family, f in by_family.items()}
+        self._families = {family: FaultArray(family, f) for family, f in by_family.items()}
         modes = [r.mode for r in self.runs]
         self._loads = ProfileArray([m.load for m in modes])
         closed = [k for k, m in enumerate(modes) if m.closed_loop]
@@ -287,7 +194,7 @@ class BatchSimulation:
         self._columns = np.arange(n)
         self._stage = _Stage(self)
 
-        self._noise_std = np.array(
+        std = np.array(
             [
                 np.array(_noise_reference(r.params)) * r.noise_fraction
                 if r.noise_fraction > 0.0
@@ -295,16 +202,9 @@ class BatchSimulation:
                 for r in self.runs
             ]
         )
-        self._noise_std[:, 0] = 0.0
-        self._noisy = [k for k, r in enumerate(self.runs) if r.noise_fraction > 0.0]
-        # made by the noise thread with the first block (they cost some 10 us each)
-        self._rngs: dict[int, np.random.Generator] = {}
-        # (block, engine, 4), scaled: one generator call fills an engine's next block of draws
-        self._noise = np.zeros((0, n, 4))
-        self._noise_used = 0
-        self._noise_block = _FIRST_NOISE_BLOCK
-        self._noise_buffer = 1
-        self._next_noise: Future[np.ndarray] | None = None
+        std[:, 0] = 0.0
+        noisy = [k for k, r in enumerate(self.runs) if r.noise_fraction > 0.0]
+        self._noise = BatchNoise([r.seed for r in self.runs], std, noisy)
 
     def _constants(self, params: Sequence[EngineParameters]) -> None:
         def column(values: Iterator[float]) -> np.ndarray:
@@ -504,6 +404,13 @@ class BatchSimulation:
         t = self.t_s
         return {family: self._families[family].at(t)[0].copy() for family in self._families}
 
+    def fault_rows(self) -> list[np.ndarray]:
+        """Every family's magnitude for every engine now, in :data:`FAMILIES`' order: shared
+        arrays, not to be written to, and the same objects while no fault changes (an
+        onset or a ramp under way gives new ones)."""
+        t = self.t_s
+        return [self._families[family].at(t)[0] for family in FAMILIES]
+
     def fault_truth(self) -> tuple[np.ndarray, np.ndarray]:
         """(family code, size in percent) of every engine now: the latest-onset active fault
         that is not healthy at this instant (code 0 and size 0 when none)."""
@@ -520,31 +427,6 @@ class BatchSimulation:
             latest = np.where(faulty, onset, latest)
         return code, size
 
-    def _draw_noise_block(self, ticks: int, into: int) -> np.ndarray:
-        """The next ``ticks`` of every engine's noise, scaled, tick-major: (ticks, N, 4), in
-        buffer ``into`` (0 or 1: one is drawn while the other is used)."""
-        if not self._rngs:
-            self._rngs = {k: np.random.default_rng(self.runs[k].seed) for k in self._noisy}
-            # reused block after block: fresh arrays this size cost as much in page faults
-            self._noise_draws = np.zeros((self.size, _NOISE_BLOCK, 4))
-            self._noise_scaled = np.zeros((2, _NOISE_BLOCK, self.size, 4))
-        block = self._noise_draws[:, :ticks]
-        for j in self._noisy:
-            self._rngs[j].standard_normal(out=block[j])
-        # Each engine fills its own rows (its generator's stream); a tick then reads one
-        # contiguous (N, 4) slice instead of N rows a block apart.
-        scaled = self._noise_scaled[into, :ticks]
-        for first in range(0, self.size, 64):  # in tiles: the transposed copy stays in cache
-            tile = slice(first, first + 64)
-            np.multiply(block[tile].transpose(1, 0, 2), self._noise_std[tile], out=scaled[:, tile])
-        return scaled
-
-    def _submit_noise_block(self) -> Future[np.ndarray]:
-        ticks = self._noise_block
-        self._noise_block = min(2 * ticks, _NOISE_BLOCK)
-        self._noise_buffer = 1 - self._noise_buffer
-        return _NOISE_POOL.submit(self._draw_noise_block, ticks, self._noise_buffer)
-
     def true_values(self) -> np.ndarray:
         """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
         return np.column_stack([self._throttle, self._y[0], self._y[1], self._y[2]])
@@ -553,7 +435,7 @@ class BatchSimulation:
         """(N, 4): sensor-fault factors active now, then one noise draw per engine (as
         EngineSimulation.measure, from each engine's own seeded generator), into ``out`` if
         given. ``noise=False`` leaves the noise out: a batch measured so throughout gets the
-        draws afterwards from :meth:`noise_of` (what :func:`simulate_frames` does)."""
+        draws afterwards from :meth:`noise_of` (what ``simulate_frames`` does)."""
         t = self.t_s
         pressure, _ = self._families[FaultFamily.PRESSURE_SENSOR].at(t)
         temperature, _ = self._families[FaultFamily.TEMP_SENSOR].at(t)
@@ -562,27 +444,15 @@ class BatchSimulation:
         np.multiply(self._y[0], pressure, out=values[:, 1])
         np.multiply(self._y[1], temperature, out=values[:, 2])
         values[:, 3] = self._y[2]
-        if self._noisy and noise:
-            if self._noise_used == len(self._noise):
-                # The next block is drawn on another thread while this one is used (numpy's
-                # generators release the GIL while filling); blocks follow one another per
-                # engine, so each engine's stream is the one EngineSimulation draws.
-                pending = self._next_noise or self._submit_noise_block()
-                self._noise = pending.result()
-                self._next_noise = self._submit_noise_block()
-                self._noise_used = 0
-            values += self._noise[self._noise_used]
-            self._noise_used += 1
+        if self._noise.noisy and noise:
+            values += self._noise.next()
         return values
 
     def noise_of(self, ticks: int) -> Iterator[tuple[int, np.ndarray]]:
         """(engine, (ticks, 4) scaled noise) for every noisy engine: the draws that ``ticks``
         calls of :meth:`measure` would add, from a fresh generator of the engine's seed (so
         for a batch that :meth:`measure` drew none from). One generator call per engine."""
-        for j in self._noisy:
-            draws = np.random.default_rng(self.runs[j].seed).standard_normal((ticks, 4))
-            draws *= self._noise_std[j]
-            yield j, draws
+        return self._noise.of(ticks)
 
 
 class _Stage:
@@ -734,257 +604,3 @@ def order_by_inputs(runs: Sequence[EngineRun]) -> list[int]:
     PID; by profile kind; by load kind), so that a batch takes their profiles and PIDs as
     array slices: a :class:`BatchSimulation` of runs in this order is a little faster."""
     return sorted(range(len(runs)), key=lambda k: _input_kinds(runs[k].mode))
-
-
-# --- the frame-time API --------------------------------------------------------------------------
-
-
-@dataclass
-class FrameTraces:
-    """Per-engine sensor signals at the broadcaster's frame times, and the true faults.
-
-    ``values[column]`` is (N, len(times_s[column])) for each column of
-    :attr:`Measurement.COLUMNS` (throttle_deg, manifold_pressure_bar, manifold_temperature_k,
-    engine_speed_krpm), at the ticks its frame is sent (``times_s[column]``, seconds from 0).
-    ``tick_times_s`` (every 10 ms tick) is the time base of ``fault_family`` (codes of
-    :data:`FAMILY_CODES`), ``fault_size_percent`` and, when asked for, ``magnitudes`` (per
-    family), all (N, ticks); ``true_values`` (N, ticks, 4) when asked for.
-    """
-
-    runs: tuple[EngineRun, ...]
-    tick_times_s: np.ndarray
-    times_s: dict[str, np.ndarray]
-    values: dict[str, np.ndarray]
-    fault_family: np.ndarray
-    fault_size_percent: np.ndarray
-    magnitudes: dict[FaultFamily, np.ndarray]
-    cycles_ms: dict[str, int]
-    true_values: np.ndarray | None = None
-
-    def engine(self, k: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Engine k's signals: column -> (frame times, values)."""
-        return {c: (self.times_s[c], self.values[c][k]) for c in self.values}
-
-
-def simulate_frames(
-    runs: Sequence[EngineRun],
-    duration_s: float,
-    *,
-    cycles_ms: dict[str, int] | None = None,
-    true_values: bool = False,
-    fault_magnitudes: bool = False,
-    chunk: int = 2048,
-    workers: int = 1,
-    step_s: float = DEFAULT_STEP_S,
-) -> FrameTraces:
-    """Simulate every run for ``duration_s`` and return its frames (:class:`FrameTraces`).
-
-    At every tick t = 0, 10 ms, ... <= ``duration_s`` each engine is advanced to t and
-    measured once (sensor-fault factors, then noise from its own generator seeded by its
-    run's ``seed``), as :class:`~simulator.broadcast.SensorBroadcaster` does; each signal is
-    kept at the ticks its frame is due (``cycles_ms``: column -> cycle; by default the DBC's
-    ``GenMsgCycleTime``). The true fault family and size come at every tick; with
-    ``fault_magnitudes`` every family's magnitude too, with ``true_values`` the physics.
-
-    Runs are integrated ``chunk`` engines at a time (fewer for long runs, so that a chunk's
-    working arrays stay near 128 MB), the chunks in this process or, with ``workers`` > 1,
-    in that many worker processes that write their rows of the result into shared memory:
-    engine k's trace is the same whatever the batch, the chunk or the number of workers. The
-    result takes about 33 bytes per engine and 10 ms tick (4 signals, family and size), 32
-    more with ``fault_magnitudes`` and 32 more with ``true_values``: a thousand engines for
-    60 s are some 200 MB; split longer grids into several calls (the traces do not depend on
-    it).
-    """
-    if not (math.isfinite(duration_s) and duration_s >= 0.0):
-        raise ValueError(f"duration {duration_s!r} s must be a finite time >= 0")
-    if chunk < 1 or workers < 1:
-        raise ValueError(f"chunk {chunk!r} and workers {workers!r} must be >= 1")
-    if cycles_ms is None:
-        from simulator.broadcast import frame_cycles_ms
-
-        cycles_ms = frame_cycles_ms()
-    tick_ms = math.gcd(*cycles_ms.values())
-    ticks_ms = np.arange(0, int(math.floor(duration_s * 1000.0 + 1e-6)) + 1, tick_ms)
-    layout = _TraceLayout(
-        ticks_ms=ticks_ms,
-        due={c: ticks_ms % cycles_ms[c] == 0 for c in Measurement.COLUMNS},
-        fault_magnitudes=fault_magnitudes,
-        true_values=true_values,
-        step_s=step_s,
-    )
-    n = len(runs)
-    chunk = max(1, min(chunk, _CHUNK_VALUES // (ticks_ms.size * 8)))
-    # Engines of one kind of input side by side: their profiles and PIDs are array slices.
-    order = order_by_inputs(runs)
-    chunks = [np.array(order[first : first + chunk]) for first in range(0, n, chunk)]
-    if workers > 1 and len(chunks) > 1:
-        arrays = _fill_in_processes(runs, chunks, layout, workers)
-    else:
-        arrays = layout.allocate(n)
-        for members in chunks:
-            _fill_chunk([runs[k] for k in members], members, layout, arrays)
-    columns = Measurement.COLUMNS
-    return FrameTraces(
-        runs=tuple(runs),
-        tick_times_s=ticks_ms / 1000.0,
-        times_s={c: ticks_ms[layout.due[c]] / 1000.0 for c in columns},
-        values={c: arrays[f"values:{c}"] for c in columns},
-        fault_family=arrays["family"],
-        fault_size_percent=arrays["size"],
-        magnitudes={f: arrays[f"magnitude:{f.value}"] for f in _FAMILIES if fault_magnitudes},
-        cycles_ms=dict(cycles_ms),
-        true_values=arrays.get("truth"),
-    )
-
-
-
-@dataclass(frozen=True)
-class _TraceLayout:
-    """What a chunk of :func:`simulate_frames` needs to fill its engines' rows: the ticks,
-    the ticks each frame is due at, which optional arrays are kept, the step."""
-
-    ticks_ms: np.ndarray
-    due: dict[str, np.ndarray]
-    fault_magnitudes: bool
-    true_values: bool
-    step_s: float
-
-    def shapes(self, n: int) -> dict[str, tuple[tuple[int, ...], type]]:
-        count = self.ticks_ms.size
-        shapes: dict[str, tuple[tuple[int, ...], type]] = {
-            f"values:{c}": ((n, int(self.due[c].sum())), np.float64) for c in self.due
-        }
-        shapes["family"] = ((n, count), np.int8)
-        shapes["size"] = ((n, count), np.float64)
-        if self.fault_magnitudes:
-            for f in _FAMILIES:
-                shapes[f"magnitude:{f.value}"] = ((n, count), np.float64)
-        if self.true_values:
-            shapes["truth"] = ((n, count, 4), np.float64)
-        return shapes
-
-    def nbytes(self, n: int) -> int:
-        return sum(_aligned(_nbytes(shape, dtype)) for shape, dtype in self.shapes(n).values())
-
-    def allocate(self, n: int, buffer: memoryview | None = None) -> dict[str, np.ndarray]:
-        """The result arrays by name, fresh or laid out one after another in ``buffer``."""
-        if buffer is None:
-            return {name: np.empty(shape, dtype) for name, (shape, dtype) in self.shapes(n).items()}
-        arrays, offset = {}, 0
-        for name, (shape, dtype) in self.shapes(n).items():
-            arrays[name] = np.ndarray(shape, dtype, buffer=buffer, offset=offset)
-            offset += _aligned(_nbytes(shape, dtype))
-        return arrays
-
-
-def _nbytes(shape: tuple[int, ...], dtype: type) -> int:
-    return int(np.prod(shape)) * np.dtype(dtype).itemsize
-
-
-def _aligned(nbytes: int) -> int:
-    return -(-nbytes // 64) * 64
-
-
-def _fill_chunk(
-    runs: Sequence[EngineRun],
-    members: np.ndarray,
-    layout: _TraceLayout,
-    out: dict[str, np.ndarray],
-) -> None:
-    """Simulate one chunk of engines and write their rows (``members``) of ``out``."""
-    sim = BatchSimulation(runs, step_s=layout.step_s)
-    count = layout.ticks_ms.size
-    # tick-major while running (each tick writes contiguous members), engine-major after
-    measured = np.empty((count, sim.size, 4))
-    codes = np.empty((count, sim.size), dtype=np.int8)
-    sizes = np.empty((count, sim.size))
-    by_family = {f: np.empty((count, sim.size)) for f in _FAMILIES if layout.fault_magnitudes}
-    physics = np.empty((count, sim.size, 4)) if layout.true_values else None
-    previous: list[np.ndarray] = []
-    for i, t_ms in enumerate(layout.ticks_ms):
-        sim.advance_to(t_ms / 1000.0)
-        sim.measure(measured[i], noise=False)
-        now = [sim._families[f].at(sim.t_s)[0] for f in _FAMILIES]
-        if i and all(a is b for a, b in zip(now, previous, strict=True)):
-            # piecewise constant between onsets (ramps recompute): as the last tick
-            codes[i], sizes[i] = codes[i - 1], sizes[i - 1]
-            for f in by_family:
-                by_family[f][i] = by_family[f][i - 1]
-        else:
-            codes[i], sizes[i] = sim.fault_truth()
-            for f, m in zip(_FAMILIES, now, strict=True):
-                if f in by_family:
-                    by_family[f][i] = m
-        previous = now
-        if physics is not None:
-            physics[i] = sim.true_values()
-    # Each engine's noise in one draw afterwards: the stream and the arithmetic (values +
-    # draw * std) of measuring with noise, without the tick-by-tick draws and their thread.
-    for j, noise in sim.noise_of(count):
-        measured[:, j, :] += noise
-    for j, c in enumerate(Measurement.COLUMNS):
-        out[f"values:{c}"][members] = measured[layout.due[c], :, j].T
-    out["family"][members] = codes.T
-    out["size"][members] = sizes.T
-    for f in by_family:
-        out[f"magnitude:{f.value}"][members] = by_family[f].T
-    if physics is not None:
-        out["truth"][members] = physics.transpose(1, 0, 2)
-
-
-def _fill_in_processes(
-    runs: Sequence[EngineRun], chunks: list[np.ndarray], layout: _TraceLayout, workers: int
-) -> dict[str, np.ndarray]:
-    """:func:`_fill_chunk` for every chunk in worker processes, into one shared block."""
-    n = len(runs)
-    block = shared_memory.SharedMemory(create=True, size=max(layout.nbytes(n), 1))
-    try:
-        pool = _worker_pool(workers)
-        pending = [
-            pool.submit(
-                _fill_shared_chunk, block.name, n, layout, [runs[k] for k in members], members
-            )
-            for members in chunks
-        ]
-        try:
-            for future in pending:
-                future.result()
-        except BrokenProcessPool:
-            del _POOLS[workers]  # a worker died: the next call starts new ones
-            raise
-        shared = layout.allocate(n, block.buf)
-        arrays = {name: array.copy() for name, array in shared.items()}
-        del shared
-        return arrays
-    finally:
-        block.close()
-        block.unlink()
-
-
-def _fill_shared_chunk(
-    name: str, n: int, layout: _TraceLayout, runs: list[EngineRun], members: np.ndarray
-) -> None:
-    block = shared_memory.SharedMemory(name=name)
-    try:
-        out = layout.allocate(n, block.buf)
-        _fill_chunk(runs, members, layout, out)
-        del out
-    finally:
-        block.close()
-
-
-_POOLS: dict[int, ProcessPoolExecutor] = {}
-
-
-def _worker_pool(workers: int) -> ProcessPoolExecutor:
-    """``workers`` worker processes, started on the first call and kept for the next ones
-    (a worker's start, importing the caller's main module, costs a good part of a second).
-    They are forked from a server that has imported this module and numpy, so they are
-    clear of the caller's threads, which a plain fork would copy; they end with the
-    interpreter."""
-    pool = _POOLS.get(workers)
-    if pool is None:
-        context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload(["simulator.batch"])
-        pool = _POOLS[workers] = ProcessPoolExecutor(workers, mp_context=context)
-    return pool

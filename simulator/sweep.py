@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import multiprocessing
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import Executor, Future
 from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any, TypeVar
+
+from simulator import processes
 
 __all__ = [
     "DEFAULT_CONNECT_TIMEOUT_S",
@@ -112,11 +113,8 @@ def open_sweep(
             setup()
         yield Sweep(_InProcess(), 1, "in this process")
         return
-    # spawn, not fork: a forked child inherits the caller's threads' state (a held lock)
-    # without the threads themselves
-    with ProcessPoolExecutor(
-        workers, mp_context=multiprocessing.get_context("spawn"), initializer=setup
-    ) as pool:
+    # forked from a clean server (simulator.processes), not from this process and its threads
+    with processes.new_pool(workers, initializer=setup) as pool:
         yield Sweep(pool, workers, f"{workers} local worker processes")
 
 

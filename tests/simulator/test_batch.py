@@ -11,9 +11,10 @@ import pytest
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
 from dbc.states import FaultFamily
-from simulator.batch import FAMILY_CODES, BatchSimulation, EngineRun, simulate_frames
+from simulator.batch import FAMILY_CODES, BatchSimulation, EngineRun
 from simulator.broadcast import SIGNAL_SOURCES, SensorBroadcaster
 from simulator.faults import parse_fault
+from simulator.frame_traces import simulate_frames
 from simulator.modes import OperatingMode, PidGains, parse_load, parse_mode
 from simulator.params import DEFAULT_PARAMETERS
 from simulator.simulation import EngineSimulation, Measurement
