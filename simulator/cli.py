@@ -1,4 +1,8 @@
-"""``engine-sim``: one entry point, one small module per subcommand."""
+"""``engine-sim``: one entry point, one small module per subcommand (simulator/commands/).
+
+Only the subcommand asked for is imported (:mod:`infra.cli`); the others appear in ``--help``
+by name and summary.
+"""
 
 from __future__ import annotations
 
@@ -6,21 +10,38 @@ import argparse
 from collections.abc import Sequence
 
 from dbc.logs import add_verbose_argument, configure_logging
-from simulator import datasets_cli, engines_cli, run_cli
+from infra.cli import Subcommand, parse_command_line, run_subcommand
+
+COMMANDS: dict[str, Subcommand] = {
+    "dataset": Subcommand(
+        "simulator.commands.dataset:add_parser",
+        "write one of the paper's data sets (.npz, or CSV)",
+    ),
+    "engines": Subcommand(
+        "simulator.commands.engines:add_parser",
+        "write engines drawn within the production tolerances (JSON engine files)",
+    ),
+    "run": Subcommand(
+        "simulator.commands.run:add_parser",
+        "broadcast the sensor frames of dbc/engine.dbc on a CAN bus",
+    ),
+}
+"""Subcommand -> its parser's module and function, and its one-line summary."""
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="engine-sim", description="Mean value engine model of the SI-engine air path."
     )
     add_verbose_argument(parser)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    datasets_cli.add_parser(sub)
-    engines_cli.add_parser(sub)
-    run_cli.add_parser(sub)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _parser()
+    args = parse_command_line(parser, COMMANDS, argv)
     configure_logging(args.verbose)
-    return int(args.func(args) or 0)
+    return run_subcommand(parser, args)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("dbc", "simulator", "service", "scantool")
+PACKAGES = ("dbc", "infra", "simulator", "service", "scantool")
 # The only service modules that may import the simulator or the scan tool: the demo runs all
 # three programs in one process, training builds the simulator's data sets.
 MAY_IMPORT_SIMULATOR = {"service.commands.demo", "service.commands.train"}
@@ -71,10 +71,16 @@ def test_the_bus_contract_imports_none_of_the_programs() -> None:
         assert {_top(i) for i in imports_of(module)} <= {"dbc"}, module
 
 
+def test_the_shared_infrastructure_imports_no_other_package() -> None:
+    assert "infra.cli" in MODULES
+    for module in (m for m in MODULES if _top(m) == "infra"):
+        assert {_top(i) for i in imports_of(module)} <= {"infra"}, module
+
+
 @pytest.mark.parametrize("program", ["simulator", "scantool"])
 def test_simulator_and_scantool_do_not_import_each_other_or_the_service(program: str) -> None:
     for module in (m for m in MODULES if _top(m) == program):
-        assert {_top(i) for i in imports_of(module)} <= {"dbc", program}, module
+        assert {_top(i) for i in imports_of(module)} <= {"dbc", "infra", program}, module
 
 
 def test_only_demo_and_train_import_simulator_or_scantool_in_the_service() -> None:

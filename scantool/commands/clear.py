@@ -11,16 +11,17 @@ from scantool.command import ExitCode, add_obd_options, open_client, outcome, pr
 from scantool.scan import clear_dtcs
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
+def add_parser(subparsers: argparse._SubParsersAction, summary: str) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "clear",
-        help="clear DTCs and stored diagnostic values (mode 04)",
+        help=summary,
         description="Clear confirmed and pending DTCs, freeze frames and mode 06 results. "
         "The MIL goes off and readiness monitors restart; permanent DTCs stay.",
     )
     add_obd_options(parser)
     parser.add_argument("-y", "--yes", action="store_true", help="do not ask for confirmation")
     parser.set_defaults(func=run)
+    return parser
 
 
 def confirmed(target: str) -> bool:

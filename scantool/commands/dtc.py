@@ -9,10 +9,10 @@ from scantool.command import add_obd_options, finish, open_client
 from scantool.scan import DTC_MODES, EcuReport, ScanResult, read_dtcs
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
+def add_parser(subparsers: argparse._SubParsersAction, summary: str) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "dtc",
-        help="confirmed, pending and permanent DTCs, with the fault size the ECU reports",
+        help=summary,
         description="Read modes 03, 07 and 0A; for an ECU with DTCs also its freeze frames "
         "(mode 02) and on-board test results (mode 06), which give the fault's size.",
     )
@@ -21,6 +21,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--no-details", action="store_true", help="codes only: skip freeze frames and mode 06"
     )
     parser.set_defaults(func=run)
+    return parser
 
 
 def _dtc_lines(report: EcuReport, kind: str, detailed: set[str]) -> list[str]:

@@ -39,10 +39,10 @@ def _voltage(text: str) -> float:
     return value
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
+def add_parser(subparsers: argparse._SubParsersAction, summary: str) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "elm327",
-        help="a virtual ELM327 adapter (serial pseudo-terminal and TCP) for OBD apps",
+        help=summary,
         description="Serve the ELM327 command set on a pseudo-terminal and a TCP port and "
         "forward each OBD request over ISO-TP to the bus (functional 0x7DF, AT SH 7E0-7E7 "
         "physical); every ECU's answer is printed as the chip prints it. Ctrl-C stops.",
@@ -75,6 +75,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: never)"
     )
     parser.set_defaults(func=run)
+    return parser
 
 
 def run(args: argparse.Namespace) -> int:

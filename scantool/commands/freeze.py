@@ -9,14 +9,15 @@ from scantool.command import add_obd_options, finish, open_client
 from scantool.scan import EcuReport, ScanResult, read_freeze_frames
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
+def add_parser(subparsers: argparse._SubParsersAction, summary: str) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "freeze",
-        help="freeze frames: the conditions stored when a DTC was set",
+        help=summary,
         description="Read mode 02 frames 0, 1, ... from each ECU that answers.",
     )
     add_obd_options(parser)
     parser.set_defaults(func=run)
+    return parser
 
 
 def _frames(report: EcuReport) -> list[str]:

@@ -9,14 +9,15 @@ from scantool.command import add_obd_options, finish, open_client
 from scantool.scan import EcuReport, ScanResult, read_info
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
+def add_parser(subparsers: argparse._SubParsersAction, summary: str) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "info",
-        help="ECUs on the bus: name, VIN, MIL and readiness, supported PIDs",
+        help=summary,
         description="Ask every ECU (functional requests on 0x7DF) who it is and what it supports.",
     )
     add_obd_options(parser, ecu=False)
     parser.set_defaults(func=run)
+    return parser
 
 
 def _info(report: EcuReport) -> list[str]:

@@ -24,10 +24,10 @@ def _pid(text: str) -> int:
         raise argparse.ArgumentTypeError(str(exc.args[0])) from None
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
+def add_parser(subparsers: argparse._SubParsersAction, summary: str) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "live",
-        help="live values (default: manifold pressure, engine speed, intake temperature, throttle)",
+        help=summary,
         description="Poll mode 01 PIDs, given by name (rpm, map, INTAKE_TEMP) or hex number "
         "(0C), from every ECU that supports them.",
     )
@@ -40,6 +40,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--count", type=int, default=0, metavar="N", help="stop after N refreshes (0: never)"
     )
     parser.set_defaults(func=run)
+    return parser
 
 
 class InPlaceTable:

@@ -9,14 +9,15 @@ from scantool.command import add_obd_options, finish, open_client
 from scantool.scan import EcuReport, ScanResult, read_monitor_results
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
+def add_parser(subparsers: argparse._SubParsersAction, summary: str) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "monitors",
-        help="mode 06 test results: each monitor's test value against its limits",
+        help=summary,
         description="Read the supported monitor IDs, then every monitor's test results.",
     )
     add_obd_options(parser)
     parser.set_defaults(func=run)
+    return parser
 
 
 def _tests(report: EcuReport) -> list[str]:

@@ -17,10 +17,10 @@ from scantool.command import ExitCode, add_bus_options, open_bus
 from scantool.traffic import FrameDescriber
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
+def add_parser(subparsers: argparse._SubParsersAction, summary: str) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "sniff",
-        help="show the bus traffic decoded with the DBC (sensor and fault frames)",
+        help=summary,
         description="Print every frame: DBC frames decoded and checked (checksum, alive "
         "counter), OBD-II frames by ISO-TP type, others as bytes. Ctrl-C stops.",
     )
@@ -39,6 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="stop when the bus has been silent for S seconds (0: never)",
     )
     parser.set_defaults(func=run)
+    return parser
 
 
 def _deadline(start: float, seconds: float) -> float:

@@ -26,13 +26,13 @@ from service.classifier.model_io import save_model
 from service.classifier.online import misclassified
 from service.classifier.training import residual_rows, train_classifier
 from service.features.nominal_engine import NominalEngine
+from simulator.commands.dataset import add_sweep_options, simulate
 from simulator.datasets import (
     DEFAULT_NOISE,
     TABLE2_STEPS,
     Dataset,
     load_dataset,
 )
-from simulator.datasets_cli import add_sweep_options, simulate
 
 PAPER_TEST_STEPS = ((26.0, 34.0), (34.0, 26.0))
 """Sec. 5.2: the acceleration and deceleration sets kept for testing."""

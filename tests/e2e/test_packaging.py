@@ -50,6 +50,8 @@ def test_wheel_holds_the_package_data_and_console_scripts(wheel: Path) -> None:
     assert "service/classifier/data/residual_model.npz" in names
     for script in ("engine-sim", "fdi-service", "obd-scan"):
         assert f"{script} =" in scripts
+    # the subcommand registry and the modules it names by string
+    assert {"infra/cli.py", "simulator/commands/run.py", "scantool/commands/info.py"} <= names
 
 
 def test_installed_wheel_finds_its_data_outside_the_checkout(wheel: Path, tmp_path: Path) -> None:

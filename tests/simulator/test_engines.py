@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from dbc.states import Fault, FaultFamily
-from simulator import run_cli
 from simulator.cli import main as engine_sim
+from simulator.commands import run as run_cli
 from simulator.datasets import build_dataset, load_dataset
 from simulator.engines import (
     TOLERANCES,
@@ -26,7 +26,7 @@ from simulator.simulation import EngineSimulation
 
 def _run_args(argv: list[str]) -> tuple[argparse.Namespace, argparse.ArgumentParser]:
     parser = argparse.ArgumentParser(prog="engine-sim")
-    run_cli.add_parser(parser.add_subparsers())
+    run_cli.add_parser(parser.add_subparsers(), "run")
     args = parser.parse_args(["run", *argv])
     return args, args.run_parser
 

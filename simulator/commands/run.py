@@ -36,10 +36,10 @@ from simulator.simulation import EngineSimulation
 log = logging.getLogger(__name__)
 
 
-def add_parser(sub: Any) -> argparse.ArgumentParser:
+def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
         "run",
-        help="broadcast the sensor frames of dbc/engine.dbc on a CAN bus",
+        help=summary,
         description=(
             "Integrate the mean value engine model and send its sensor frames at the DBC's "
             "cycle times on a python-can bus, in real time or --speed N times faster. "

@@ -9,10 +9,10 @@ from typing import Any
 from simulator.engines import TOLERANCES, deviations, production_batch, write_engine_file
 
 
-def add_parser(sub: Any) -> argparse.ArgumentParser:
+def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
         "engines",
-        help="write engines drawn within the production tolerances (JSON engine files)",
+        help=summary,
         description="Draw engines uniformly within the production tolerances of "
         "docs/engine-model.md ("
         + ", ".join(

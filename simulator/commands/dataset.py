@@ -13,10 +13,10 @@ from simulator.params import EngineParameters
 from simulator.sweep import add_options, sweep_from_options
 
 
-def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def add_parser(sub: argparse._SubParsersAction, summary: str) -> argparse.ArgumentParser:
     parser = sub.add_parser(
         "dataset",
-        help="write one of the paper's data sets (.npz, or CSV)",
+        help=summary,
         description="Simulate a named data set of the paper (Sec. 5.1 / Table 2, Sec. 6) and "
         "write it as .npz (X, state, set_id, t_s, meta) or CSV.",
     )

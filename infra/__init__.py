@@ -1,0 +1,6 @@
+"""Shared infrastructure of the three programs, none of it about engines or the bus contract:
+the command lines' subcommand registry (``infra.cli``).
+
+It imports none of the programs (simulator, service, scantool) nor the bus contract (dbc/),
+so any of them may use it (tests/test_architecture.py).
+"""
