@@ -379,10 +379,6 @@ class SensorBroadcaster:
             log.info("scheduled fault %s", describe_fault(fault))
         return fault
 
-    def inject_faults(self, faults: Sequence[Fault]) -> None:
-        for fault in faults:
-            self.inject_fault(fault)
-
     def _announce_faults(self) -> None:
         # Log each fault once, at the first tick where the simulation reports it active.
         for fault in self.simulation.active_faults():

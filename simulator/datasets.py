@@ -54,7 +54,6 @@ __all__ = [
     "DATASETS",
     "DEFAULT_NOISE",
     "TABLE2_STEPS",
-    "dataset_names",
     "get_spec",
     "build_dataset",
     "build_datasets",
@@ -271,10 +270,6 @@ def _registry() -> dict[str, DatasetSpec]:
 
 DATASETS: dict[str, DatasetSpec] = _registry()
 """The named data sets, in the paper's order."""
-
-
-def dataset_names() -> list[str]:
-    return list(DATASETS)
 
 
 def get_spec(name: str) -> DatasetSpec:
