@@ -6,9 +6,9 @@
 speed reference with its own PID state), load profile, faults (onsets, sizes, ramps) and
 noise seed. It evaluates the same equations with the same held inputs, delayed fuel, PID and
 noise draws as the single-engine simulation, so engine k of a batch agrees with an
-``EngineSimulation`` of the same run to rounding (``tests/test_batch.py`` checks 1e-9 on every
-state), and engine k's trace is identical whatever the batch around it. The faults as arrays
-are :mod:`simulator.fault_arrays`, the noise :mod:`simulator.batch_noise`.
+``EngineSimulation`` of the same run to rounding (tests/simulator/test_batch.py checks 1e-9 on
+every state), and engine k's trace is identical whatever the batch around it. The faults as
+arrays are :mod:`simulator.fault_arrays`, the noise :mod:`simulator.batch_noise`.
 
 Two differences from the single-engine simulation, both documented in docs/engine-model.md:
 times are multiples of the step (``advance_to`` takes grid times; the frames' 10 ms ticks and
