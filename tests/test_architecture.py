@@ -75,6 +75,7 @@ def test_the_bus_contract_imports_nothing_but_itself() -> None:
 
 def test_the_shared_infrastructure_imports_none_of_the_programs() -> None:
     # Nor the bus contract: infra/ stands beside dbc/, below the three programs.
+    assert "infra.cli" in MODULES
     for module in (m for m in MODULES if _top(m) == "infra"):
         assert {_top(i) for i in imports_of(module)} <= {"infra"}, module
 
