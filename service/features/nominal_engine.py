@@ -12,6 +12,14 @@ once through the same code the service runs with one):
 - the crankshaft's power balance of eq. 3, with the manifold at its equilibrium (its filling
   takes milliseconds, the speed seconds) and no torque delay.
 
+Ambient pressure p_a and temperature T_a enter the throttle flow (p_a/sqrt(T_a) and the ratio
+p/p_a), the mixing temperature (T_a) and the pumping loss of eq. 3 (p_a - p). They are the
+engine's fields by default; every method that uses them also takes them per sample (or per
+engine row) as the keyword arguments ``ambient_pressure_bar`` / ``ambient_temperature_k``, for
+an engine driven at altitude or in other weather. Omitted, or equal to the fields, the result
+is bit for bit the one at the fields' values (the sea-level residuals the shipped model was
+trained on).
+
 It is deliberately *not* the simulator's model: no manifold dynamics, no torque delay, no
 fault terms, and the parameters are the service's settings (a user describes their engine;
 the defaults are the nominal engine of docs/engine-model.md). The plant the service watches
@@ -34,11 +42,16 @@ from pydantic import BaseModel, ConfigDict, Field
 __all__ = ["NominalEngine", "PressureMap"]
 
 Array = NDArray[np.float64]
+Ambient = float | Array
+"""An ambient value: the engine's own field (a float) or one value per sample or engine row."""
 
 # Within this distance of pressure ratio 1 the sqrt flow law is replaced by its chord to 0
 # (its slope is infinite at 1), as in the plant model.
 _LINEAR_BAND = 0.005
 _ETA_LAMBDA_STOICHIOMETRIC = -1.299 + 3.599 - 1.332  # lambda = 1, as the paper's engine
+
+AMBIENT_NEWTON_STEPS = 2
+"""Newton steps after the map's similarity guess where the ambient is not the engine's own."""
 
 
 class NominalEngine(BaseModel):
@@ -69,17 +82,49 @@ class NominalEngine(BaseModel):
         """Healthy EGR flow per unit of throttle air: a share s of the inflow is s/(1-s)."""
         return self.egr_share_of_inflow / (1.0 - self.egr_share_of_inflow)
 
+    def ambient(
+        self,
+        ambient_pressure_bar: ArrayLike | None = None,
+        ambient_temperature_k: ArrayLike | None = None,
+    ) -> tuple[Ambient, Ambient]:
+        """(p_a, T_a): the arguments as float64 arrays, the engine's fields where omitted."""
+        p_a = (
+            self.ambient_pressure_bar
+            if ambient_pressure_bar is None
+            else np.asarray(ambient_pressure_bar, dtype=np.float64)
+        )
+        t_a = (
+            self.ambient_temperature_k
+            if ambient_temperature_k is None
+            else np.asarray(ambient_temperature_k, dtype=np.float64)
+        )
+        return p_a, t_a
+
     @property
     def mixing_temperature_k(self) -> float:
         """Steady T_i of eq. 1-2 for the healthy engine: air and EGR mixed."""
-        egr = self.egr_per_air
-        return (self.ambient_temperature_k + egr * self.egr_temperature_k) / (1.0 + egr)
+        return float(self.mixing_temperature(None))
 
-    def throttle_air_kg_s(self, throttle_deg: ArrayLike, manifold_pressure_bar: ArrayLike) -> Array:
-        """Air past the throttle, Hendricks' form m_at1 p_a/sqrt(T_a) beta1(alpha) beta2(p_r)."""
+    def mixing_temperature(self, ambient_temperature_k: ArrayLike | None = None) -> Ambient:
+        """Steady T_i of eq. 1-2 at equilibrium, (T_a + e T_EGR) / (1 + e), for the healthy
+        engine at the ambient temperature ``T_a`` (default: the engine's field)."""
+        _, t_a = self.ambient(None, ambient_temperature_k)
+        egr = self.egr_per_air
+        return (t_a + egr * self.egr_temperature_k) / (1.0 + egr)
+
+    def throttle_air_kg_s(
+        self,
+        throttle_deg: ArrayLike,
+        manifold_pressure_bar: ArrayLike,
+        ambient_pressure_bar: ArrayLike | None = None,
+        ambient_temperature_k: ArrayLike | None = None,
+    ) -> Array:
+        """Air past the throttle, Hendricks' form m_at1 p_a/sqrt(T_a) beta1(alpha) beta2(p_r),
+        p_r = p / p_a (the inflow term of eq. 1), at the given ambient (default: the fields)."""
+        p_a, t_a = self.ambient(ambient_pressure_bar, ambient_temperature_k)
         c = np.cos(np.radians(np.asarray(throttle_deg, dtype=np.float64)))
         beta1 = 1.0 - 1.4073 * c + 0.4087 * c * c
-        ratio = np.asarray(manifold_pressure_bar, dtype=np.float64) / self.ambient_pressure_bar
+        ratio = np.asarray(manifold_pressure_bar, dtype=np.float64) / p_a
         edge = 1.0 - _LINEAR_BAND
         clipped = np.clip(ratio, self.critical_pressure_ratio, edge)
         beta2 = np.sqrt(np.maximum(clipped**0.4404 - clipped**2.3143, 0.0)) / 0.7404
@@ -88,11 +133,8 @@ class NominalEngine(BaseModel):
             ratio > edge, beta2_edge * np.clip(1.0 - ratio, 0.0, None) / _LINEAR_BAND, beta2
         )
         beta2 = np.where(ratio <= self.critical_pressure_ratio, 1.0, beta2)
-        scale = self.throttle_flow_coefficient * self.ambient_pressure_bar
-        return (
-            scale / math.sqrt(self.ambient_temperature_k) * beta1 * beta2
-            + self.throttle_leakage_kg_s
-        )
+        scale = self.throttle_flow_coefficient * p_a
+        return scale / np.sqrt(t_a) * beta1 * beta2 + self.throttle_leakage_kg_s
 
     def port_flow_kg_s(
         self,
@@ -107,24 +149,40 @@ class NominalEngine(BaseModel):
         temp = np.asarray(manifold_temperature_k, dtype=np.float64)
         return self.displacement_l * 1e-3 * n * 1000.0 / (120.0 * self.gas_constant * temp) * charge
 
-    def _imbalance(self, throttle_deg: Array, p: Array, n: Array) -> Array:
-        inflow = self.throttle_air_kg_s(throttle_deg, p) * (1.0 + self.egr_per_air)
-        return inflow - self.port_flow_kg_s(p, self.mixing_temperature_k, n)
+    def _imbalance(
+        self,
+        throttle_deg: Array,
+        p: Array,
+        n: Array,
+        p_a: Ambient | None = None,
+        t_a: Ambient | None = None,
+    ) -> Array:
+        """Inflow minus port flow of eq. 1 at equilibrium (healthy EGR, T_i = T_mix)."""
+        inflow = self.throttle_air_kg_s(throttle_deg, p, p_a, t_a) * (1.0 + self.egr_per_air)
+        return inflow - self.port_flow_kg_s(p, self.mixing_temperature(t_a), n)
 
-    def steady_pressure_bar(self, throttle_deg: ArrayLike, engine_speed_krpm: ArrayLike) -> Array:
+    def steady_pressure_bar(
+        self,
+        throttle_deg: ArrayLike,
+        engine_speed_krpm: ArrayLike,
+        *,
+        ambient_pressure_bar: ArrayLike | None = None,
+        ambient_temperature_k: ArrayLike | None = None,
+    ) -> Array:
         """p_i closing the healthy mass balance (eq. 1 at equilibrium), by bisection.
 
         Inflow falls and port flow rises with p, so the root between the port flow's zero
         and ambient pressure is unique.
         """
+        p_a, t_a = self.ambient(ambient_pressure_bar, ambient_temperature_k)
         alpha = np.asarray(throttle_deg, dtype=np.float64)
         n = np.asarray(engine_speed_krpm, dtype=np.float64)
-        shape = np.broadcast(alpha, n).shape
+        shape = np.broadcast(alpha, n, p_a, t_a).shape
         low = np.full(shape, self.port_flow_offset_bar / self.port_flow_slope)
-        high = np.full(shape, self.ambient_pressure_bar)
+        high = np.broadcast_to(p_a, shape).astype(np.float64)
         for _ in range(48):  # the bracket shrinks below 1e-14 bar
             mid = 0.5 * (low + high)
-            above = self._imbalance(alpha, mid, n) < 0.0  # too much port flow: p is lower
+            above = self._imbalance(alpha, mid, n, p_a, t_a) < 0.0  # too much port flow
             high = np.where(above, mid, high)
             low = np.where(above, low, mid)
         return 0.5 * (low + high)
@@ -147,11 +205,19 @@ class NominalEngine(BaseModel):
         manifold_pressure_bar: ArrayLike,
         engine_speed_krpm: ArrayLike,
         load_factor: float = 1.0,
+        *,
+        ambient_pressure_bar: ArrayLike | None = None,
+        ambient_temperature_k: ArrayLike | None = None,
     ) -> Array:
-        """H_u eta_i m_f - (P_f + P_p + P_b) of eq. 3 at the nominal load, no torque delay."""
+        """H_u eta_i m_f - (P_f + P_p + P_b) of eq. 3 at the nominal load, no torque delay.
+
+        Ambient enters through the charge's temperature (T_mix of eq. 1-2 in the port flow,
+        hence the fuel) and the pumping loss P_p = V_d (p_a - p_i) n / 1.2.
+        """
+        p_a, t_a = self.ambient(ambient_pressure_bar, ambient_temperature_k)
         p = np.asarray(manifold_pressure_bar, dtype=np.float64)
         n = np.asarray(engine_speed_krpm, dtype=np.float64)
-        port = self.port_flow_kg_s(p, self.mixing_temperature_k, n)
+        port = self.port_flow_kg_s(p, self.mixing_temperature(t_a), n)
         fuel = port / (1.0 + self.egr_per_air) / self.stoichiometric_air_fuel_ratio
         n_eff = np.maximum(n, 0.05)
         # Hendricks' eta_n eta_p eta_lambda, with eta_lambda(1) = -1.299 + 3.599 - 1.332.
@@ -159,29 +225,99 @@ class NominalEngine(BaseModel):
         eta = 0.558 * (1.0 - 0.392 * n_eff**-0.36) * eta_p * _ETA_LAMBDA_STOICHIOMETRIC
         v_l = self.displacement_l
         friction = n * (1.673 + 0.272 * n + 0.0135 * n * n) * v_l / 1.27
-        pumping = v_l * (self.ambient_pressure_bar - p) * n / 1.2
+        pumping = v_l * (p_a - p) * n / 1.2
         load = load_factor * self.load_coefficient_kw_krpm3 * n**3
         return self.fuel_heating_value_kj_kg * eta * fuel - friction - pumping - load
 
     def equilibrium_pressure_bar(
-        self, throttle_deg: ArrayLike, engine_speed_krpm: ArrayLike
+        self,
+        throttle_deg: ArrayLike,
+        engine_speed_krpm: ArrayLike,
+        *,
+        ambient_pressure_bar: ArrayLike | None = None,
+        ambient_temperature_k: ArrayLike | None = None,
     ) -> Array:
         """:meth:`steady_pressure_bar` at a fraction of the cost: the map's value, refined by
-        one secant step on the mass balance (relative error below 1e-8 inside the map)."""
+        one secant step on the mass balance (relative error below 1e-8 inside the map).
+
+        At another ambient (p_a, T_a) the map, tabulated at the engine's own (p_a0, T_a0), is
+        entered by similarity. Eq. 1 at equilibrium reads, with p_r = p / p_a and
+        g(T_a) = sqrt(T_a) / T_mix(T_a),
+        (1 + e) m_at1 beta1 beta2(p_r) = V_d n / (120 R) g(T_a) (s_i p_r - y_i / p_a):
+        without the port flow's offset y_i it holds the same p_r at the speed n g / g0, so
+        the guess is p_a / p_a0 times the map at that speed. Where the throttle is choked the
+        inflow does not depend on p and s_i p - y_i scales with (p_a / p_a0) (g0 / g) at the
+        same speed, exactly. The guess gets the same secant step as at sea level, then
+        :data:`AMBIENT_NEWTON_STEPS` Newton steps on the exact balance (the offset y_i / p_a
+        is what the similarity misses, a few % of p at 0.7 bar).
+
+        Measured against the bisection (:meth:`steady_pressure_bar`) over p_a 0.70-1.05 bar,
+        T_a 240-320 K, 2-90 deg and 0.3-9 krpm (``tests/service/test_ambient_residuals.py``):
+        median 3e-15, below 3e-7 everywhere (the largest at the kink where the sqrt law meets
+        its linear band, p/p_a = 0.995), except within 5e-4 of the critical pressure ratio:
+        there beta2's rounded normalisation (0.7404) leaves a 1e-4 step in the throttle flow,
+        the balance has two roots 4.5e-5 apart and this method may take either (2 % noise on
+        p is 400 times larger). The cost is about 2.3 times the sea-level path's. At the
+        engine's own ambient, or with it omitted, the result is bit for bit the sea-level
+        one (no Newton steps are taken there).
+        """
+        p_a, t_a = self.ambient(ambient_pressure_bar, ambient_temperature_k)
         alpha = np.asarray(throttle_deg, dtype=np.float64)
         n = np.asarray(engine_speed_krpm, dtype=np.float64)
-        p = self.pressure_map(alpha, n)
-        h = 1e-6
-        f0 = self._imbalance(alpha, p, n)
-        slope = (self._imbalance(alpha, p + h, n) - f0) / h
-        step = np.where(slope < 0.0, f0 / np.where(slope < 0.0, slope, -1.0), 0.0)
-        return p - np.clip(step, -0.01, 0.01)
+        # Exactly 1.0 (the same operations on the same numbers) at the engine's own ambient.
+        speed_scale = self._similarity(t_a) / self._similarity(self.ambient_temperature_k)
+        p = self.pressure_map(alpha, n * speed_scale) * (p_a / self.ambient_pressure_bar)
+        off = (np.asarray(p_a) != self.ambient_pressure_bar) | (
+            np.asarray(t_a) != self.ambient_temperature_k
+        )
+        if np.any(off):
+            # Choked (p_r below the critical ratio) the inflow does not depend on p, and
+            # s_i p - y_i scales with p_a T_mix/sqrt(T_a) at the same speed: exact there,
+            # and never below the port flow's zero, where the balance has no slope.
+            floor = self.port_flow_offset_bar / self.port_flow_slope
+            tabulated = self.pressure_map(alpha, n)
+            choked = floor + (tabulated - floor) * (p_a / self.ambient_pressure_bar) / speed_scale
+            use_choked = off & (choked < self.critical_pressure_ratio * p_a)
+            p = np.where(use_choked, choked, p)
+        p = p - self._newton_step(alpha, p, n, p_a, t_a, limit=0.01)
+        if not np.any(off):
+            return p
+        refined = p
+        for _ in range(AMBIENT_NEWTON_STEPS):
+            refined = refined - self._newton_step(alpha, refined, n, p_a, t_a, limit=0.05)
+        return np.where(off, refined, p)
 
-    def speed_rate_krpm_s(self, throttle_deg: ArrayLike, engine_speed_krpm: ArrayLike) -> Array:
-        """dn/dt of eq. 3 with the manifold at its equilibrium for the throttle and speed."""
+    def _similarity(self, t_a: Ambient) -> Ambient:
+        """sqrt(T_a) / T_mix(T_a): how ambient temperature scales throttle against port flow."""
+        return np.sqrt(t_a) / self.mixing_temperature(t_a)
+
+    def _newton_step(
+        self, alpha: Array, p: Array, n: Array, p_a: Ambient, t_a: Ambient, limit: float
+    ) -> Array:
+        """f/f' of the mass balance at p (forward difference), 0 where f' >= 0, clipped."""
+        h = 1e-6
+        f0 = self._imbalance(alpha, p, n, p_a, t_a)
+        slope = (self._imbalance(alpha, p + h, n, p_a, t_a) - f0) / h
+        step = np.where(slope < 0.0, f0 / np.where(slope < 0.0, slope, -1.0), 0.0)
+        return np.clip(step, -limit, limit)
+
+    def speed_rate_krpm_s(
+        self,
+        throttle_deg: ArrayLike,
+        engine_speed_krpm: ArrayLike,
+        *,
+        ambient_pressure_bar: ArrayLike | None = None,
+        ambient_temperature_k: ArrayLike | None = None,
+    ) -> Array:
+        """dn/dt of eq. 3 with the manifold at its equilibrium for the throttle, speed and
+        ambient."""
         n = np.asarray(engine_speed_krpm, dtype=np.float64)
-        p = self.equilibrium_pressure_bar(throttle_deg, n)
-        return self.net_power_kw(p, n) / (self.inertia_kw_s_krpm2 * np.maximum(n, 0.05))
+        p_a, t_a = ambient_pressure_bar, ambient_temperature_k
+        p = self.equilibrium_pressure_bar(
+            throttle_deg, n, ambient_pressure_bar=p_a, ambient_temperature_k=t_a
+        )
+        power = self.net_power_kw(p, n, ambient_pressure_bar=p_a, ambient_temperature_k=t_a)
+        return power / (self.inertia_kw_s_krpm2 * np.maximum(n, 0.05))
 
 
 @functools.lru_cache(maxsize=16)

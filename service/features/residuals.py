@@ -29,6 +29,12 @@ nominal engine (``service.features.nominal_engine``):
 All four are ratios, so they hold across operating points; what stays of an engine's own
 offsets (production spread, ageing) the baseline trims remove. Each method works on one
 sample (shape ``(4,)``) or on a batch of engines (``(N, 4)``), one row per engine.
+
+Ambient pressure p_a and temperature T_a are inputs too, optional: a scalar, or one value per
+engine row (shape ``(N,)``). They set p_ss (eq. 1 with the throttle's p_a / sqrt(T_a) and
+p / p_a), T_mix (eq. 1-2) and the crankshaft's pumping loss (eq. 3). Omitted they are the
+nominal engine's fields (sea level, 298 K), and the residuals are bit for bit those of the
+front end before ambient was an input: the shipped model and every sea-level figure hold.
 """
 
 from __future__ import annotations
@@ -81,37 +87,66 @@ class ResidualFrontEnd:
     def model_speed_krpm(self) -> Array | None:
         return self._model_speed_krpm
 
-    def static_residuals(self, x_raw: ArrayLike) -> Array:
+    def static_residuals(
+        self,
+        x_raw: ArrayLike,
+        ambient_pressure_bar: ArrayLike | None = None,
+        ambient_temperature_k: ArrayLike | None = None,
+    ) -> Array:
         """r_p, r_T and r_m of ``x_raw`` (no state), columns in :data:`RESIDUALS` order,
-        the speed column left at 0."""
+        the speed column left at 0.
+
+        ``ambient_pressure_bar`` / ``ambient_temperature_k``: p_a and T_a (a scalar or one per
+        row; default the nominal engine's), in p_ss (eq. 1 at equilibrium), T_mix (eq. 1-2)
+        and the modelled throttle inflow of r_m.
+        """
         x = np.asarray(x_raw, dtype=np.float64)
         alpha, p, temp, n = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+        ambient = _ambient(x, ambient_pressure_bar, ambient_temperature_k)
+        p_a, t_a = ambient["ambient_pressure_bar"], ambient["ambient_temperature_k"]
         engine = self.engine
         out = np.zeros(x.shape, dtype=np.float64)
-        out[..., 0] = p / engine.equilibrium_pressure_bar(alpha, n) - 1.0
-        out[..., 1] = temp / engine.mixing_temperature_k - 1.0
-        inflow = engine.throttle_air_kg_s(alpha, p) * (1.0 + engine.egr_per_air)
+        out[..., 0] = p / engine.equilibrium_pressure_bar(alpha, n, **ambient) - 1.0
+        out[..., 1] = temp / engine.mixing_temperature(t_a) - 1.0
+        inflow = engine.throttle_air_kg_s(alpha, p, p_a, t_a) * (1.0 + engine.egr_per_air)
         air_flow = 1.0 - engine.port_flow_kg_s(p, temp, n) / np.maximum(inflow, 1e-9)
         # A pressure reading near ambient leaves no modelled inflow: bound the ratio there.
         out[..., 2] = np.clip(air_flow, -_AIR_FLOW_BOUND, _AIR_FLOW_BOUND)
         return out
 
-    def __call__(self, x_raw: ArrayLike) -> Array:
+    def __call__(
+        self,
+        x_raw: ArrayLike,
+        ambient_pressure_bar: ArrayLike | None = None,
+        ambient_temperature_k: ArrayLike | None = None,
+    ) -> Array:
         """The four residuals of a sample (or of one sample per engine), advancing the speed
-        model by one period with the sample's throttle."""
+        model by one period with the sample's throttle and ambient (eq. 3's pumping loss and
+        the manifold's equilibrium at p_a, T_a; default the nominal engine's)."""
         x = np.asarray(x_raw, dtype=np.float64)
-        out = self.static_residuals(x)
-        out[..., 3] = x[..., 3] / self._advance_speed(x[..., 0], x[..., 3]) - 1.0
+        out = self.static_residuals(x, ambient_pressure_bar, ambient_temperature_k)
+        ambient = _ambient(x, ambient_pressure_bar, ambient_temperature_k)
+        out[..., 3] = x[..., 3] / self._advance_speed(x[..., 0], x[..., 3], ambient) - 1.0
         return out
 
-    def _advance_speed(self, throttle_deg: Array, measured_krpm: Array) -> Array:
+    def _advance_speed(
+        self,
+        throttle_deg: Array,
+        measured_krpm: Array,
+        ambient: dict[str, Array | None] | None = None,
+    ) -> Array:
         """The speed model's mean over this period (Heun steps, trapezoidal mean)."""
         lo, hi = _SPEED_RANGE_KRPM
         n = self._model_speed_krpm
         if n is None or n.shape != np.shape(measured_krpm):
             n = np.clip(np.asarray(measured_krpm, dtype=np.float64), lo, hi)
         dt = self.period_s / self.substeps
-        rate = self.engine.speed_rate_krpm_s
+        engine = self.engine
+        kw = ambient or {}
+
+        def rate(throttle: Array, speed: Array) -> Array:
+            return engine.speed_rate_krpm_s(throttle, speed, **kw)
+
         total = 0.5 * n
         for k in range(self.substeps):
             k1 = rate(throttle_deg, n)
@@ -120,3 +155,23 @@ class ResidualFrontEnd:
             total = total + (n if k < self.substeps - 1 else 0.5 * n)
         self._model_speed_krpm = n
         return total / self.substeps
+
+
+def _ambient(
+    x: Array, pressure: ArrayLike | None, temperature: ArrayLike | None
+) -> dict[str, Array | None]:
+    """The ambient keyword arguments of the nominal engine's methods, checked against the
+    rows of ``x``: each a scalar or one value per row (None: the engine's field)."""
+    rows = x.shape[:-1]
+    out: dict[str, Array | None] = {}
+    for name, value in (("ambient_pressure_bar", pressure), ("ambient_temperature_k", temperature)):
+        if value is None:
+            out[name] = None
+            continue
+        a = np.asarray(value, dtype=np.float64)
+        if a.ndim and a.shape != rows:
+            raise ValueError(f"{name} has shape {a.shape}; samples {rows} (or a scalar)")
+        if not np.all(np.isfinite(a)) or np.any(a <= 0.0):
+            raise ValueError(f"{name} must be finite and > 0")
+        out[name] = a
+    return out
