@@ -22,8 +22,9 @@ per sample, no clock, thread or bus). Its two enable conditions:
    the nominal engine that holds up to 1.0 krpm at 50 deg, 1.6 at 60, 2.3 at 70, 3.1 at 80
    and 4.0 krpm at 90 deg; at part throttle r depends on the very faults being diagnosed.
    The throttle and speed must also be steady (steps below 2 deg and 0.1 krpm from the
-   previous sample: p_ss is an equilibrium), and ``wot_min_samples`` (2, one second at
-   0.5 s) in a row are averaged before anything is learnt.
+   previous sample: p_ss is an equilibrium; the first sample after a gap has nothing to be
+   steady with), and ``wot_min_samples`` (2, one second at 0.5 s) such samples in a row are
+   averaged before anything is learnt.
 
 The first value learnt in a drive cycle is taken as it is (a start at a new altitude must
 not wait minutes). After that, WOT estimates are **tracked with a bounded rate**:
@@ -57,9 +58,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from service.features.ambient_checks import AmbientCheck
 from service.features.nominal_engine import NominalEngine
 
-__all__ = ["BaroLearner", "BaroLearnerConfig", "BaroSource", "BaroStatus"]
+__all__ = [
+    "AmbientInputs",
+    "BaroLearner",
+    "BaroLearnerConfig",
+    "BaroSource",
+    "BaroStatus",
+    "select_ambient",
+]
 
 
 class BaroSource(enum.Enum):
@@ -167,10 +176,12 @@ class BaroLearner:
         throttle_deg: float,
         engine_speed_krpm: float,
         ambient_temperature_k: float | None = None,
+        ambient_pressure_bar: float | None = None,
     ) -> tuple[float, float]:
-        """(r, sensitivity): the nominal engine's steady p/p_a at the current baro, and how
-        much r drops for an inflow ``wot_flow_deficit`` short (the balance at n / (1 - d))."""
-        p_a = self._status.pressure_bar
+        """(r, sensitivity): the nominal engine's steady p/p_a (eq. 1 at equilibrium) at
+        ``ambient_pressure_bar`` (default: the current value), and how much r drops for an
+        inflow ``wot_flow_deficit`` short (the balance at n / (1 - d))."""
+        p_a = self._status.pressure_bar if ambient_pressure_bar is None else ambient_pressure_bar
         deficit = self.config.wot_flow_deficit
         speeds = np.array([engine_speed_krpm, engine_speed_krpm / (1.0 - deficit)])
         p = self.engine.equilibrium_pressure_bar(
@@ -258,6 +269,11 @@ class BaroLearner:
             self._wot.reset()
             return
         estimate = map_bar / ratio
+        for _ in range(2):  # r depends a little on p_a itself (y_i / p_a): a fixed point
+            estimate = (
+                map_bar
+                / self.wot_ratio(throttle_deg, speed_krpm, ambient_temperature_k, estimate)[0]
+            )
         if not _in(estimate, cfg.range_bar):
             return
         target = self._wot.add(estimate)
@@ -299,3 +315,53 @@ def _unfresh(status: BaroStatus) -> BaroStatus:
     if not status.fresh:
         return status
     return BaroStatus(status.pressure_bar, status.source, status.updated_s, status.learnt)
+
+
+@dataclass(frozen=True)
+class AmbientInputs:
+    """What the residual front end takes as p_a and T_a for one sample, and whether the
+    air-path monitors may run on it (``ready``; ``reason`` says why not)."""
+
+    pressure_bar: float
+    temperature_k: float
+    ready: bool
+    reason: str = ""
+
+
+def select_ambient(
+    engine: NominalEngine,
+    *,
+    baro_bar: float | None = None,
+    baro_check: AmbientCheck | None = None,
+    learnt: BaroStatus | None = None,
+    temperature_k: float | None = None,
+    temperature_check: AmbientCheck | None = None,
+) -> AmbientInputs:
+    """p_a and T_a for the front end, from what the vehicle has.
+
+    Pressure: the baro sensor (``baro_bar``) where its plausibility ``baro_check`` lets it be
+    used; else the learnt value (``learnt``) once it is ready (also the fallback for an
+    implausible sensor); else not ready. Temperature:
+    the ambient sensor (``temperature_k``) where ``temperature_check`` lets it be used; a
+    vehicle without one runs at the nominal engine's T_a as before (10 K is 2.5 % of T_mix,
+    half a residual scale: the trims take what a climate leaves); an implausible sensor makes
+    the monitors not ready (no fallback: the manifold air is not ambient). A signal given
+    without its check counts as plausible.
+    """
+    reasons: list[str] = []
+    pressure = engine.ambient_pressure_bar
+    if baro_bar is not None and (baro_check is None or baro_check.usable):
+        pressure = baro_bar
+    elif learnt is not None and learnt.ready:
+        pressure = learnt.pressure_bar
+    else:
+        if learnt is not None:
+            pressure = learnt.pressure_bar
+        reasons.append("baro sensor implausible" if baro_bar is not None else "baro not learnt")
+    temperature = engine.ambient_temperature_k
+    if temperature_k is not None:
+        if temperature_check is None or temperature_check.usable:
+            temperature = temperature_k
+        else:
+            reasons.append("ambient temperature sensor implausible")
+    return AmbientInputs(pressure, temperature, ready=not reasons, reason="; ".join(reasons))
