@@ -17,6 +17,8 @@ Checks and thresholds (the values of production ECUs where their manuals publish
 Barometric pressure (SAE J2012: P2226 circuit, P2227 range/performance, P2228 circuit low,
 P2229 circuit high, P2230 circuit intermittent/erratic):
 
+- **no value** (P2226): the signal is not a number (a sensor's "not available" code decoded
+  as NaN); the range checks do not run then.
 - **out of range**: below 0.50 bar (P2228) or above 1.10 bar (P2229). The highest roads
   cars drive reach 5,000-5,800 m, about 0.50-0.55 bar; the sea-level record is 1.084 bar.
   (GM sets its baro DTC outside 50-115 kPa; Honda's range check is 38.5-116.5 kPa.)
@@ -42,6 +44,7 @@ P2229 circuit high, P2230 circuit intermittent/erratic):
 Ambient air temperature (J2012: P0070 circuit, P0071 range/performance, P0072 circuit low,
 P0073 circuit high, P0074 circuit intermittent):
 
+- **no value** (P0070), as for baro.
 - **out of range**: below -40 degC or above +60 degC. An NTC thermistor reads hot when its
   circuit is shorted low and cold (the -40 degC floor of OBD PID 0x46) when open, so a
   reading above the range is P0072 (circuit low) and below it P0073 (circuit high), as GM
@@ -133,21 +136,30 @@ class AmbientCheck:
 
 
 def _range_verdicts(
-    value: float, low: float, high: float, low_dtc: str, high_dtc: str, unit: str
-) -> tuple[Verdict, Verdict]:
-    below = not value >= low  # NaN reads as out of range, on both checks' account
-    above = not value <= high
+    value: float, low: float, high: float, dtcs: tuple[str, str, str], unit: str
+) -> tuple[Verdict, Verdict, Verdict]:
+    """The circuit check (a value that is no number: the sensor's "not available") and the
+    two range checks; ``dtcs`` = (circuit, below range, above range)."""
+    circuit, low_dtc, high_dtc = (Dtc.parse(code) for code in dtcs)
+    if not math.isfinite(value):
+        return (
+            Verdict("circuit", CheckStatus.FAILED, circuit, f"no value ({value})"),
+            Verdict("range_low", CheckStatus.NOT_RUN, low_dtc),
+            Verdict("range_high", CheckStatus.NOT_RUN, high_dtc),
+        )
+    below, above = value < low, value > high
     return (
+        Verdict("circuit", CheckStatus.PASSED, circuit),
         Verdict(
             "range_low",
             CheckStatus.FAILED if below else CheckStatus.PASSED,
-            Dtc.parse(low_dtc),
+            low_dtc,
             f"{value:.3f} {unit} below {low:g}" if below else "",
         ),
         Verdict(
             "range_high",
             CheckStatus.FAILED if above else CheckStatus.PASSED,
-            Dtc.parse(high_dtc),
+            high_dtc,
             f"{value:.3f} {unit} above {high:g}" if above else "",
         ),
     )
@@ -199,7 +211,7 @@ class BaroPlausibility:
         cfg = self.config
         low, high = cfg.range_bar
         in_range = low <= baro_bar <= high
-        verdicts = list(_range_verdicts(baro_bar, low, high, "P2228", "P2229", "bar"))
+        verdicts = list(_range_verdicts(baro_bar, low, high, ("P2226", "P2228", "P2229"), "bar"))
         history = self._history
         while history and time_s - history[0][0] > max(cfg.jump_window_s, cfg.stuck_window_s):
             history.popleft()
@@ -277,7 +289,7 @@ class AmbientTemperaturePlausibility:
         low, high = cfg.range_k
         in_range = low <= temperature_k <= high
         # An NTC sensor: reading hot is its circuit low (P0072), reading cold circuit high.
-        verdicts = list(_range_verdicts(temperature_k, low, high, "P0073", "P0072", "K"))
+        verdicts = list(_range_verdicts(temperature_k, low, high, ("P0070", "P0073", "P0072"), "K"))
         last = self._last
         jump = (
             in_range

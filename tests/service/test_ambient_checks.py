@@ -39,13 +39,13 @@ def test_dtc_texts_are_j2012_codes_and_agree_with_the_codec_table() -> None:
 
 @pytest.mark.parametrize(
     ("value", "check", "dtc"),
-    [(0.45, "range_low", "P2228"), (1.15, "range_high", "P2229"), (math.nan, "range_low", "P2228")],
+    [(0.45, "range_low", "P2228"), (1.15, "range_high", "P2229"), (math.nan, "circuit", "P2226")],
 )
 def test_baro_out_of_range(value: float, check: str, dtc: str) -> None:
     plaus = BaroPlausibility()
     result = plaus.update(0.0, value)
     assert not result.usable
-    assert [(v.check, str(v.dtc)) for v in result.failed][0] == (check, dtc)
+    assert [(v.check, str(v.dtc)) for v in result.failed] == [(check, dtc)]
     # Back in range: usable again only after the 10 s hold.
     assert not plaus.update(5.0, 0.95).usable
     assert plaus.update(10.5, 0.95).usable
@@ -108,7 +108,8 @@ def test_a_frozen_baro_while_the_map_reference_moves_is_stuck() -> None:
 
 
 @pytest.mark.parametrize(
-    ("celsius", "check", "dtc"), [(-45.0, "range_low", "P0073"), (65.0, "range_high", "P0072")]
+    ("celsius", "check", "dtc"),
+    [(-45.0, "range_low", "P0073"), (65.0, "range_high", "P0072"), (math.nan, "circuit", "P0070")],
 )
 def test_ambient_temperature_out_of_range(celsius: float, check: str, dtc: str) -> None:
     result = AmbientTemperaturePlausibility().update(0.0, 273.15 + celsius)
