@@ -172,7 +172,8 @@ class NominalEngine(BaseModel):
         """p_i closing the healthy mass balance (eq. 1 at equilibrium), by bisection.
 
         Inflow falls and port flow rises with p, so the root between the port flow's zero
-        and ambient pressure is unique.
+        and ambient pressure is unique (but for beta2's 1e-4 step at the critical ratio, see
+        :meth:`equilibrium_pressure_bar`).
         """
         p_a, t_a = self.ambient(ambient_pressure_bar, ambient_temperature_k)
         alpha = np.asarray(throttle_deg, dtype=np.float64)

@@ -20,6 +20,7 @@ from service.features.ambient_checks import (
     BaroPlausibility,
 )
 from service.features.nominal_engine import NominalEngine
+from service.features.residuals import ResidualFrontEnd
 from simulator import model
 from simulator.params import EngineParameters
 
@@ -231,3 +232,27 @@ def test_select_ambient_prefers_a_plausible_sensor_then_the_learnt_value() -> No
     hot = AmbientTemperaturePlausibility().update(0.0, 400.0)
     t_bad = select_ambient(engine, baro_bar=0.8, temperature_k=400.0, temperature_check=hot)
     assert not t_bad.ready and "temperature" in t_bad.reason and t_bad.temperature_k == 298.0
+
+
+def test_learnt_baro_through_select_ambient_gives_the_front_end_zero_residuals() -> None:
+    """Key on at 2,000 m and -20 degC with no baro sensor: the engine-off MAP is learnt, and
+    the healthy engine's residuals are zero on the learnt p_a (and far off without it)."""
+    pa, ta = 0.80, 253.0
+    engine = NominalEngine()
+    learner = BaroLearner(stored_bar=1.013)  # parked at sea level last time
+    t = _feed(learner, 0.0, 8, pa, 0.0, 0.0)
+    plaus = AmbientTemperaturePlausibility()
+    chosen = select_ambient(
+        engine,
+        learnt=learner.status,
+        temperature_k=ta,
+        temperature_check=plaus.update(t, ta),
+    )
+    assert chosen.ready and chosen.pressure_bar == pytest.approx(pa)
+    params = EngineParameters(ambient_pressure_bar=pa, ambient_temperature_k=ta)
+    s = model.steady_state(params, 30.0).state
+    x = np.array([30.0, s.manifold_pressure_bar, s.manifold_temperature_k, s.engine_speed_krpm])
+    fe = ResidualFrontEnd()
+    for _ in range(41):
+        r = fe(x, chosen.pressure_bar, chosen.temperature_k)
+    assert np.max(np.abs(r)) < 1e-6
