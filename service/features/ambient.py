@@ -44,10 +44,14 @@ wrong. A vehicle whose log starts with the engine already running and never sees
 speed stays not ready: that is honest, the service cannot tell 2,000 m from a MAP fault.
 
 What the learner cannot do, and no baro-less ECU can: a MAP sensor gain fault already
-present at key-on is learnt into baro at the engine-off reading (MAP / baro stays right),
-and the pressure residuals no longer show it; the speed residual (eq. 3, whose pumping and
-indicated power do not scale with a wrong baro) still does. With a baro sensor the front end
-uses the sensor and this class only serves its plausibility check (``reference_bar``).
+present at key-on is learnt into baro at the engine-off reading. A 0.9 x sensor then leaves
+r_p and r_m at 0.5-2 % and r_n at +6 % (20-40 deg, against r_p = -10 % and r_m = 12-19 %
+on the true baro): only the speed residual (eq. 3, whose indicated power does not scale with
+a wrong baro) still shows it, and the classifier, trained on the true-baro signatures, will
+not call it P0106. A comparison of the key-on reading with the stored value of the last
+cycle (more than weather moves a parked car) is the mitigation production ECUs use. With a
+baro sensor the front end uses the sensor and this class only serves its plausibility check
+(``reference_bar``).
 """
 
 from __future__ import annotations
