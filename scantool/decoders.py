@@ -1,6 +1,7 @@
-"""Pure decoding of OBD-II answers (SAE J1979 on ISO 15765-4): modes 01/02/03/07/09/0A,
-monitor status and negative responses. Mode 06 records are in :mod:`scantool.monitors`,
-DTC codes and texts in :mod:`dbc.j2012`.
+"""Pure decoding of OBD-II answers (SAE J1979 on ISO 15765-4): modes 01/02/03/07/09/0A and
+negative responses. The mode 01 / 02 PID table is :mod:`scantool.pids`, the decoding of one
+PID's data bytes (monitor status included) :mod:`scantool.pid_decoders`, mode 06 records
+:mod:`scantool.monitors`, DTC codes and texts :mod:`dbc.j2012`.
 
 Every function takes the bytes of one complete answer (ISO-TP already reassembled, padding
 already removed) and returns plain data; nothing here touches a bus.
@@ -8,11 +9,17 @@ already removed) and returns plain data; nothing here touches a bus.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from dbc.j2012 import describe, split_dtcs
+from scantool.pid_decoders import (
+    DecodeError,
+    MonitorStatus,
+    decode_monitor_status,
+    supported_from_bitmap,
+)
+from scantool.pids import BITMAP_PIDS, PIDS, PidSpec, lookup_pid
 
 __all__ = [
     "DecodeError",
@@ -20,8 +27,10 @@ __all__ = [
     "NRC_MEANINGS",
     "NegativeResponse",
     "negative_response",
+    "answers_request",
     "PidSpec",
     "PIDS",
+    "BITMAP_PIDS",
     "PidValue",
     "MonitorStatus",
     "lookup_pid",
@@ -50,10 +59,6 @@ MODE_NAMES = {
     0x09: "vehicle information",
     0x0A: "permanent DTCs",
 }
-
-
-class DecodeError(ValueError):
-    """An answer whose bytes do not fit the layout its service byte announces."""
 
 
 # ISO 14229-1 / ISO 15031-5 negative response codes, by the meaning a technician reads.
@@ -135,311 +140,6 @@ def _expect(payload: bytes, mode: int, minimum: int) -> None:
 
 
 # -- mode 01 / 02 parameter IDs ------------------------------------------------------------
-
-
-def supported_from_bitmap(base: int, bitmap: bytes) -> list[int]:
-    """PIDs marked in a 4-byte support bitmap: bit 7 of A is ``base + 1`` ... bit 0 of D is
-    ``base + 0x20`` (which also says the next bitmap is supported)."""
-    bits = int.from_bytes(bitmap[:4], "big")
-    return [base + 1 + i for i in range(32) if bits & (1 << (31 - i))]
-
-
-_CONTINUOUS = ("misfire", "fuel system", "components")
-_SPARK = (
-    "catalyst",
-    "heated catalyst",
-    "evaporative system",
-    "secondary air system",
-    "reserved",  # A/C refrigerant in early J1979, reserved since
-    "oxygen sensor",
-    "oxygen sensor heater",
-    "EGR/VVT system",
-)
-_COMPRESSION = (
-    "NMHC catalyst",
-    "NOx/SCR aftertreatment",
-    "reserved",
-    "boost pressure",
-    "reserved",
-    "exhaust gas sensor",
-    "PM filter",
-    "EGR/VVT system",
-)
-
-
-@dataclass(frozen=True)
-class MonitorStatus:
-    """PID 0x01 (since DTCs cleared) or 0x41 (this drive cycle): MIL, DTC count, readiness."""
-
-    mil_on: bool
-    dtc_count: int
-    ignition: str
-    monitors: dict[str, dict[str, bool | None]] = field(default_factory=dict)
-
-    def __str__(self) -> str:
-        incomplete = [n for n, m in self.monitors.items() if m["supported"] and not m["complete"]]
-        ready = (
-            "all supported monitors complete"
-            if not incomplete
-            else ("incomplete: " + ", ".join(incomplete))
-        )
-        return (
-            f"MIL {'on' if self.mil_on else 'off'}, {self.dtc_count} confirmed DTC(s), "
-            f"{self.ignition} ignition, {ready}"
-        )
-
-
-def _readiness(supported: bool, complete: bool) -> dict[str, bool | None]:
-    # The not-complete bit of an unsupported monitor is 0 and means nothing: None.
-    return {"supported": supported, "complete": complete if supported else None}
-
-
-def decode_monitor_status(data: bytes) -> MonitorStatus:
-    """The four bytes A-D of PID 0x01 (A bit 7 MIL, A & 0x7F DTCs, B bit 3 ignition type,
-    B bits 0-2 / 4-6 continuous monitors supported / not complete, C / D the others)."""
-    if len(data) < 4:
-        raise DecodeError(f"monitor status needs 4 bytes, got {data.hex(' ')}")
-    a, b, c, d = data[:4]
-    compression = bool(b & 0x08)
-    monitors: dict[str, dict[str, bool | None]] = {}
-    for bit, name in enumerate(_CONTINUOUS):
-        supported = bool(b & (1 << bit))
-        monitors[name] = _readiness(supported, not b & (1 << (bit + 4)))
-    for bit, name in enumerate(_COMPRESSION if compression else _SPARK):
-        if name == "reserved":
-            continue
-        monitors[name] = _readiness(bool(c & (1 << bit)), not d & (1 << bit))
-    return MonitorStatus(
-        mil_on=bool(a & 0x80),
-        dtc_count=a & 0x7F,
-        ignition="compression" if compression else "spark",
-        monitors=monitors,
-    )
-
-
-_FUEL_SYSTEM = {
-    0x01: "open loop, not yet warm",
-    0x02: "closed loop",
-    0x04: "open loop, load or deceleration",
-    0x08: "open loop, system failure",
-    0x10: "closed loop, feedback fault",
-}
-
-_OBD_STANDARDS = {
-    1: "OBD-II (CARB)",
-    2: "OBD (EPA)",
-    3: "OBD and OBD-II",
-    4: "OBD-I",
-    5: "not OBD compliant",
-    6: "EOBD (Europe)",
-    7: "EOBD and OBD-II",
-    8: "EOBD and OBD",
-    9: "EOBD, OBD and OBD-II",
-    10: "JOBD (Japan)",
-    11: "JOBD and OBD-II",
-    12: "JOBD and EOBD",
-    13: "JOBD, EOBD and OBD-II",
-    17: "Engine Manufacturer Diagnostics (EMD)",
-    18: "EMD+",
-    21: "WWH-OBD",
-}
-
-_FUEL_TYPES = {
-    1: "gasoline",
-    2: "methanol",
-    3: "ethanol",
-    4: "diesel",
-    5: "LPG",
-    6: "CNG",
-    8: "electric",
-    9: "bifuel gasoline",
-}
-
-
-def _u8(data: bytes) -> int:
-    return data[0]
-
-
-def _u16(data: bytes) -> int:
-    return (data[0] << 8) | data[1]
-
-
-def _percent(data: bytes) -> float:
-    return round(100.0 * data[0] / 255.0, 2)
-
-
-def _trim(data: bytes) -> float:
-    return round((data[0] - 128) * 100.0 / 128.0, 2)
-
-
-def _temperature(data: bytes) -> int:
-    return data[0] - 40
-
-
-def _freeze_dtc(data: bytes) -> str | None:
-    """PID 0x02 of mode 02: the DTC that stored the frame; ``00 00`` means no frame."""
-    codes = split_dtcs(data[:2])
-    return codes[0] if codes else None
-
-
-def _fuel_system(data: bytes) -> str:
-    return _FUEL_SYSTEM.get(data[0], f"0x{data[0]:02X}")
-
-
-def _bitmap_of(base: int) -> Callable[[bytes], list[int]]:
-    return lambda data: supported_from_bitmap(base, data)
-
-
-@dataclass(frozen=True)
-class PidSpec:
-    """One mode 01 / 02 parameter: its number, names, data length, unit and decoder."""
-
-    pid: int
-    name: str
-    description: str
-    length: int
-    unit: str
-    decode: Callable[[bytes], Any] = field(repr=False)
-    aliases: tuple[str, ...] = ()
-
-
-def _specs() -> dict[int, PidSpec]:
-    rows: list[PidSpec] = [
-        PidSpec(0x00, "PIDS_A", "Supported PIDs 01-20", 4, "", _bitmap_of(0x00)),
-        PidSpec(0x01, "STATUS", "Monitor status since DTCs cleared", 4, "", decode_monitor_status),
-        PidSpec(
-            0x02,
-            "FREEZE_DTC",
-            "DTC that stored the freeze frame",
-            2,
-            "",
-            _freeze_dtc,
-        ),
-        PidSpec(0x03, "FUEL_STATUS", "Fuel system status", 2, "", _fuel_system),
-        PidSpec(0x04, "ENGINE_LOAD", "Calculated engine load", 1, "%", _percent, ("load",)),
-        PidSpec(
-            0x05,
-            "COOLANT_TEMP",
-            "Engine coolant temperature",
-            1,
-            "degC",
-            _temperature,
-            ("coolant",),
-        ),
-        PidSpec(0x06, "SHORT_FUEL_TRIM_1", "Short term fuel trim, bank 1", 1, "%", _trim),
-        PidSpec(0x07, "LONG_FUEL_TRIM_1", "Long term fuel trim, bank 1", 1, "%", _trim),
-        PidSpec(0x08, "SHORT_FUEL_TRIM_2", "Short term fuel trim, bank 2", 1, "%", _trim),
-        PidSpec(0x09, "LONG_FUEL_TRIM_2", "Long term fuel trim, bank 2", 1, "%", _trim),
-        PidSpec(0x0A, "FUEL_PRESSURE", "Fuel pressure (gauge)", 1, "kPa", lambda d: 3 * d[0]),
-        PidSpec(
-            0x0B,
-            "INTAKE_PRESSURE",
-            "Intake manifold absolute pressure",
-            1,
-            "kPa",
-            _u8,
-            ("map", "manifold-pressure"),
-        ),
-        PidSpec(
-            0x0C,
-            "RPM",
-            "Engine speed",
-            2,
-            "rpm",
-            lambda d: _u16(d) / 4.0,
-            ("engine-speed", "speed-rpm"),
-        ),
-        PidSpec(0x0D, "SPEED", "Vehicle speed", 1, "km/h", _u8, ("vehicle-speed",)),
-        PidSpec(
-            0x0E,
-            "TIMING_ADVANCE",
-            "Timing advance before TDC",
-            1,
-            "deg",
-            lambda d: d[0] / 2.0 - 64.0,
-        ),
-        PidSpec(
-            0x0F,
-            "INTAKE_TEMP",
-            "Intake air temperature",
-            1,
-            "degC",
-            _temperature,
-            ("iat", "intake-temperature"),
-        ),
-        PidSpec(0x10, "MAF", "Mass air flow rate", 2, "g/s", lambda d: _u16(d) / 100.0),
-        PidSpec(0x11, "THROTTLE_POS", "Throttle position", 1, "%", _percent, ("throttle",)),
-        PidSpec(
-            0x1C,
-            "OBD_COMPLIANCE",
-            "OBD standard this vehicle conforms to",
-            1,
-            "",
-            lambda d: _OBD_STANDARDS.get(d[0], f"code {d[0]}"),
-        ),
-        PidSpec(0x1F, "RUN_TIME", "Run time since engine start", 2, "s", _u16),
-        PidSpec(0x20, "PIDS_B", "Supported PIDs 21-40", 4, "", _bitmap_of(0x20)),
-        PidSpec(0x21, "DISTANCE_W_MIL", "Distance travelled with MIL on", 2, "km", _u16),
-        PidSpec(0x2C, "COMMANDED_EGR", "Commanded EGR", 1, "%", _percent),
-        PidSpec(0x2D, "EGR_ERROR", "EGR error", 1, "%", _trim),
-        PidSpec(0x2F, "FUEL_LEVEL", "Fuel tank level input", 1, "%", _percent),
-        PidSpec(0x30, "WARMUPS_SINCE_DTC_CLEAR", "Warm-ups since codes cleared", 1, "", _u8),
-        PidSpec(0x31, "DISTANCE_SINCE_DTC_CLEAR", "Distance since codes cleared", 2, "km", _u16),
-        PidSpec(
-            0x33, "BAROMETRIC_PRESSURE", "Absolute barometric pressure", 1, "kPa", _u8, ("baro",)
-        ),
-        PidSpec(0x40, "PIDS_C", "Supported PIDs 41-60", 4, "", _bitmap_of(0x40)),
-        PidSpec(
-            0x41,
-            "STATUS_DRIVE_CYCLE",
-            "Monitor status this drive cycle",
-            4,
-            "",
-            decode_monitor_status,
-        ),
-        PidSpec(
-            0x42,
-            "CONTROL_MODULE_VOLTAGE",
-            "Control module voltage",
-            2,
-            "V",
-            lambda d: _u16(d) / 1000.0,
-        ),
-        PidSpec(0x46, "AMBIANT_AIR_TEMP", "Ambient air temperature", 1, "degC", _temperature),
-        PidSpec(0x4D, "RUN_TIME_MIL", "Time run with MIL on", 2, "min", _u16),
-        PidSpec(0x4E, "TIME_SINCE_DTC_CLEARED", "Time since codes cleared", 2, "min", _u16),
-        PidSpec(
-            0x51, "FUEL_TYPE", "Fuel type", 1, "", lambda d: _FUEL_TYPES.get(d[0], f"code {d[0]}")
-        ),
-        PidSpec(0x60, "PIDS_D", "Supported PIDs 61-80", 4, "", _bitmap_of(0x60)),
-        PidSpec(0x80, "PIDS_E", "Supported PIDs 81-A0", 4, "", _bitmap_of(0x80)),
-        PidSpec(0xA0, "PIDS_F", "Supported PIDs A1-C0", 4, "", _bitmap_of(0xA0)),
-        PidSpec(0xC0, "PIDS_G", "Supported PIDs C1-E0", 4, "", _bitmap_of(0xC0)),
-    ]
-    return {spec.pid: spec for spec in rows}
-
-
-PIDS: dict[int, PidSpec] = _specs()
-"""Mode 01 PIDs this tool decodes; names follow python-OBD's command names."""
-
-BITMAP_PIDS = (0x00, 0x20, 0x40, 0x60, 0x80, 0xA0, 0xC0)
-
-
-def lookup_pid(text: str) -> int:
-    """A PID number from a name (``RPM``, ``rpm``, ``map``), or from a number in hex as PIDs
-    are written (``0C``, ``0x0C``); raises KeyError with the accepted forms."""
-    key = text.strip()
-    for spec in PIDS.values():
-        if key.upper() == spec.name or key.lower() in spec.aliases:
-            return spec.pid
-    try:
-        number = int(key, 16)
-    except ValueError:
-        number = -1
-    if 0 <= number <= 0xFF:
-        return number
-    names = ", ".join(sorted(s.name.lower() for s in PIDS.values()))
-    raise KeyError(f"unknown PID {text!r}: give a hex number (0C) or a name ({names})")
 
 
 @dataclass(frozen=True)
@@ -531,6 +231,9 @@ def decode_freeze_frame(payload: bytes) -> list[FreezeFrameValue]:
         FreezeFrameValue(head[1], decode_pid(head[0], data))
         for head, data in _split_pids(payload[1:], 2)
     ]
+
+
+# -- modes 03 / 07 / 0A -------------------------------------------------------------------
 
 
 def decode_dtc_list(payload: bytes) -> list[dict[str, Any]]:

@@ -8,7 +8,7 @@ import pytest
 from obd.protocols import ISO_15765_4_11bit_500k
 
 from dbc import j2012
-from scantool import decoders, monitors
+from scantool import decoders, monitors, pids
 
 
 def elm(*lines: str) -> list[obd.protocols.protocol.Message]:
@@ -207,6 +207,19 @@ def test_pid_lookup_by_name_alias_or_hex() -> None:
     assert decoders.lookup_pid("0x11") == decoders.lookup_pid("11") == 0x11
     with pytest.raises(KeyError, match="unknown PID 'boost'"):
         decoders.lookup_pid("boost")
+
+
+def test_pid_table_agrees_with_python_obd_commands() -> None:
+    # Number, name and data length of every row python-OBD's mode 01 table also has (its
+    # ``bytes`` counts the ``41 PID`` header); PIDS_D-G are beyond its table.
+    theirs = {c.pid: c for c in obd.commands[1]}
+    for pid, spec in pids.PIDS.items():
+        if pid in theirs:
+            assert (spec.name, spec.length) == (theirs[pid].name, theirs[pid].bytes - 2), spec
+        else:
+            assert spec.name in {"PIDS_D", "PIDS_E", "PIDS_F", "PIDS_G"}, spec
+    assert pids.BITMAP_PIDS == (0x00, 0x20, 0x40, 0x60, 0x80, 0xA0, 0xC0)
+    assert set(pids.ALIASES.values()) <= {spec.name for spec in pids.PIDS.values()}
 
 
 def test_truncated_answers_raise_decode_errors() -> None:
