@@ -18,7 +18,7 @@ from dbc import load_engine_database
 from dbc.codec import FrameCodec
 from service.classifier.model_io import default_model_path, load_model
 from service.classifier.online import OnlineClassifier
-from tests.e2e.support import ProcessGroup, process_group
+from tests.support import ProcessGroup, process_group
 
 
 @pytest.fixture(autouse=True)

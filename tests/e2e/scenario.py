@@ -20,7 +20,7 @@ import can
 import cantools
 import pytest
 
-from tests.e2e.support import (
+from tests.support import (
     REPO,
     BusConfig,
     Process,

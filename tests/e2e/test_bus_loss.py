@@ -13,7 +13,7 @@ from __future__ import annotations
 import re
 
 from tests.e2e.scenario import CODE, Scenario, only_lost_communication_besides
-from tests.e2e.support import ProcessGroup, console_script, run_command, start_hub, wait_for
+from tests.support import ProcessGroup, console_script, run_command, start_hub, wait_for
 
 TRACEBACK = re.compile(r"Traceback|was not properly shut down")
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import pytest
 
 from tests.e2e.scenario import Scenario
-from tests.e2e.support import BusConfig, start_hub
+from tests.support import BusConfig, start_hub
 
 
 @pytest.fixture

@@ -26,7 +26,7 @@ import pytest
 
 from scantool.client import ObdClient
 from tests.e2e.scenario import CODE, Scenario, only_lost_communication_besides
-from tests.e2e.support import REPO, BusConfig, ProcessGroup, process_group, run_command, wait_for
+from tests.support import REPO, BusConfig, ProcessGroup, process_group, run_command, wait_for
 
 CHANNEL = os.environ.get("AIRPATH_E2E_SOCKETCAN", "")
 if not CHANNEL:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from tests.e2e.support import (
+from tests.support import (
     REPO,
     console_script,
     run_command,

@@ -1,6 +1,6 @@
 """A kill -9 of ``fdi-service run`` right after a DTC is confirmed loses nothing.
 
-Real OS processes on a python-can-remote hub (tests/e2e/support.py): the engine with a
+Real OS processes on a python-can-remote hub (tests/support.py): the engine with a
 manifold pressure sensor reading 20 % over, the service, then SIGKILL (no shutdown code
 runs) and a new service on the same state directory.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 import signal
 
-from tests.e2e.support import console_script, start_hub, wait_for
+from tests.support import console_script, start_hub, wait_for
 
 _STARTING = re.compile(r"starting: model=(?P<origin>\S+) state_dir=\S+ dtcs=(?P<dtcs>\S+)")
 

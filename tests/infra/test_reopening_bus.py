@@ -15,7 +15,7 @@ import can
 import pytest
 
 from infra.reopening_bus import BusLostError, ReopeningBus, close_bus, is_gone
-from tests.e2e.support import ProcessGroup, start_hub, wait_for
+from tests.support import ProcessGroup, start_hub, wait_for
 
 REQUEST_ID = 0x7E0
 

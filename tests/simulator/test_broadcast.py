@@ -21,7 +21,7 @@ from simulator.broadcast import (
 from simulator.cli import main as engine_sim
 from simulator.modes import parse_mode
 from simulator.simulation import EngineSimulation
-from tests.e2e.support import start_hub, wait_for
+from tests.support import start_hub, wait_for
 
 # -- the schedule, pure ----------------------------------------------------------------------
 

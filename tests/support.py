@@ -1,4 +1,6 @@
-"""Running the project's parts as separate OS processes on one CAN bus, for end-to-end tests.
+"""Test helpers shared by the test folders: the project's parts as separate OS processes on
+one CAN bus (the end-to-end tests of tests/e2e/, and the tests of other folders that need a
+real process or a python-can-remote hub), and ``wait_for``.
 
 The processes are the installed console scripts (``engine-sim``, ``fdi-service``,
 ``obd-scan``) of the interpreter that runs the tests, started with the checkout first on
@@ -22,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 T = TypeVar("T")
 
