@@ -176,6 +176,7 @@ class RBFClassifier:
 
     # ---- scikit-learn plumbing -------------------------------------------------------------
 
+    # What ``fit`` sets (and ``model_io`` saves): the learned state, named with a trailing _.
     LEARNED = (
         "classes_",
         "centres_",
@@ -195,9 +196,12 @@ class RBFClassifier:
         return {name: getattr(self, name) for name in self._param_names()}
 
     def set_params(self, **params: float | int) -> RBFClassifier:
+        """Set hyper-parameters by name; an unknown name is an error and sets none of them."""
+        unknown = sorted(set(params) - set(self._param_names()))
+        if unknown:
+            names = ", ".join(map(repr, unknown))
+            raise ValueError(f"unknown RBFClassifier parameter(s) {names}")
         for name, value in params.items():
-            if name not in self._param_names():
-                raise ValueError(f"unknown RBFClassifier parameter {name!r}")
             setattr(self, name, value)
         return self
 
@@ -218,6 +222,13 @@ class RBFClassifier:
             raise ValueError("need 0 < width_floor_ratio <= 1 <= width_ceiling_ratio")
         if self.covariance_trace_max <= 0 or self.initial_covariance <= 0:
             raise ValueError("covariance_trace_max and initial_covariance must be > 0")
+
+    @property
+    def n_features_in_(self) -> int:
+        """How many inputs the network was fitted with (scikit-learn's attribute of that name;
+        an unfitted network has none: ``NotFittedError``, an ``AttributeError``)."""
+        self.check_is_fitted()
+        return int(self.centres_.shape[1])
 
     def check_is_fitted(self) -> None:
         if not hasattr(self, "weights_"):
@@ -278,7 +289,7 @@ class RBFClassifier:
     def decision_function(self, X: ArrayLike) -> Array:
         """The network outputs yhat = W phi (eq. 7), one column per class, shape (N, q)."""
         self.check_is_fitted()
-        data = _check_x(X, self.centres_.shape[1])
+        data = _check_x(X, self.n_features_in_)
         return hidden_outputs(data, self.centres_, self.widths_) @ self.weights_.T
 
     def predict(self, X: ArrayLike) -> NDArray[np.int64]:
@@ -406,7 +417,7 @@ class RBFClassifier:
     def partial_fit(self, X: ArrayLike, y: ArrayLike) -> RBFClassifier:
         """Adapt the fitted network to labelled samples, one at a time, in order."""
         self.check_is_fitted()
-        data, labels = _check_xy(X, y, self.centres_.shape[1])
+        data, labels = _check_xy(X, y, self.n_features_in_)
         targets = self._one_hot(labels)
         for x, target in zip(data, targets, strict=True):
             self.adapt_one(x, target)
