@@ -166,14 +166,7 @@ class PidValue:
         return f"{shown} {self.unit}".rstrip()
 
     def as_dict(self) -> dict[str, Any]:
-        value = self.value
-        if isinstance(value, MonitorStatus):
-            value = {
-                "mil_on": value.mil_on,
-                "dtc_count": value.dtc_count,
-                "ignition": value.ignition,
-                "monitors": value.monitors,
-            }
+        value = self.value.as_dict() if isinstance(self.value, MonitorStatus) else self.value
         return {
             "pid": self.pid,
             "name": self.name,

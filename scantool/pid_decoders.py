@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from dbc.j2012 import split_dtcs
 
@@ -84,6 +85,14 @@ class MonitorStatus:
     dtc_count: int
     ignition: str
     monitors: dict[str, dict[str, bool | None]] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "mil_on": self.mil_on,
+            "dtc_count": self.dtc_count,
+            "ignition": self.ignition,
+            "monitors": self.monitors,
+        }
 
     def __str__(self) -> str:
         incomplete = [n for n, m in self.monitors.items() if m["supported"] and not m["complete"]]

@@ -105,7 +105,7 @@ class EcuReport:
         if self.obd_standard is not None:
             out["obd_standard"] = self.obd_standard
         if self.status is not None:
-            out["status"] = PidValue(0x01, "STATUS", "", self.status, "", b"").as_dict()["value"]
+            out["status"] = self.status.as_dict()
         if self.supported_pids:
             out["supported_pids"] = [f"{p:02X}" for p in self.supported_pids]
         if self.values:
