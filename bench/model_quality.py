@@ -59,8 +59,8 @@ from service.bus.sampling import Sample, SampleAssembler
 from service.classifier.model_io import default_model_path, load_model
 from service.classifier.online import OnlineClassifier
 from service.classifier.training import train_classifier
-from service.diagnosis import EngineDiagnosis
 from service.diagnostics.memory import DebounceConfig
+from service.engine_monitor import EngineDiagnosis
 from service.features.baseline import BaselineTrims
 from service.features.residuals import ResidualFrontEnd
 from simulator.broadcast import SIGNAL_SOURCES

@@ -3,7 +3,7 @@
 ``python -m bench.replay_bench`` records one simulated drive (``--duration`` engine seconds,
 2 % noise, an intake leak from a third of the way in) with python-can's ``can.Logger`` in
 each format python-can writes without extra packages, then replays each file through
-:func:`service.replay.replay_log` (the live service's pipeline, no plot) and times it. Reading
+:func:`service.replay.run.replay_log` (the live service's pipeline, no plot) and times it. Reading
 the file alone (python-can's reader, nothing else) is timed too, so that the pipeline's share
 shows. It prints the figures and writes them to ``docs/replay-bench.md``.
 """
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import can
 
-from service.replay import replay_log
+from service.replay.run import replay_log
 from service.settings import load_settings
 from simulator.broadcast import SensorBroadcaster
 from simulator.faults import parse_fault
@@ -86,7 +86,7 @@ def write(results: list[Result], duration_s: float) -> str:
         "Written by `python -m bench.replay_bench` (do not edit by hand). One simulated drive "
         f"of {duration_s:g} s engine time (150 sensor frames per second, 2 % noise, an intake "
         "leak of 10 % from a third of the way in), recorded in each format by python-can's "
-        "`can.Logger`, then diagnosed by `service.replay.replay_log` (the live service's "
+        "`can.Logger`, then diagnosed by `service.replay.run.replay_log` (the live service's "
         "pipeline; no plot). 'read' is python-can's reader alone over the same file.",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores (shared with other work while "

@@ -4,7 +4,7 @@ Every cell runs an engine through the service's own pipeline on simulated frame 
 batch simulator's sensor frames (``simulator.batch.simulate_frames``: 0x120 every 10 ms, 0x121
 every 20 ms, 2 % noise per frame, values quantised to the DBC signals' resolution as cantools
 encodes them), the service's ``SampleAssembler`` (0.5 s period means), the diagnosis
-(``service.diagnosis.EngineDiagnosis``: front end, trims, RBF classifier, size) and DTC memory
+(``service.engine_monitor.EngineDiagnosis``: front end, trims, RBF classifier, size) and DTC memory
 (``service.diagnostics.memory.DtcMemory``, default debouncing). Only the bus is left out.
 
 Four configurations on the same frames:
@@ -54,10 +54,10 @@ from dbc.states import STATES, FaultFamily
 from service.bus.sampling import Sample, SampleAssembler
 from service.classifier.model_io import load_model
 from service.classifier.online import OnlineClassifier
-from service.diagnosis import EngineDiagnosis
 from service.diagnostics.dtc_table import FAMILY_DTC
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEventKind, DtcMemory
+from service.engine_monitor import EngineDiagnosis
 from service.features.baseline import BaselineTrims
 from service.features.residuals import ResidualFrontEnd
 from simulator.batch import EngineRun, FrameTraces, simulate_frames

@@ -4,13 +4,13 @@ period, shared by the live service and the replay of a recorded log.
 frame -> checks and decoding (:class:`~service.bus.frames_rx.SensorFrameListener`: CRC-8,
 alive counter, length) -> the settings' signal map -> the sampler on the frames' own time
 stamps (:class:`~service.bus.sampling.SampleAssembler`) -> the per-sample diagnosis
-(:class:`~service.diagnosis.EngineDiagnosis`: the residual front end and its baseline trims,
+(:class:`~service.engine_monitor.EngineDiagnosis`: the residual front end and its baseline trims,
 the classifier with on-line adaptation, eq. 5-12 and Fig. 4, the fault size) -> the verdict
 and live values the DTC memory records.
 
 No threads and no bus here: the live service (service/runtime.py) feeds the listener from
 its Notifier and runs :meth:`DiagnosisPipeline.classify` in its diagnosis thread, under its
-locks; the replay (service/replay.py) feeds it the frames of a file in order, in one thread.
+locks; the replay (service/replay/run.py) feeds it the frames of a file in order, in one thread.
 Both get the same samples and verdicts from the same frames.
 """
 
@@ -32,10 +32,10 @@ from service.bus.frames_rx import RateLimitedLog, SensorFrameListener
 from service.bus.sampling import Sample, SampleAssembler, StaleSignals
 from service.bus.signal_map import CLASSIFIER_INPUTS, SignalMap
 from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
-from service.diagnosis import DiagnosisStep, EngineDiagnosis
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import SampleVerdict
 from service.diagnostics.verdict import live_values_of
+from service.engine_monitor import DiagnosisStep, EngineDiagnosis
 from service.features.baseline import BaselineTrims
 from service.settings import ServiceSettings, SettingsError
 

@@ -11,7 +11,7 @@ Threads, each with one job:
 - the **housekeeping** thread, on the wall clock: the lost-communication watchdog, the fault
   frame's cycle, the periodic save of the adapted model and the DTC memory, the status line;
 - the stages from a frame to the DTC memory's verdict are service/pipeline.py's, which the
-  replay of a recorded log (service/replay.py) shares;
+  replay of a recorded log (service/replay/run.py) shares;
 - two **OBD server** threads (service/bus/obd_server.py), answering from the DTC memory under the
   same lock as the diagnosis thread updates it.
 
@@ -46,10 +46,10 @@ from service.bus.obd_server import ObdServer
 from service.bus.sampling import Sample, StaleSignals, WallClockWatchdog
 from service.classifier.model_io import ModelFileError, default_model_path, load_model, save_model
 from service.classifier.online import Diagnosis, OnlineClassifier
-from service.diagnosis import EngineDiagnosis
 from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory
+from service.engine_monitor import EngineDiagnosis
 from service.features.baseline import BaselineTrims
 from service.features.residuals import ResidualFrontEnd
 from service.obd import handle as obd_handle
@@ -643,4 +643,3 @@ class Service:
         """Forget the baseline trims (after a repair): the next samples are a new learning
         phase, during which the air-path monitors do not run."""
         self.pipeline.relearn()
-

@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from service.bus.log_source import SUFFIXES, LogReadError
 from service.classifier.model_io import ModelFileError
 from service.commands.run import add_settings_arguments, settings_from_args
-from service.diagnostics.replay_plot import PlotUnavailable, plot_replay
-from service.replay import replay_log
+from service.replay.log_source import SUFFIXES, LogReadError
+from service.replay.plot import PlotUnavailable, plot_replay
+from service.replay.run import replay_log
 from service.settings import SettingsError
 from service.state_store import write_atomically
 
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     plot_path = None if args.no_plot else args.plot or _beside(args.log, ".report.png")
     if plot_path is not None:
         try:
-            plot_replay(report, plot_path)
+            write_atomically(plot_path, plot_replay(report))
         except PlotUnavailable as exc:
             print(f"{name}: {exc}", file=sys.stderr)
             return 1

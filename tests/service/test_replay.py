@@ -20,9 +20,9 @@ from pathlib import Path
 import can
 import pytest
 
-from service.bus.log_source import LogReadError
 from service.cli import main as service_main
-from service.replay import replay_log
+from service.replay.log_source import LogReadError
+from service.replay.run import replay_log
 from service.runtime import SampleReport, Service
 from service.settings import load_settings
 from simulator.broadcast import SensorBroadcaster

@@ -1,4 +1,4 @@
-"""One engine's per-sample diagnosis (service/diagnosis.py): the size from the residuals,
+"""One engine's per-sample diagnosis (service/engine_monitor.py): the size from the residuals,
 the learning phase and the enable condition, with the shipped residual model."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 
 from dbc.states import FaultFamily
 from service.classifier.online import NonFiniteInputError, OnlineClassifier
-from service.diagnosis import EngineDiagnosis, residual_size_percent
+from service.engine_monitor import EngineDiagnosis, residual_size_percent
 from service.features.baseline import BaselineConfig, BaselineTrims
 from service.features.residuals import ResidualFrontEnd
 from simulator import model

@@ -26,17 +26,17 @@ from tqdm import tqdm
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
 from service.bus.frame_time import stamp_text
-from service.bus.log_source import LogCounters, file_size, read_log
 from service.bus.sampling import Sample
 from service.diagnostics.memory import DtcEvent, DtcEventKind, DtcMemory
-from service.diagnostics.replay_report import (
+from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
+from service.replay.log_source import LogCounters, file_size, read_log
+from service.replay.report import (
     NO_SAMPLE,
     UNKNOWN,
     ReplayReport,
     SamplePoint,
     TimelineEvent,
 )
-from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
 from service.runtime import engine_diagnosis, load_classifier
 from service.settings import ServiceSettings
 
@@ -160,7 +160,7 @@ class _Replay:
 def replay_log(path: Path, settings: ServiceSettings, *, progress: bool = False) -> ReplayReport:
     """Diagnose the log at ``path``; see the module docstring.
 
-    Raises :class:`service.bus.log_source.LogReadError` when it is not a readable CAN log,
+    Raises :class:`service.replay.log_source.LogReadError` when it is not a readable CAN log,
     :class:`service.classifier.model_io.ModelFileError` for an unreadable model.
     """
     replay = _Replay(settings)

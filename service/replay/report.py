@@ -1,7 +1,7 @@
 """The report of a replayed log: the DTC timeline, the counters, the samples (pure).
 
 Built from what the diagnosis pipeline reports after each sample period; written as JSON
-for machines, as text lines for people, and drawn by :mod:`service.diagnostics.replay_plot`.
+for machines, as text lines for people, and drawn by :mod:`service.replay.plot`.
 Times are the frames' own time stamps (engine time for a simulator's log), as the live
 service uses them.
 """
@@ -9,7 +9,7 @@ service uses them.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -120,11 +120,3 @@ def _finite(values: Mapping[str, Any]) -> dict[str, Any]:
     return {
         k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in values.items()
     }
-
-
-def state_counts(samples: Sequence[SamplePoint]) -> dict[str, int]:
-    """How many samples were decided as each state (for the counters)."""
-    counts: dict[str, int] = {}
-    for sample in samples:
-        counts[sample.state] = counts.get(sample.state, 0) + 1
-    return counts

@@ -1,14 +1,13 @@
 """The replay's plot: the four measurements, the classifier's decided state and the DTC events
-on one time axis (PNG, matplotlib; the optional ``plot`` dependency)."""
+on one time axis (PNG bytes, matplotlib; the optional ``plot`` dependency). Writing the file
+is the command's (service/commands/replay.py)."""
 
 from __future__ import annotations
 
 import io
 import math
-from pathlib import Path
 
-from service.diagnostics.replay_report import NO_SAMPLE, UNKNOWN, ReplayReport
-from service.state_store import write_atomically
+from service.replay.report import NO_SAMPLE, UNKNOWN, ReplayReport
 
 __all__ = ["PlotUnavailable", "plot_replay"]
 
@@ -27,8 +26,8 @@ class PlotUnavailable(RuntimeError):
     """matplotlib is not installed."""
 
 
-def plot_replay(report: ReplayReport, path: Path, *, title: str | None = None) -> None:
-    """Draw ``report`` into the PNG file ``path`` (written atomically)."""
+def plot_replay(report: ReplayReport, *, title: str | None = None) -> bytes:
+    """``report`` drawn as a PNG image."""
     try:
         import matplotlib
     except ImportError:
@@ -80,4 +79,4 @@ def plot_replay(report: ReplayReport, path: Path, *, title: str | None = None) -
     image = io.BytesIO()
     figure.savefig(image, format="png", dpi=110)
     plt.close(figure)
-    write_atomically(path, image.getvalue())
+    return image.getvalue()
