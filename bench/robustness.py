@@ -4,8 +4,9 @@ Every cell runs an engine through the service's own pipeline on simulated frame 
 batch simulator's sensor frames (``simulator.batch.simulate_frames``: 0x120 every 10 ms, 0x121
 every 20 ms, 2 % noise per frame, values quantised to the DBC signals' resolution as cantools
 encodes them), the service's ``SampleAssembler`` (0.5 s period means), the diagnosis
-(``service.engine_monitor.EngineDiagnosis``: front end, trims, RBF classifier, size) and DTC memory
-(``service.diagnostics.memory.DtcMemory``, default debouncing). Only the bus is left out.
+(``service.engine_monitor.EngineDiagnosis``: front end, trims, RBF classifier, size) and DTC
+memory (default debouncing), built and recorded by the service's own assembly
+(``service.assembly.offline_recorder``). Only the bus and the frame checks are left out.
 
 Four configurations on the same frames:
 
@@ -51,14 +52,12 @@ import numpy as np
 
 from dbc import load_engine_database
 from dbc.states import STATES, FaultFamily
+from service.assembly import offline_recorder
 from service.bus.sampling import Sample, SampleAssembler
 from service.classifier.model_io import load_model
 from service.classifier.online import OnlineClassifier
 from service.diagnostics.dtc_table import FAMILY_DTC
-from service.diagnostics.live_values import LiveValues
-from service.diagnostics.memory import DtcEventKind, DtcMemory
-from service.engine_monitor import EngineDiagnosis
-from service.features.baseline import BaselineTrims
+from service.diagnostics.memory import DtcEventKind
 from service.features.residuals import ResidualFrontEnd
 from simulator.batch import EngineRun, FrameTraces, simulate_frames
 from simulator.broadcast import SIGNAL_SOURCES
@@ -316,27 +315,25 @@ def _run_config(
     config: str, models: Models, x: np.ndarray, residuals: np.ndarray, ends: np.ndarray
 ) -> Trace:
     adaptive = config.endswith("adaptive")
-    if config.startswith("raw"):
-        classifier = copy.deepcopy(models.raw)
-        pipeline = EngineDiagnosis(classifier)
-    else:
-        classifier = copy.deepcopy(models.residual)
-        trims = BaselineTrims() if adaptive else None
-        pipeline = EngineDiagnosis(classifier, ResidualFrontEnd(), trims)
+    raw = config.startswith("raw")
+    classifier = copy.deepcopy(models.raw if raw else models.residual)
+    # The service's own diagnosis, DTC memory and record step (default settings), fed the
+    # samples and residuals computed for the whole batch: no frames.
+    recorder = offline_recorder(classifier, trims=adaptive)
     classifier.adapt = adaptive
     classifier.reset()
-    memory = DtcMemory()
     n = len(ends)
     trace = Trace(ends, [], np.zeros(n, dtype=np.int64), np.zeros(n))
     for i in range(n):
-        step = pipeline.step(x[i], None if config.startswith("raw") else residuals[i])
-        live = LiveValues(x[i, 1], x[i, 2], x[i, 3], x[i, 0], True, True)
-        for event in memory.record(step.verdict, live):
+        sample = Sample(float(ends[i]) - PERIOD_S, float(ends[i]), tuple(x[i]), ())
+        period = recorder.classify(sample, None if raw else residuals[i])
+        assert period is not None and period.step is not None  # finite samples
+        for event in recorder.record(period):
             if event.kind in (DtcEventKind.PENDING, DtcEventKind.CONFIRMED):
                 trace.events.append((float(ends[i]), event.kind.value, str(event.dtc)))
-        trace.family.append(step.diagnosis.family)
-        trace.state[i] = step.diagnosis.state
-        trace.size[i] = step.size_percent
+        trace.family.append(period.step.diagnosis.family)
+        trace.state[i] = period.step.diagnosis.state
+        trace.size[i] = period.step.size_percent
     return trace
 
 

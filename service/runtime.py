@@ -10,8 +10,9 @@ Threads, each with one job:
   the DTC memory, persists it whenever its status changes, sends the fault frame on change;
 - the **housekeeping** thread, on the wall clock: the lost-communication watchdog, the fault
   frame's cycle, the periodic save of the adapted model and the DTC memory, the status line;
-- the stages from a frame to the DTC memory's verdict are service/pipeline.py's, which the
-  replay of a recorded log (service/replay/run.py) shares;
+- the parts (frame pipeline, classifier, diagnosis, DTC memory, the period recorder) are
+  service/assembly.py's, built as for the replay of a recorded log; this module adds only the
+  threads, the locks, the bus, the state files and the life cycle;
 - two **OBD server** threads (service/bus/obd_server.py), answering from the DTC memory under the
   same lock as the diagnosis thread updates it.
 
@@ -24,7 +25,6 @@ trims, service/features/baseline.py), both saved every ``save_interval_s`` and a
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import queue
@@ -32,7 +32,6 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import can
@@ -40,38 +39,31 @@ import can
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
 from dbc.reopening_bus import BusLostError
+from service.assembly import (
+    ADAPTED_MODEL_FILE,
+    TRIMS_FILE,
+    assemble,
+    configure,
+    prepare_state_dir,
+)
 from service.bus.frame_time import stamp_text
 from service.bus.frames_rx import RateLimitedLog
 from service.bus.obd_server import ObdServer
-from service.bus.sampling import Sample, StaleSignals, WallClockWatchdog
-from service.classifier.model_io import ModelFileError, default_model_path, load_model, save_model
-from service.classifier.online import Diagnosis, OnlineClassifier
-from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus, fault_status
+from service.bus.sampling import Outcome, Sample, WallClockWatchdog
+from service.classifier.model_io import save_model
+from service.classifier.online import Diagnosis
+from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus
 from service.diagnostics.live_values import LiveValues
-from service.diagnostics.memory import DtcEvent, DtcMemory
-from service.engine_monitor import EngineDiagnosis
-from service.features.baseline import BaselineTrims
-from service.features.residuals import ResidualFrontEnd
+from service.diagnostics.memory import DtcEvent
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
-from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
-from service.settings import ServiceSettings, SettingsError
+from service.recorder import Period
+from service.settings import ServiceSettings
 from service.state_store import DTC_MEMORY_FILE, StateStore
 
-__all__ = [
-    "ADAPTED_MODEL_FILE",
-    "TRIMS_FILE",
-    "Service",
-    "ServiceCounters",
-    "SampleReport",
-    "engine_diagnosis",
-    "load_classifier",
-]
+__all__ = ["Service", "ServiceCounters", "SampleReport", "sensor_filters"]
 
 log = logging.getLogger(__name__)
-
-ADAPTED_MODEL_FILE = "adapted-model.npz"
-TRIMS_FILE = "baseline-trims.json"
 
 
 @dataclass
@@ -122,86 +114,6 @@ class _WatchdogExpired:
     """Queue marker: a wall-clock sample period passed without any valid sensor frame."""
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def load_classifier(
-    settings: ServiceSettings, store: StateStore | None
-) -> tuple[OnlineClassifier, str]:
-    """The classifier to run and where it came from (``adapted`` or the base model's path).
-
-    The adapted model of the state directory continues where the last run stopped, if it was
-    learned from the same base model (same SHA-256); a corrupt one is set aside by name.
-    Without a ``store`` (the replay of a log) the base model starts afresh.
-    Raises :class:`ModelFileError` when the base model itself cannot be read.
-    """
-    base = settings.model or default_model_path(settings.features or "residual")
-    if not base.is_file():
-        raise ModelFileError(base, "no such file")
-    base_sha = _sha256(base)
-    adapted_path = store.path(ADAPTED_MODEL_FILE) if store is not None else None
-    classifier: OnlineClassifier | None = None
-    origin = str(base)
-    if store is not None and adapted_path is not None and adapted_path.exists():
-        try:
-            adapted = load_model(adapted_path)
-        except ModelFileError as exc:
-            # StateStore sets corrupt files aside under a name that says when (by name, logged).
-            store._set_aside(ADAPTED_MODEL_FILE, exc)
-        else:
-            if adapted.provenance.get("base_sha256") == base_sha:
-                classifier, origin = adapted, "adapted"
-            else:
-                log.warning(
-                    "%s was adapted from another base model than %s: starting from %s",
-                    adapted_path,
-                    base,
-                    base,
-                )
-    if classifier is None:
-        classifier = load_model(base)
-        classifier.provenance = {
-            **classifier.provenance,
-            "base_model": str(base),
-            "base_sha256": base_sha,
-            "base_threshold": classifier.threshold,
-        }
-    # The adapted model is saved with whatever threshold it ran with; without an override
-    # the base model's own r_t applies, so a one-off --residual-threshold does not stick.
-    base_threshold = classifier.provenance.get("base_threshold")
-    if settings.residual_threshold is not None:
-        classifier.threshold = settings.residual_threshold
-    elif isinstance(base_threshold, int | float):
-        classifier.threshold = float(base_threshold)
-    if settings.features is not None and classifier.features != settings.features:
-        raise SettingsError(
-            f"setting features: {settings.features!r}, but the model {base} takes "
-            f"{classifier.features!r} inputs"
-        )
-    return classifier, origin
-
-
-def engine_diagnosis(
-    classifier: OnlineClassifier, settings: ServiceSettings, store: StateStore | None
-) -> EngineDiagnosis:
-    """The per-sample diagnosis for the classifier's inputs; with residual features, the
-    front end on the settings' nominal engine and the trims learnt so far (a corrupt trims
-    file is set aside by name and the learning phase starts again)."""
-    if classifier.features == "raw":
-        return EngineDiagnosis(classifier)
-    front_end = ResidualFrontEnd(settings.nominal_engine, period_s=settings.sample_period_s)
-    config = settings.baseline_config()
-
-    def parse(data: object) -> BaselineTrims:
-        trims = BaselineTrims(config=config)
-        trims.load_dict(data)
-        return trims
-
-    stored = None if store is None else store.load(TRIMS_FILE, parse)
-    return EngineDiagnosis(classifier, front_end, stored or BaselineTrims(config=config))
-
-
 def sensor_filters(
     request_ids: tuple[int, ...], sensor_ids: tuple[int, ...]
 ) -> list[can.typechecking.CanFilter]:
@@ -241,32 +153,35 @@ class Service:
         self.bus = bus
         self.settings = settings
         self.codec = codec or FrameCodec(load_engine_database())
-        # The fault frame stays in engine.dbc; the sensor frames are the mapped database's.
-        self.signal_map, self.sensor_codec = sensor_codec_for(settings, self.codec)
-        settings.prepare_state_dir()
+        self.config = configure(settings, self.codec.database)
+        prepare_state_dir(settings)
         self.store = StateStore(settings.state_dir)
-        self.memory: DtcMemory = self.store.load_dtc_memory(settings.debounce_config())
-        self.classifier, self.model_origin = load_classifier(settings, self.store)
-        self.diagnosis: EngineDiagnosis = engine_diagnosis(self.classifier, settings, self.store)
-        self.identity = settings.identity()
         self.counters = ServiceCounters()
+        self._outcomes: queue.Queue[Outcome | _WatchdogExpired] = queue.Queue()
+        parts = assemble(
+            settings,
+            self.counters,
+            self._outcomes.put,
+            store=self.store,
+            codec=self.codec,
+            config=self.config,
+            on_frame=self._feed_watchdog,
+        )
+        self.model_origin = parts.model_origin
+        self.classifier = parts.classifier
+        self.signal_map = self.config.signal_map
+        self.identity = self.config.identity
+        self.pipeline = parts.pipeline
+        self.recorder = parts.recorder
+        self.memory = parts.memory
+        self.diagnosis = parts.diagnosis
+        self.listener = self.pipeline.listener
         self.watchdog = (
             WallClockWatchdog(settings.watchdog_timeout_s)
             if settings.watchdog_timeout_s > 0
             else None
         )
         self.pacer = FaultFramePacer(settings.fault_frame_cycle_s)
-        self._outcomes: queue.Queue[Outcome | _WatchdogExpired] = queue.Queue()
-        self.pipeline = DiagnosisPipeline(
-            settings,
-            self.sensor_codec,
-            self.signal_map,
-            self.diagnosis,
-            self.counters,
-            self._outcomes.put,
-            on_frame=self._feed_watchdog,
-        )
-        self.listener = self.pipeline.listener
         self._error_log = RateLimitedLog(log)
         self._lock = threading.RLock()  # DTC memory, last diagnosis, fault frame
         self._send_lock = threading.Lock()
@@ -274,8 +189,6 @@ class Service:
         self._observers: list[Observer] = []
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self.last_diagnosis: Diagnosis | None = None
-        self.communication_lost = False
         self.last_sample_end_s = -math.inf
         self._fault_frame_counter = 0
         self.notifier: can.Notifier | None = None
@@ -306,7 +219,7 @@ class Service:
             [self.listener, _BusErrorListener(self.counters, self._error_log)],
             timeout=0.1,
         )
-        request_id, response_id = self.settings.obd_ids()
+        request_id, response_id = self.config.request_id, self.config.response_id
         self.obd = ObdServer(
             self.send,
             self.notifier,
@@ -420,15 +333,24 @@ class Service:
             log.exception("failed to process %r; carrying on", outcome)
 
     def _process(self, outcome: Outcome | _WatchdogExpired) -> None:
-        """One sample period: what it says, the DTC memory's record of it, the frames and
-        files that follow, then the observers."""
-        if isinstance(outcome, Sample):
-            period = self.pipeline.classify(outcome)
-            if period is None:
-                return
+        """One outcome: its periods (the recorder's), each recorded in the DTC memory under the
+        lock the OBD server reads with, then the frames and files that follow, then the
+        observers."""
+        if isinstance(outcome, _WatchdogExpired):
+            if not self.recorder.communication_lost:
+                log.warning("no valid sensor frame on the wall clock: lost communication")
+            periods = [self.recorder.without_sample(self.last_sample_end_s, silent=self._silent())]
         else:
-            period = self._without_sample(outcome)
-        events, snapshot, status, send_frame = self._record(period)
+            periods = self.recorder.periods(outcome, silent=self._silent())
+        for period in periods:
+            self._record(period)
+
+    def _record(self, period: Period) -> None:
+        with self._lock:
+            events = self.recorder.record(period)
+            snapshot = self.memory.to_dict() if events else None
+            status = self.recorder.fault_status()
+            send_frame = self.pacer.due(status, time.monotonic())
         if snapshot is not None:
             self._persist_events(events, snapshot, period.end_s)
         if send_frame:
@@ -438,40 +360,6 @@ class Service:
                 period.end_s, period.sample, period.diagnosis, events, period.sample is None
             )
         )
-
-    def _without_sample(self, outcome: StaleSignals | _WatchdogExpired) -> Period:
-        """A period with no sample (stale frames, or none on the wall clock)."""
-        if isinstance(outcome, StaleSignals):
-            end_s = outcome.end_s
-            if not self.communication_lost:
-                log.warning(
-                    "%s: sensor frames stale (%s): no sample, lost communication",
-                    stamp_text(end_s),
-                    ", ".join(outcome.signals),
-                )
-        else:
-            end_s = self.last_sample_end_s
-            if not self.communication_lost:
-                log.warning("no valid sensor frame on the wall clock: lost communication")
-        return self.pipeline.without_sample(end_s, silent=self._silent())
-
-    def _record(
-        self, period: Period
-    ) -> tuple[tuple[DtcEvent, ...], dict[str, Any] | None, FaultStatus, bool]:
-        """Under the lock the OBD server reads with: the DTC memory records the verdict.
-        Returns the events, the memory to save (None when nothing changed), the fault status
-        and whether the fault frame is due."""
-        with self._lock:
-            if period.sample is not None and self.communication_lost:
-                log.info("%s: sensor frames back", stamp_text(period.end_s))
-            self.communication_lost = period.sample is None
-            if period.diagnosis is not None:
-                self.last_diagnosis = period.diagnosis
-            events = tuple(self.memory.record(period.verdict, period.live))
-            snapshot = self.memory.to_dict() if events else None
-            status = self._fault_status()
-            send_frame = self.pacer.due(status, time.monotonic())
-        return events, snapshot, status, send_frame
 
     def _persist_events(
         self, events: tuple[DtcEvent, ...], snapshot: dict[str, Any], end_s: float
@@ -504,14 +392,14 @@ class Service:
 
     # --- fault frame ---------------------------------------------------------------------
 
-    def _fault_status(self) -> FaultStatus:
-        step = self.pipeline.last_step
-        return fault_status(
-            self.last_diagnosis,
-            self.memory,
-            communication_lost=self.communication_lost,
-            size_percent=None if step is None else step.size_percent,
-        )
+    @property
+    def communication_lost(self) -> bool:
+        return self.recorder.communication_lost
+
+    @property
+    def last_diagnosis(self) -> Diagnosis | None:
+        step = self.recorder.last_step
+        return None if step is None else step.diagnosis
 
     def _send_fault_frame(self, status: FaultStatus) -> None:
         with self._send_lock:
@@ -547,7 +435,7 @@ class Service:
         with self._lock:
             events = self.memory.clear()
             snapshot = self.memory.to_dict()
-            status = self._fault_status()
+            status = self.recorder.fault_status()
             send_frame = self.pacer.due(status, time.monotonic())
         self.counters.dtc_events += len(events)
         log.info("service 04: DTCs, freeze frame and monitor results cleared")
@@ -572,7 +460,7 @@ class Service:
                 else:
                     next_lost_s = now
                 with self._lock:
-                    status = self._fault_status()
+                    status = self.recorder.fault_status()
                     send_frame = self.pacer.due(status, now)
                 if send_frame:
                     self._send_fault_frame(status)
@@ -625,7 +513,7 @@ class Service:
         self._save_dtc_snapshot(snapshot)
         trims_state = None
         try:
-            with self.pipeline.model_lock:
+            with self.recorder.model_lock:
                 save_model(self.classifier, self.store.path(ADAPTED_MODEL_FILE))
                 trims = self.diagnosis.trims
                 trims_state = None if trims is None else trims.to_dict()
@@ -642,4 +530,4 @@ class Service:
     def relearn(self) -> None:
         """Forget the baseline trims (after a repair): the next samples are a new learning
         phase, during which the air-path monitors do not run."""
-        self.pipeline.relearn()
+        self.recorder.relearn()

@@ -5,6 +5,11 @@ Precedence, highest first: command-line options, environment variables ``FDI_<NA
 TOML or JSON, keys as the field names), then the defaults below. The CAN bus itself is not
 here: it is configured the python-can way (``--interface``/``--channel``/``--bitrate``,
 ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``, python-can config files).
+
+A data model only: plain values, each validated and documented here. The domain objects
+they describe (the signal map, the debouncing, the trims' learning, the ECU identity, the
+nominal engine) are built, and check themselves, in service/assembly.py, which names the
+setting when one refuses.
 """
 
 from __future__ import annotations
@@ -16,7 +21,6 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-import cantools
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
@@ -24,19 +28,11 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
-from dbc import load_engine_database
-from service.bus.sampling import SampleMode
-from service.bus.signal_map import SignalMap, SignalMapError, build_signal_map
-from service.diagnostics.memory import DebounceConfig
-from service.features.baseline import BaselineConfig
-from service.features.nominal_engine import NominalEngine
-from service.obd.ecu_view import DEFAULT_ECU_NAME, DEFAULT_VIN, EcuIdentity
-
 __all__ = [
+    "SampleModeName",
     "SensorSignal",
     "ServiceSettings",
     "SettingsError",
-    "load_sensor_database",
     "default_state_dir",
     "load_settings",
     "ENV_PREFIX",
@@ -44,8 +40,8 @@ __all__ = [
 
 ENV_PREFIX = "FDI_"
 
-_DEBOUNCE = DebounceConfig()
-_FAULT_FRAME_ID = 0x3D0  # FdiFaultStatus in dbc/engine.dbc
+SampleModeName = Literal["mean", "latest"]
+"""The values of ``service.bus.sampling.SampleMode``."""
 
 _config_file: contextvars.ContextVar[Path | None] = contextvars.ContextVar(
     "fdi_config_file", default=None
@@ -108,7 +104,6 @@ class SensorSignal(BaseModel):
 
 # ISO 15765-4 11-bit physical addressing: requests 0x7E0-0x7E7, responses request + 8.
 _OBD_REQUEST_IDS = range(0x7E0, 0x7E8)
-_OBD_RESERVED_IDS = range(0x7DF, 0x7F0)
 
 
 def _can_id(value: Any) -> Any:
@@ -119,19 +114,6 @@ def _can_id(value: Any) -> Any:
         except ValueError:
             raise ValueError(f"not a CAN ID: {value!r} (e.g. 0x7E1)") from None
     return value
-
-
-def load_sensor_database(path: Path) -> cantools.database.can.Database:
-    """The user's sensor DBC; SettingsError naming the file when it cannot be read."""
-    try:
-        db = cantools.database.load_file(str(path), strict=True)
-    except OSError as exc:
-        raise SettingsError(f"sensor DBC {path}: cannot read it: {exc.strerror}") from None
-    except Exception as exc:  # cantools raises several parse error types
-        raise SettingsError(f"sensor DBC {path}: not a valid DBC: {exc}") from None
-    if not isinstance(db, cantools.database.can.Database):
-        raise SettingsError(f"sensor DBC {path}: not a CAN database")
-    return db
 
 
 class ServiceSettings(BaseSettings):
@@ -147,8 +129,8 @@ class ServiceSettings(BaseSettings):
         default=None, description="classifier model file (default: the shipped model)"
     )
     sample_period_s: float = Field(0.5, gt=0, le=60, description="classifier sample period")
-    sample_mode: SampleMode = Field(
-        SampleMode.MEAN, description="mean of a period's frames, or the latest value"
+    sample_mode: SampleModeName = Field(
+        "mean", description="mean of a period's frames, or the latest value"
     )
     stale_timeout_s: float = Field(
         0.25, gt=0, le=60, description="a signal without a valid frame this long is stale"
@@ -164,8 +146,8 @@ class ServiceSettings(BaseSettings):
         description="classifier inputs: 'residual' (against the nominal engine, the default "
         "model) or 'raw' (the paper's four measurements); default: the model file's",
     )
-    nominal_engine: NominalEngine = Field(
-        default_factory=NominalEngine,
+    nominal_engine: dict[str, float] = Field(
+        default_factory=dict,
         description="the engine the residual front end compares with (a [fdi-service."
         "nominal_engine] table of engine-sim's EngineParameters names; default: nominal)",
     )
@@ -181,30 +163,24 @@ class ServiceSettings(BaseSettings):
     residual_threshold: float | None = Field(
         None, gt=0, lt=1, description="fault threshold r_t of eq. 11 (default: the model's)"
     )
-    pending_after_samples: int = Field(
-        _DEBOUNCE.pending_after_samples, ge=1, description="consecutive faulty samples: pending"
-    )
+    pending_after_samples: int = Field(3, ge=1, description="consecutive faulty samples: pending")
     confirmed_after_samples: int = Field(
-        _DEBOUNCE.confirmed_after_samples,
+        10,
         ge=1,
         description="consecutive faulty samples: confirmed, MIL on, permanent DTC",
     )
     passed_after_samples: int = Field(
-        _DEBOUNCE.passed_after_samples,
+        10,
         ge=1,
         description="consecutive fault-free samples that make a passing run",
     )
-    mil_off_after_passes: int = Field(
-        _DEBOUNCE.mil_off_after_passes, ge=1, description="passing runs: MIL off"
-    )
-    erase_after_passes: int = Field(
-        _DEBOUNCE.erase_after_passes, ge=1, description="passing runs: confirmed DTC aged out"
-    )
+    mil_off_after_passes: int = Field(3, ge=1, description="passing runs: MIL off")
+    erase_after_passes: int = Field(40, ge=1, description="passing runs: confirmed DTC aged out")
     save_interval_s: float = Field(30.0, gt=0, description="periodic state save (wall clock)")
     status_interval_s: float = Field(10.0, gt=0, description="status line period (wall clock)")
     fault_frame_cycle_s: float = Field(1.0, gt=0, description="FdiFaultStatus cycle time")
-    vin: str = Field(DEFAULT_VIN, description="vehicle identification number (mode 09)")
-    ecu_name: str = Field(DEFAULT_ECU_NAME, description="ECU name ACRONYM-Name (mode 09 0A)")
+    vin: str = Field("WFD0APFD000000001", description="vehicle identification number (mode 09)")
+    ecu_name: str = Field("ECM-AirPathFDI", description="ECU name ACRONYM-Name (mode 09 0A)")
     obd_request_id: int = Field(
         0x7E0,
         description="physical OBD request ID, 0x7E0-0x7E7 (default 0x7E0; 0x7DF is always served)",
@@ -252,10 +228,9 @@ class ServiceSettings(BaseSettings):
         return path
 
     @model_validator(mode="after")
-    def _check_parts(self) -> ServiceSettings:
-        # The parts validate themselves; their ValueErrors name the fields.
-        self.debounce_config()
-        self.identity()
+    def _check_pairs(self) -> ServiceSettings:
+        # Settings that only make sense together; the domain objects check the rest
+        # (service/assembly.py).
         if self.obd_response_id not in (None, self.obd_request_id + 8):
             raise ValueError(
                 f"setting obd_response_id: 0x{self.obd_response_id:X} must be the request ID "
@@ -266,68 +241,7 @@ class ServiceSettings(BaseSettings):
                 "setting sensor_dbc: needs sensor_signals, the mapping of its signals to the "
                 "classifier inputs"
             )
-        self.signal_map()
-        self.baseline_config()
         return self
-
-    def signal_map(
-        self, default_database: cantools.database.can.Database | None = None
-    ) -> SignalMap:
-        """The classifier inputs' sources (default: ``engine.dbc``, or ``default_database``).
-
-        Raises ValueError (SettingsError for an unreadable DBC) naming what is wrong.
-        """
-        if self.sensor_dbc is not None:
-            database = load_sensor_database(self.sensor_dbc)
-        else:
-            database = default_database or load_engine_database()
-        signals = (
-            None
-            if self.sensor_signals is None
-            else {name: entry.model_dump() for name, entry in self.sensor_signals.items()}
-        )
-        where = f" ({self.sensor_dbc})" if self.sensor_dbc is not None else ""
-        try:
-            mapping = build_signal_map(
-                database, signals, throttle_full_travel_deg=self.throttle_full_travel_deg
-            )
-        except SignalMapError as exc:
-            raise ValueError(f"setting sensor_signals{where}: {exc}") from None
-        clash = [f for f in mapping.frame_ids if f in _OBD_RESERVED_IDS or f == _FAULT_FRAME_ID]
-        if clash:
-            raise ValueError(
-                f"setting sensor_signals{where}: frame ID 0x{clash[0]:03X} is an OBD-II or "
-                "FdiFaultStatus ID of this service"
-            )
-        return mapping
-
-    def baseline_config(self) -> BaselineConfig:
-        """The baseline trims' learning, from these settings (times in samples)."""
-        period = self.sample_period_s
-        return BaselineConfig(
-            warmup_samples=max(1, round(self.trim_learning_s / period)),
-            time_constant_samples=max(1.0, self.trim_time_constant_s / period),
-            bound=self.trim_bound,
-        )
-
-    def obd_ids(self) -> tuple[int, int]:
-        """The physical request ID and the response ID (request + 8, ISO 15765-4)."""
-        return self.obd_request_id, self.obd_request_id + 8
-
-    def identity(self) -> EcuIdentity:
-        """Mode 09's VIN and ECU name."""
-        return EcuIdentity(vin=self.vin, ecu_name=self.ecu_name)
-
-    def debounce_config(self) -> DebounceConfig:
-        """The DTC memory's debouncing, from these settings."""
-        return DebounceConfig(
-            pending_after_samples=self.pending_after_samples,
-            confirmed_after_samples=self.confirmed_after_samples,
-            passed_after_samples=self.passed_after_samples,
-            mil_off_after_passes=self.mil_off_after_passes,
-            erase_after_passes=self.erase_after_passes,
-            sample_period_s=self.sample_period_s,
-        )
 
     @classmethod
     def settings_customise_sources(
@@ -339,18 +253,6 @@ class ServiceSettings(BaseSettings):
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         return (init_settings, env_settings, _ConfigFileSource(settings_cls))
-
-    def prepare_state_dir(self) -> Path:
-        """Create the state directory if missing; a clear error if it cannot be used."""
-        try:
-            self.state_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise SettingsError(
-                f"state directory {self.state_dir}: cannot create it: {exc.strerror}"
-            ) from None
-        if not os.access(self.state_dir, os.W_OK):
-            raise SettingsError(f"state directory {self.state_dir}: not writable")
-        return self.state_dir
 
 
 def _describe(error: dict[str, Any]) -> str:

@@ -7,22 +7,17 @@ of the *frames' own time stamps* (simulated time on a ``virtual`` bus that prese
 broadcaster's stamps, reception time on a real interface), so a simulated hour can be
 diagnosed in seconds and the result does not depend on how busy the host is.
 
-**Mean within the period, not the latest value.** The value of a signal in a sample is the
-mean of its valid values received in the period. Decimating a 50-100 Hz stream to 2 Hz by
-taking one value keeps all of the measurement noise (2 % in Sec. 5.1, drawn per frame by the
-simulator) and aliases anything faster than 1 Hz into the sample; the period mean is the
-simplest anti-alias filter, cuts white noise by the square root of the frame count (about 5
-for 25 pressure frames, 7 for 50 speed frames) and so lowers the false-alarm rate of the
-residual test (eq. 10-11), and a lost or rejected frame only shrinks the count instead of
-shifting the value. Its cost is a lag of half a period (0.25 s) in transients, small against
-the engine's settling time of several seconds (Sec. 6). ``SampleMode.LATEST`` (the value at the
-end of the period, as the paper's sampled data sets are taken) is kept for comparison.
+**Mean within the period, not the latest value**: the mean of a signal's valid values in the
+period is the simplest anti-alias filter and cuts the 2 % frame noise (Sec. 5.1) by the square
+root of the frame count, which lowers the false-alarm rate of the residual test (eq. 10-11); a
+lost frame only shrinks the count. It lags by half a period, small against the engine's
+settling time (Sec. 6). ``SampleMode.LATEST`` (the value at the period's end, as the paper's
+data sets are sampled) is kept for comparison (docs/service.md, measured).
 
-**Staleness.** A signal is stale when its last valid frame is older than ``stale_timeout_s``
-at the end of a period. Then that period yields no sample but a :class:`StaleSignals`
-outcome: the service must not classify held or partial data, and reports lost communication
-with the sensor source. When *every* frame stops, the frame time stops too; the wall-clock
-side of that is :class:`WallClockWatchdog`, driven by the service's own timer.
+**Staleness**: a signal whose last valid frame is older than ``stale_timeout_s`` at the end of
+a period makes it a :class:`StaleSignals` outcome, not a sample: held or partial data is never
+classified. When every frame stops, the frame time stops too; :class:`WallClockWatchdog` is
+the receiver's clock for that.
 """
 
 from __future__ import annotations
@@ -37,6 +32,7 @@ __all__ = [
     "SampleMode",
     "Sample",
     "StaleSignals",
+    "Outcome",
     "SampleAssembler",
     "WallClockWatchdog",
 ]
@@ -91,6 +87,10 @@ class StaleSignals:
     start_s: float
     end_s: float
     signals: tuple[str, ...]
+
+
+Outcome = Sample | StaleSignals
+"""What the sampler makes of a sample period: a sample, or why there is none."""
 
 
 @dataclass
@@ -214,6 +214,3 @@ class WallClockWatchdog:
     def expired(self, now_s: float) -> bool:
         """True when frames were seen once and none came for ``timeout_s``."""
         return self._last_s is not None and now_s - self._last_s > self.timeout_s
-
-    def silent_for_s(self, now_s: float) -> float:
-        return 0.0 if self._last_s is None else now_s - self._last_s

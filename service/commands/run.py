@@ -27,6 +27,7 @@ import can.cli
 import pydantic
 
 from dbc.reopening_bus import ReopeningBus
+from service.assembly import ServiceConfig, configure
 from service.bus.obd_server import OBD_FUNCTIONAL_ID
 from service.classifier.model_io import ModelFileError
 from service.runtime import Service, sensor_filters
@@ -151,31 +152,26 @@ def _configure_logging(args: argparse.Namespace) -> None:
             handler.setFormatter(JsonFormatter())
 
 
-def acceptance_filters(settings: ServiceSettings) -> list[can.typechecking.CanFilter] | None:
+def acceptance_filters(config: ServiceConfig) -> list[can.typechecking.CanFilter]:
     """The frames the service reads (its sensor frames, the OBD request IDs), given to the bus
     when it is opened: then the rest of the traffic never reaches this process (on SocketCAN
     the kernel drops it, on a python-can-remote bus the hub does, which ``set_filters`` on an
-    open remote bus cannot arrange). None if the settings' signal map does not resolve: the
-    service then reports that itself."""
-    try:
-        signal_map = settings.signal_map()
-    except (ValueError, SettingsError):
-        return None
-    request_id, _ = settings.obd_ids()
-    return sensor_filters((OBD_FUNCTIONAL_ID, request_id), signal_map.frame_ids)
+    open remote bus cannot arrange)."""
+    return sensor_filters((OBD_FUNCTIONAL_ID, config.request_id), config.signal_map.frame_ids)
 
 
 def run(args: argparse.Namespace) -> int:
     _configure_logging(args)
     try:
         settings = settings_from_args(args)
+        config = configure(settings)
     except SettingsError as exc:
         print(f"fdi-service run: {exc}", file=sys.stderr)
         return 2
     try:
         # Lost while running (adapter unplugged, interface deleted, hub restarted), the bus
         # is opened anew with the same options and filters: see dbc/reopening_bus.py.
-        filters = acceptance_filters(settings)
+        filters = acceptance_filters(config)
         bus = ReopeningBus(lambda: can.cli.create_bus_from_namespace(args, can_filters=filters))
     except (can.CanError, ValueError, OSError, ImportError) as exc:
         print(f"fdi-service run: cannot open the CAN bus: {exc}", file=sys.stderr)

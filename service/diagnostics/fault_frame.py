@@ -1,11 +1,15 @@
 """The content of the ``FdiFaultStatus`` frame (0x3D0) and when to send it (pure).
 
 The frame is modelled on a J1939 DM1: the lamp, the most recent active DTC with its status,
-and the classifier's current verdict (fault type, Table 1 state, size, unknown-input and
-lost-communication flags). It is sent on change and at its cycle time (1000 ms,
-``GenMsgSendType`` ``CyclicAndOnChange`` in the DBC). "Change" means a change of any field but
-the fault size: the size estimate moves a little with every sample, and a frame at every
-sample would make the on-change rule a 2 Hz cycle; the size rides along in every frame.
+and what the monitors say of the current sample (fault type, Table 1 state, size, unknown-input
+and lost-communication flags). While the monitors do not run (the trims' learning phase, a
+transient) it names no fault family: ``FaultType`` says ``NotReady`` or ``NotSteady``, the
+state is not available and the size 0, so that "not ready" reads apart from "no fault".
+
+It is sent on change and at its cycle time (1000 ms, ``GenMsgSendType`` ``CyclicAndOnChange``
+in the DBC). "Change" means a change of any field but the fault size: the size estimate moves
+a little with every sample, and a frame at every sample would make the on-change rule a 2 Hz
+cycle; the size rides along in every frame.
 """
 
 from __future__ import annotations
@@ -58,6 +62,10 @@ class FaultType(enum.IntEnum):
     MANIFOLD_PRESSURE_SENSOR = 4
     UNKNOWN = 5
     COMMUNICATION_LOST = 6
+    NOT_READY = 7
+    """The monitors are not ready: the baseline trims' learning phase."""
+    NOT_STEADY = 8
+    """The monitors wait for quasi-steady conditions (a transient)."""
 
 
 _FAMILY_FAULT_TYPE = {
@@ -105,12 +113,16 @@ def fault_status(
     *,
     communication_lost: bool,
     size_percent: float | None = None,
+    ready: bool = True,
+    steady: bool = True,
 ) -> FaultStatus:
     """The frame's content from the latest diagnosis and the DTC memory; ``size_percent``
-    is the reported fault size (default: the classifier's estimate).
+    is the reported fault size (default: the classifier's estimate), ``ready`` and ``steady``
+    whether the monitors ran on that sample (``DiagnosisStep.ready`` / ``.steady``).
 
     ``diagnosis`` is None before the first classified sample. While communication is lost the
-    classifier's fields say so (type 6, state not available), whatever the last diagnosis was.
+    classifier's fields say so (type 6, state not available), whatever the last diagnosis was;
+    an unknown input says type 5; while the monitors do not run, type 7 or 8 and no state.
     """
     record = memory.most_recent_stored()
     if record is None:
@@ -130,6 +142,8 @@ def fault_status(
         return replace(frame, fault_type=FaultType.COMMUNICATION_LOST, sensor_comm_lost=True)
     if diagnosis is None:
         return frame
+    if not diagnosis.unknown and not (ready and steady):
+        return replace(frame, fault_type=FaultType.NOT_STEADY if ready else FaultType.NOT_READY)
     size = diagnosis.size_estimate_percent if size_percent is None else size_percent
     return replace(
         frame,

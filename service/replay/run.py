@@ -1,9 +1,9 @@
 """Diagnose a recorded drive: the frames of a CAN log through the live service's pipeline.
 
-The frames go, in file order, through the same stages as on the bus
-(:class:`service.pipeline.DiagnosisPipeline`: checks, the settings' signal map, the sampler
-on the log's time stamps, the classifier with on-line adaptation) into a fresh DTC memory,
-as fast as the machine goes. The classifier starts from the base model (``--model`` or the
+The frames go, in file order, through the parts the live service is built from
+(service/assembly.py: checks, the settings' signal map, the sampler on the log's time stamps,
+the classifier with on-line adaptation, the period recorder) into a fresh DTC memory, as fast
+as the machine goes. The classifier starts from the base model (``--model`` or the
 shipped one), never from a live state directory, and nothing is written but the report.
 What is not a mapped sensor frame (OBD traffic, other ECUs) is counted as ignored; broken
 frames are counted by reason; records the log reader cannot parse are counted and skipped;
@@ -17,18 +17,18 @@ from __future__ import annotations
 import logging
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import can
 from tqdm import tqdm
 
-from dbc import load_engine_database
-from dbc.codec import FrameCodec
+from service.assembly import assemble
 from service.bus.frame_time import stamp_text
-from service.bus.sampling import Sample
-from service.diagnostics.memory import DtcEvent, DtcEventKind, DtcMemory
-from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
+from service.bus.sampling import Outcome, Sample
+from service.diagnostics.memory import DtcEvent, DtcEventKind
+from service.recorder import Period
 from service.replay.log_source import LogCounters, file_size, read_log
 from service.replay.report import (
     NO_SAMPLE,
@@ -37,7 +37,6 @@ from service.replay.report import (
     SamplePoint,
     TimelineEvent,
 )
-from service.runtime import engine_diagnosis, load_classifier
 from service.settings import ServiceSettings
 
 __all__ = ["ReplayCounters", "replay_log"]
@@ -71,21 +70,14 @@ class _Replay:
     """One log's replay: the pipeline, the DTC memory and what the report collects."""
 
     def __init__(self, settings: ServiceSettings) -> None:
-        codec = FrameCodec(load_engine_database())
-        signal_map, sensor_codec = sensor_codec_for(settings, codec)
-        classifier, self.model_origin = load_classifier(settings, None)
-        self.memory = DtcMemory(settings.debounce_config())
-        self.period_s = settings.sample_period_s
         self.counters = ReplayCounters()
         self._outcomes: list[Outcome] = []
-        self.pipeline = DiagnosisPipeline(
-            settings,
-            sensor_codec,
-            signal_map,
-            engine_diagnosis(classifier, settings, None),  # trims learnt from the log's start
-            self.counters,
-            self._outcomes.append,
-        )
+        # No state store: the base model, and trims learnt from the log's start.
+        parts = assemble(settings, self.counters, self._outcomes.append)
+        self.model_origin = parts.model_origin
+        self.pipeline = parts.pipeline
+        self.recorder = parts.recorder
+        self.memory = parts.memory
         self.events: list[TimelineEvent] = []
         self.samples: list[SamplePoint] = []
         self.last_end_s = -math.inf
@@ -97,24 +89,14 @@ class _Replay:
         self._outcomes.clear()
 
     def _period(self, outcome: Outcome) -> None:
-        if isinstance(outcome, Sample):
-            period = self.pipeline.classify(outcome)
-            if period is None:
-                return
-            self._note(period, self.memory.record(period.verdict, period.live))
-            return
-        if not self.samples or self.samples[-1].inputs is not None:
+        if not isinstance(outcome, Sample) and (
+            not self.samples or self.samples[-1].inputs is not None
+        ):
             self.counters.gaps += 1
-        # The sampler gives one outcome for a run of periods without frames; live, the
-        # wall-clock watchdog adds a lost-communication period for each. A log's only clock
-        # is its stamps: each period of the gap counts, as the watchdog would have.
-        periods = max(1, round((outcome.end_s - outcome.start_s) / self.period_s))
-        for index in range(1, periods + 1):
-            end_s = min(outcome.end_s, outcome.start_s + index * self.period_s)
-            period = self.pipeline.without_sample(end_s)
-            self._note(period, self.memory.record(period.verdict, period.live))
+        for period in self.recorder.periods(outcome, every_gap_period=True):
+            self._note(period, self.recorder.record(period))
 
-    def _note(self, period: Period, events: list[DtcEvent]) -> None:
+    def _note(self, period: Period, events: tuple[DtcEvent, ...]) -> None:
         diagnosis = period.diagnosis
         if period.sample is None or diagnosis is None:
             state, size = NO_SAMPLE, None
@@ -132,7 +114,7 @@ class _Replay:
         self.last_end_s = max(self.last_end_s, period.end_s)
         self._events(period.end_s, events)
 
-    def _events(self, t_s: float, events: list[DtcEvent]) -> None:
+    def _events(self, t_s: float, events: Sequence[DtcEvent]) -> None:
         self.counters.dtc_events += len(events)
         for event in events:
             code = event.dtc.code if event.dtc else None

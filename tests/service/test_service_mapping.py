@@ -28,6 +28,7 @@ import pytest
 
 from scantool.cli import main as obd_scan
 from scantool.command import ExitCode
+from service.assembly import configure
 from service.bus.signal_map import CLASSIFIER_INPUTS
 from service.runtime import SampleReport, Service
 from service.settings import SettingsError, load_settings
@@ -335,13 +336,14 @@ GOOD = {
 def test_a_bad_mapping_names_what_is_wrong(tmp_path, change, message) -> None:
     signals = {**GOOD, **change}
     signals = {k: v for k, v in signals.items() if v is not None}
+    settings = load_settings(
+        sensor_dbc=write_dbc(tmp_path),
+        sensor_signals=signals,
+        throttle_full_travel_deg=THROTTLE_TRAVEL_DEG,
+        state_dir=tmp_path,
+    )
     with pytest.raises(SettingsError) as error:
-        load_settings(
-            sensor_dbc=write_dbc(tmp_path),
-            sensor_signals=signals,
-            throttle_full_travel_deg=THROTTLE_TRAVEL_DEG,
-            state_dir=tmp_path,
-        )
+        configure(settings)
     assert message in str(error.value)
     assert "sensor_signals" in str(error.value)
 
@@ -349,12 +351,15 @@ def test_a_bad_mapping_names_what_is_wrong(tmp_path, change, message) -> None:
 def test_percent_throttle_needs_the_travel_and_a_dbc_needs_a_mapping(tmp_path) -> None:
     dbc = write_dbc(tmp_path)
     with pytest.raises(SettingsError, match="'percent' needs throttle_full_travel_deg"):
-        load_settings(sensor_dbc=dbc, sensor_signals=GOOD, state_dir=tmp_path)
+        configure(load_settings(sensor_dbc=dbc, sensor_signals=GOOD, state_dir=tmp_path))
     with pytest.raises(SettingsError, match="sensor_dbc: needs sensor_signals"):
         load_settings(sensor_dbc=dbc, state_dir=tmp_path)
     (tmp_path / "broken.dbc").write_text('VERSION ""\nBO_ abc X: 8 Y\n')
+    broken = load_settings(
+        sensor_dbc=tmp_path / "broken.dbc", sensor_signals=GOOD, state_dir=tmp_path
+    )
     with pytest.raises(SettingsError, match=r"sensor DBC .*broken.dbc: not a valid DBC"):
-        load_settings(sensor_dbc=tmp_path / "broken.dbc", sensor_signals=GOOD, state_dir=tmp_path)
+        configure(broken)
 
 
 @pytest.mark.parametrize(
@@ -375,5 +380,7 @@ def test_obd_ids_follow_iso_15765_4(tmp_path, ids, message) -> None:
 
 
 def test_obd_ids_default_and_second_ecu(tmp_path) -> None:
-    assert load_settings(state_dir=tmp_path).obd_ids() == (0x7E0, 0x7E8)
-    assert load_settings(state_dir=tmp_path, obd_request_id="0x7E7").obd_ids() == (0x7E7, 0x7EF)
+    default = configure(load_settings(state_dir=tmp_path))
+    second = configure(load_settings(state_dir=tmp_path, obd_request_id="0x7E7"))
+    assert (default.request_id, default.response_id) == (0x7E0, 0x7E8)
+    assert (second.request_id, second.response_id) == (0x7E7, 0x7EF)

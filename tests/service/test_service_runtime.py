@@ -26,9 +26,10 @@ from dbc.codec import FrameCodec, frame_checksum
 from dbc.states import FaultFamily
 from scantool.client import ObdClient
 from scantool.monitors import decode_test_results
+from service.assembly import ADAPTED_MODEL_FILE
 from service.classifier.model_io import default_model_path, load_model, save_model
 from service.diagnostics.memory import DtcEventKind
-from service.runtime import ADAPTED_MODEL_FILE, SampleReport, Service
+from service.runtime import SampleReport, Service
 from service.settings import load_settings
 from service.state_store import DTC_MEMORY_FILE
 from simulator.broadcast import SensorBroadcaster

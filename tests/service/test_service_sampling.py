@@ -10,6 +10,7 @@ import pytest
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
+from service.assembly import configure, prepare_state_dir
 from service.bus.frames_rx import RateLimitedLog, SensorFrameListener
 from service.bus.sampling import (
     Sample,
@@ -133,7 +134,7 @@ def test_settings_errors_name_the_setting(tmp_path):
     with pytest.raises(SettingsError, match="sample_period_s .*--sample-period-s"):
         load_settings(sample_period_s=0)
     with pytest.raises(SettingsError, match="VIN never contains I, O or Q"):
-        load_settings(vin="1HGCM82633A00435I")
+        configure(load_settings(vin="1HGCM82633A00435I"))
     bad_file = tmp_path / "fdi.toml"
     bad_file.write_text("pending_after_samples = [\n")
     with pytest.raises(SettingsError, match=str(bad_file)):
@@ -152,7 +153,7 @@ def test_environment_overrides_the_file_and_cli_overrides_both(tmp_path, monkeyp
     assert (settings.stale_timeout_s, settings.erase_after_passes) == (0.3, 7)
     assert load_settings(config_file=config, stale_timeout_s=0.2).stale_timeout_s == 0.2
     state = tmp_path / "a" / "b"
-    assert load_settings(state_dir=state).prepare_state_dir().is_dir()
+    assert prepare_state_dir(load_settings(state_dir=state)).is_dir()
 
 
 def test_a_jump_of_the_stamps_gives_one_stale_outcome():
