@@ -2,11 +2,13 @@
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
-from dbc.states import FaultFamily
+from dbc.states import STATES, FaultFamily, state_by_slug
+from service.classifier.online import Diagnosis
 from service.diagnostics.fault_frame import (
     FAULT_FRAME,
     DtcStatus,
@@ -54,3 +56,37 @@ def test_sent_on_change_but_not_for_the_size_alone_and_every_cycle():
     assert pacer.due(replace(status, classifier_state=13), 1.5)
     with pytest.raises(ValueError, match="cycle time"):
         FaultFramePacer(cycle_s=0)
+
+
+@pytest.mark.parametrize(
+    ("ready", "steady", "expected"),
+    [
+        (False, True, ("NotReady", "NotAvailable")),
+        (False, False, ("NotReady", "NotAvailable")),
+        (True, False, ("NotSteady", "NotAvailable")),
+        (True, True, ("IntakeLeak", "Leakage 10%")),
+    ],
+)
+def test_no_fault_family_while_the_monitors_do_not_run(ready, steady, expected):
+    """The classifier names a leak; the frame names it only when the monitors ran on the
+    sample, and says why not otherwise, as the DBC's value table reads it."""
+    state = state_by_slug("leak-10")
+    leak = Diagnosis(
+        state=state.index,
+        family=state.family,
+        size_percent=state.size_percent,
+        size_estimate_percent=10.0,
+        outputs=np.zeros(len(STATES)),
+        residuals=np.zeros(len(STATES)),
+        fired=True,
+        unknown=False,
+    )
+    status = fault_status(
+        leak, DtcMemory(), communication_lost=False, size_percent=9.6, ready=ready, steady=steady
+    )
+    decoded = CODEC.database.decode_message(
+        FAULT_FRAME, CODEC.encode(FAULT_FRAME, status.signals(), 0), decode_choices=True
+    )
+    assert (str(decoded["FaultType"]), str(decoded["ClassifierState"])) == expected
+    assert decoded["FaultSize"] == pytest.approx(9.6 if ready and steady else 0.0)
+    assert decoded["UnknownInput"] == 0

@@ -28,12 +28,15 @@ from scantool.client import ObdClient
 from scantool.monitors import decode_test_results
 from service.assembly import ADAPTED_MODEL_FILE
 from service.classifier.model_io import default_model_path, load_model, save_model
+from service.diagnostics.fault_frame import CLASSIFIER_STATE_NOT_AVAILABLE, FaultType
 from service.diagnostics.memory import DtcEventKind
 from service.runtime import SampleReport, Service
 from service.settings import load_settings
 from service.state_store import DTC_MEMORY_FILE
 from simulator.broadcast import SensorBroadcaster
+from simulator.engines import production_batch
 from simulator.faults import parse_fault
+from simulator.params import EngineParameters
 from simulator.simulation import EngineSimulation
 
 CODEC = FrameCodec(load_engine_database())
@@ -46,7 +49,14 @@ PRESSURE_FAULT = "pressure-sensor:1.2@5"
 class Rig:
     """Simulator + service on one virtual channel; ``run_until`` advances simulated time."""
 
-    def __init__(self, state_dir: Path, faults: str = "", seed: int = 1, **settings: object):
+    def __init__(
+        self,
+        state_dir: Path,
+        faults: str = "",
+        seed: int = 1,
+        params: EngineParameters | None = None,
+        **settings: object,
+    ):
         self.channel = f"svc-{uuid.uuid4().hex[:10]}"
         self.engine_bus = can.Bus(
             interface="virtual", channel=self.channel, preserve_timestamps=True
@@ -58,6 +68,7 @@ class Rig:
         self.reports: list[SampleReport] = []
         self.service.add_observer(self.reports.append)
         simulation = EngineSimulation(
+            params,
             faults=[parse_fault(f) for f in faults.split(",") if f],
             noise_fraction=0.02,
             seed=seed,
@@ -198,6 +209,52 @@ def test_fault_frame_tells_mil_dtc_type_state_and_size(rigs, tmp_path):
     assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:], strict=False))
     # on change: no fault -> fault -> pending -> confirmed at least
     assert len({(f["DtcStatus"], f["ClassifierState"]) for f in frames}) >= 3
+
+
+def test_fault_frame_names_no_family_while_the_monitors_do_not_run(rigs, tmp_path):
+    """A healthy engine off nominal within its production tolerances: during the trims'
+    learning phase (10 s) the frame says NotReady with no state and no size, never a fault
+    family; once the trims are learnt, at a steady operating point, no fault."""
+    engine = production_batch(5, seed=2027)[0]
+    rig = make_rig(rigs, tmp_path, params=engine)
+    statuses = []  # what each period's fault frame carries, by the period's end
+    rig.service.add_observer(
+        lambda r: statuses.append((r.end_s, rig.service.recorder.fault_status()))
+    )
+    frames: list[dict[str, float]] = []
+    reader = can.Bus(interface="virtual", channel=rig.channel)
+    notifier = can.Notifier(
+        reader,
+        [
+            lambda m: (
+                frames.append(CODEC.decode(m.arbitration_id, bytes(m.data)))
+                if m.arbitration_id == 0x3D0
+                else None
+            )
+        ],
+    )
+    try:
+        rig.run_until(20.0)
+    finally:
+        notifier.stop()
+        reader.shutdown()
+    learning = [status for end_s, status in statuses if end_s <= 9.5]
+    assert len(learning) == 19
+    for status in learning:
+        assert status.fault_type is FaultType.NOT_READY, status
+        assert status.classifier_state == CLASSIFIER_STATE_NOT_AVAILABLE
+        assert (status.fault_size_percent, status.unknown_input) == (0.0, False)
+    assert statuses[-1][1].fault_type is FaultType.NONE
+    assert statuses[-1][1].classifier_state == 0
+    families = (
+        FaultType.INTAKE_LEAK,
+        FaultType.EGR_STUCK,
+        FaultType.MANIFOLD_TEMPERATURE_SENSOR,
+        FaultType.MANIFOLD_PRESSURE_SENSOR,
+    )
+    sent = {FaultType(int(f["FaultType"])) for f in frames}
+    assert FaultType.NOT_READY in sent and not sent & set(families), sent
+    assert rig.service.memory.pending_dtcs() == []
 
 
 def test_mode_04_clears_all_but_the_permanent_dtc(rigs, tmp_path):
