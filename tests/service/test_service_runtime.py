@@ -118,6 +118,28 @@ def scan_client(rig: Rig) -> Iterator[ObdClient]:
         bus.shutdown()
 
 
+@contextlib.contextmanager
+def fault_frames(rig: Rig) -> Iterator[list[dict[str, float]]]:
+    """The service's FdiFaultStatus frames, decoded, as a node of their own receives them."""
+    frames: list[dict[str, float]] = []
+    reader = can.Bus(interface="virtual", channel=rig.channel)
+    notifier = can.Notifier(
+        reader,
+        [
+            lambda m: (
+                frames.append(CODEC.decode(m.arbitration_id, bytes(m.data)))
+                if m.arbitration_id == 0x3D0
+                else None
+            )
+        ],
+    )
+    try:
+        yield frames
+    finally:
+        notifier.stop()
+        reader.shutdown()
+
+
 def ask(client: ObdClient, payload: bytes, functional: bool = False) -> bytes | None:
     answers = client.request(payload, ecu=None if functional else ECU)
     return answers[0].payload if answers else None
@@ -182,24 +204,9 @@ def test_no_dtc_in_a_fault_free_run(rigs, tmp_path):
 
 def test_fault_frame_tells_mil_dtc_type_state_and_size(rigs, tmp_path):
     rig = make_rig(rigs, tmp_path, PRESSURE_FAULT)
-    frames: list[dict[str, float]] = []
-    reader = can.Bus(interface="virtual", channel=rig.channel)
-    notifier = can.Notifier(
-        reader,
-        [
-            lambda m: (
-                frames.append(CODEC.decode(m.arbitration_id, bytes(m.data)))
-                if m.arbitration_id == 0x3D0
-                else None
-            )
-        ],
-    )
-    try:
+    with fault_frames(rig) as frames:
         rig.run_until(20.0)
         rig.service.wait_for_sample(20.0)
-    finally:
-        notifier.stop()
-        reader.shutdown()
     last = frames[-1]
     assert (last["MilStatus"], last["DtcStatus"], last["ActiveDtc"]) == (1, 2, 0x0106)
     assert (last["FaultType"], last["ClassifierState"]) == (4, 13)  # pressure, 20 % over
@@ -221,23 +228,8 @@ def test_fault_frame_names_no_family_while_the_monitors_do_not_run(rigs, tmp_pat
     rig.service.add_observer(
         lambda r: statuses.append((r.end_s, rig.service.recorder.fault_status()))
     )
-    frames: list[dict[str, float]] = []
-    reader = can.Bus(interface="virtual", channel=rig.channel)
-    notifier = can.Notifier(
-        reader,
-        [
-            lambda m: (
-                frames.append(CODEC.decode(m.arbitration_id, bytes(m.data)))
-                if m.arbitration_id == 0x3D0
-                else None
-            )
-        ],
-    )
-    try:
+    with fault_frames(rig) as frames:
         rig.run_until(20.0)
-    finally:
-        notifier.stop()
-        reader.shutdown()
     learning = [status for end_s, status in statuses if end_s <= 9.5]
     assert len(learning) == 19
     for status in learning:
