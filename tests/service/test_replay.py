@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import tempfile
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -283,3 +284,63 @@ def test_progress_bar_runs_to_the_file_size(
     final = [line for line in bar if line.startswith(f"drive{suffix}: 100%")]
     assert final, bar[-3:]
     assert f"{size_kb:.0f}k" in final[-1] or f"{size_kb:.1f}k" in final[-1], final[-1]
+
+
+def test_the_replay_and_the_live_service_fed_the_same_frames_agree_exactly(drive: Drive) -> None:
+    """The frames of a recorded log, sent on a ``virtual`` bus with their stamps to the real
+    service (watchdog off: the log's time is simulated), and the same log replayed: the same
+    samples (period ends, inputs, decided state), the same DTC events at the same engine
+    time, the same DTC memory at the end. Both are built by service/assembly.py; this shows
+    that the threads and the bus add nothing and lose nothing. (A gap in the frames is where
+    they would part: live, its stale outcome is one period and the wall-clock watchdog adds
+    the others; the replay, whose only clock is the stamps, counts each period of it.)"""
+    log = drive.logs[".blf"]
+    channel = f"equivalence-{uuid.uuid4().hex[:8]}"
+    sender = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    service_bus = can.Bus(interface="virtual", channel=channel)
+    with tempfile.TemporaryDirectory() as state:
+        service = Service(service_bus, load_settings(state_dir=state, watchdog_timeout_s=0.0))
+        reports: list[SampleReport] = []
+        service.add_observer(reports.append)
+        service.start()
+        try:
+            last_s = 0.0
+            for msg in can.LogReader(log):
+                sender.send(msg)
+                last_s = msg.timestamp
+            assert service.wait_for_sample(math.floor(last_s / 0.5) * 0.5, timeout_s=30.0)
+        finally:
+            service.stop()
+            sender.shutdown()
+            service_bus.shutdown()
+    replay = replay_log(log, load_settings(state_dir=Path(".")))
+
+    def state(report: SampleReport) -> str:
+        diagnosis = report.diagnosis
+        if report.sample is None or diagnosis is None:
+            return "no sample"
+        return "unknown" if diagnosis.unknown else diagnosis.family.value
+
+    live_samples = [
+        (r.end_s, None if r.sample is None else r.sample.x_raw, state(r)) for r in reports
+    ]
+    replayed_samples = [(s.t_s, s.inputs, s.state) for s in replay.samples]
+    assert len(live_samples) == replay.counters["samples"] > 50
+    assert live_samples == replayed_samples
+    live_events = [
+        (r.end_s, e.kind.value, e.dtc.code if e.dtc else None) for r in reports for e in r.events
+    ]
+    replayed_events = [(e.t_s, e.kind, e.code) for e in replay.events]
+    assert ("confirmed", "P0106") in [(kind, code) for _, kind, code in live_events]
+    # The replay goes on to end the operation cycle, as the service's stop does (unobserved).
+    assert replayed_events[: len(live_events)] == live_events
+    memory = service.memory
+    assert replay.dtcs == {
+        "confirmed": [d.code for d in memory.confirmed_dtcs()],
+        "pending": [d.code for d in memory.pending_dtcs()],
+        "permanent": [d.code for d in memory.permanent_dtcs()],
+    }
+    assert service.counters.samples == replay.counters["samples"]
+    assert service.counters.dtc_events == replay.counters["dtc_events"] - (
+        len(replayed_events) - len(live_events)
+    )
