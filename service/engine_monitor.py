@@ -1,31 +1,22 @@
 """One engine's diagnosis, sample by sample: front end, classifier, size, verdict (pure).
 
-:class:`EngineDiagnosis` is what the service runs on every sample (``service.runtime``) and
-what the benchmarks and the log replay run: the same object, no bus, no threads, no files.
+:class:`EngineDiagnosis` is what the service, the replay and the benchmarks run on every
+sample (through service/recorder.py): no bus, no threads, no files.
 
 - ``features = "raw"``: the paper's classifier on the four raw measurements (Fig. 3, Sec. 5.1
-  normalisation), its size estimate interpolated between the Table 1 sizes of the decided
-  family's outputs.
-- ``features = "residual"``: the measurements become the residuals of
-  ``service.features.residuals`` against the service's nominal engine, less the engine's
-  learnt baseline trims (``service.features.baseline``), and the same classifier (Gaussian
-  RBF, eq. 5-12) decides on them. The fault size comes from the residual of the decided
-  family (:func:`residual_size_percent`), averaged over the last ``SIZE_WINDOW`` samples that
-  decided that family: the residuals measure the size directly, at any size, where the
-  network's outputs only interpolate between the four trained ones (docs/diagnosis.md,
-  departures).
+  normalisation), its size interpolated between the Table 1 sizes of the decided family.
+- ``features = "residual"``: the residuals of ``service.features.residuals``, less the
+  engine's learnt baseline trims, into the same classifier (Gaussian RBF, eq. 5-12); the size
+  from the decided family's residual (:func:`residual_size_percent`), averaged over the last
+  :data:`SIZE_WINDOW` samples that decided it (docs/diagnosis.md, departures).
 
-The verdict for DTC memory (``service.diagnostics.verdict.verdict_for``) is *unknown* (the
-monitors do not run) for an input unlike anything trained, for every sample of the trims'
-learning phase (a production ECU reports its monitors "not complete" until its adaptations
-are learnt), and, with residual features, unless the residuals moved by less than
-:data:`STEADY_LIMITS` at each of the last :data:`STEADY_SAMPLES` samples: the enable
-condition of an OBD monitor that runs only in quasi-steady conditions. A period mean across
-a fast transient mixes operating points and the manifold's own thermal and filling dynamics,
-which the quasi-static nominal engine leaves out; and for a second or two after a leak
-starts, its lost torque has not yet slowed the engine, so it looks like a pressure sensor
-reading low. After the learning phase, a trim held at its bound fails the adaptation monitor
-(P1110).
+The monitors do not run (the verdict is *unknown*) for an input unlike anything trained,
+during the trims' learning phase (``DiagnosisStep.ready``), and, with residual features,
+until the residuals have moved less than :data:`STEADY_LIMITS` for :data:`STEADY_SAMPLES`
+samples (``DiagnosisStep.steady``): the quasi-steady enable condition, since a period mean
+across a transient mixes operating points the quasi-static nominal engine cannot follow
+(docs/diagnosis.md, enable condition).
+After the learning phase a trim held at its bound fails the adaptation monitor (P1110).
 """
 
 from __future__ import annotations

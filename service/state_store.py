@@ -2,9 +2,9 @@
 
 Every write goes to a temporary file in the same directory, is flushed and fsync'ed, then
 ``os.replace``'d over the old file and the directory is fsync'ed, so that a kill -9 or a power
-cut at any moment leaves either the old or the new file, never a mixture. The DTC memory is
-written on every status change (:func:`save_dtc_memory` when ``DtcMemory.record`` returns
-events), so no confirmed DTC is lost.
+cut at any moment leaves either the old or the new file, never a mixture. The service writes
+the DTC memory (:data:`DTC_MEMORY_FILE`) whenever ``DtcMemory.record`` returns events, so no
+confirmed DTC is lost.
 
 A file that cannot be read back (truncated, not JSON, wrong version, bad content) is reported by
 name in the log and in :attr:`StateStore.set_aside`, renamed to ``NAME.corrupt-<UTC time>`` so
@@ -154,8 +154,6 @@ class StateStore:
             target.name,
         )
         return target
-
-    _set_aside = quarantine  # the name service/runtime.py first used
 
     # --- the DTC memory ------------------------------------------------------------------
 

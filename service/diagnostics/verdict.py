@@ -1,10 +1,11 @@
 """From one sample period to what the DTC memory records: the verdict and the live values.
 
-Pure functions, apart from the service's threads and locks (service/runtime.py calls them).
-The verdict mapping (docs/obd.md, the monitors): an input unlike any trained state leaves
-every monitor *not run*; the no-fault state passes them; a fault state fails the monitor of
-its family with the classifier's continuous size estimate; no sample at all (stale or silent
-sensor frames) is lost communication.
+Pure functions: service/engine_monitor.py makes the verdict of each classified sample,
+service/recorder.py the live values of its period. The verdict mapping (docs/obd.md, the
+monitors): an input unlike any trained state leaves every monitor *not run*; the no-fault
+state passes them; a fault state fails the monitor of its family with the classifier's
+continuous size estimate; no sample at all (stale or silent sensor frames) is lost
+communication.
 """
 
 from __future__ import annotations

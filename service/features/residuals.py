@@ -1,34 +1,25 @@
 """The diagnosis front end: residuals of the measurements against the nominal engine.
 
-The paper's classifier takes the four raw measurements (Fig. 3), which move with the operating
-point far more than with a fault (30 -> 34 deg moves p_i by about 5 sigma of the 2 % noise, a
-5 % leak by about 1 sigma), so it is right only where it was trained. The residual front end
-gives the same classifier four inputs that are close to zero on a healthy engine at *any*
-operating point and that each fault moves in its own way, from the four measured signals
-alone (throttle alpha, manifold pressure p, manifold temperature T, speed n) and the service's
+The raw measurements (Fig. 3) move with the operating point far more than with a fault (30 ->
+34 deg moves p by about 5 sigma of the 2 % noise, a 5 % leak by about 1 sigma), so the
+paper's classifier is right only where it was trained. These four residuals are close to
+zero on a healthy engine at any operating point, and each fault moves them its own way, from
+the four measured signals (throttle alpha, pressure p, temperature T, speed n) and the
 nominal engine (``service.features.nominal_engine``):
 
-- ``pressure``    r_p = p / p_ss(alpha, n) - 1: the manifold's mass balance (eq. 1 at
-  equilibrium, healthy EGR, nominal T) at the measured throttle and speed. A pressure sensor
-  reading k times the truth gives k - 1 at every operating point; a leak or a closed EGR
-  valve lowers the true pressure.
-- ``temperature`` r_T = T / T_mix - 1: the manifold temperature against the nominal mixing
-  temperature of air and EGR (eq. 1-2 at equilibrium). A temperature sensor factor k gives
-  k - 1; EGR stuck closed cools the manifold (-2.2 % at 25 % closed, -10 % fully closed).
-- ``air_flow``    r_m = 1 - m_port(p, T, n) / ((1 + e) m_at(alpha, p)): the share of the
-  modelled inflow that does not reach the cylinders, from the measured values. A leak of
-  fraction l gives l at every operating point (eq. 4); EGR stuck closed by c gives
-  c e / (1 + e); sensor faults give their own operating-point-dependent values.
-- ``speed``       r_n = n / n_model - 1: the nominal engine's crankshaft (eq. 3, manifold at
-  equilibrium, nominal load) fed the measured throttle, integrated from sample to sample
-  (a parallel model started at the measured speed). A leak or an EGR fault changes the
-  torque the throttle gives; a sensor fault does not. It is the only input that separates a
-  leak from a pressure sensor reading low at the same r_p and r_m, and the only one a load
-  change moves (-3 to -6 % at +20 % load).
+- ``pressure``    r_p = p / p_ss(alpha, n) - 1, the manifold's mass balance at equilibrium
+  (eq. 1): a pressure sensor factor k gives k - 1; a leak or a closed EGR valve lowers it;
+- ``temperature`` r_T = T / T_mix - 1, against the mixing temperature of air and EGR
+  (eq. 1-2 at equilibrium): a temperature sensor factor k gives k - 1; EGR closed cools it;
+- ``air_flow``    r_m = 1 - m_port(p, T, n) / ((1 + e) m_at(alpha, p)), the share of the
+  modelled inflow that does not reach the cylinders: a leak of fraction l gives l (eq. 4);
+- ``speed``       r_n = n / n_model - 1, against the crankshaft model (eq. 3) fed the
+  measured throttle from sample to sample: it separates a leak from a pressure sensor reading
+  low, and is the one a load change moves.
 
-All four are ratios, so they hold across operating points; what stays of an engine's own
-offsets (production spread, ageing) the baseline trims remove. Each method works on one
-sample (shape ``(4,)``) or on a batch of engines (``(N, 4)``), one row per engine.
+All four are ratios; what stays of an engine's own offsets the baseline trims remove
+(docs/diagnosis.md has the derivations and figures). Each method takes one sample (shape
+``(4,)``) or one row per engine (``(N, 4)``).
 """
 
 from __future__ import annotations
@@ -70,8 +61,6 @@ class ResidualFrontEnd:
             raise ValueError(f"period_s={self.period_s} must be > 0")
         if self.substeps < 1:
             raise ValueError(f"substeps={self.substeps} must be >= 1")
-
-    names = RESIDUALS
 
     def reset(self) -> None:
         """Restart the speed model at the next sample's measured speed (after a gap)."""
