@@ -1,5 +1,7 @@
 """The package layout's rules, checked on the source: the bus contract at the bottom, no
-simulator or scan tool in the service outside ``demo`` and ``train``, no import cycle."""
+simulator or scan tool in the service outside ``demo`` and ``train``, the service's layers
+(rooms, the parts that combine them, the assembly, the programs, the commands) imported only
+downwards, the settings a data model that imports no room, no import cycle."""
 
 from __future__ import annotations
 
@@ -17,6 +19,27 @@ PACKAGES = ("dbc", "simulator", "service", "scantool")
 # three programs in one process, training builds the simulator's data sets.
 MAY_IMPORT_SIMULATOR = {"service.commands.demo", "service.commands.train"}
 MAY_IMPORT_SCANTOOL = {"service.commands.demo"}
+# The service's layers, bottom up; a module imports its own layer and those below (and dbc).
+SERVICE_LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    (
+        "rooms",
+        (
+            "service.bus",
+            "service.classifier",
+            "service.diagnostics",
+            "service.features",
+            "service.obd",
+            "service.settings",
+        ),
+    ),
+    (
+        "parts",
+        ("service.engine_monitor", "service.pipeline", "service.recorder", "service.state_store"),
+    ),
+    ("assembly", ("service.assembly",)),
+    ("programs", ("service.runtime", "service.replay")),
+    ("commands", ("service.commands", "service.cli")),
+)
 
 
 def _module_name(path: Path) -> str:
@@ -36,7 +59,8 @@ MODULES = _modules()
 
 
 def imports_of(module: str) -> set[str]:
-    """The project modules ``module`` imports anywhere in its body (lazy imports included)."""
+    """The project modules ``module`` imports anywhere in its body (lazy imports and
+    ``TYPE_CHECKING`` ones included)."""
     found: set[str] = set()
     for node in ast.walk(ast.parse(MODULES[module].read_text(), str(MODULES[module]))):
         if isinstance(node, ast.Import):
@@ -86,6 +110,58 @@ def test_only_demo_and_train_import_simulator_or_scantool_in_the_service() -> No
         if "scantool" in tops and module not in MAY_IMPORT_SCANTOOL:
             offenders.append(f"{module} imports scantool")
     assert offenders == []
+
+
+def _layer(module: str) -> int:
+    """The index of ``module``'s service layer (by its longest matching prefix)."""
+    matches = [
+        (len(prefix), index)
+        for index, (_, prefixes) in enumerate(SERVICE_LAYERS)
+        for prefix in prefixes
+        if module == prefix or module.startswith(prefix + ".")
+    ]
+    if not matches:
+        raise LookupError(module)
+    return max(matches)[1]
+
+
+def test_every_service_module_has_a_layer() -> None:
+    placeless = []
+    for module in (m for m in MODULES if _top(m) == "service" and m != "service"):
+        try:
+            _layer(module)
+        except LookupError:
+            placeless.append(module)
+    assert placeless == [], "add these to SERVICE_LAYERS"
+
+
+def test_no_service_import_runs_back_up() -> None:
+    offenders = []
+    for module in (m for m in MODULES if _top(m) == "service" and m != "service"):
+        for imported in imports_of(module):
+            inside = _top(imported) == "service" and imported != "service"
+            if inside and _layer(imported) > _layer(module):
+                names = SERVICE_LAYERS[_layer(module)][0], SERVICE_LAYERS[_layer(imported)][0]
+                offenders.append(f"{module} ({names[0]}) imports {imported} ({names[1]})")
+    assert offenders == []
+
+
+def test_the_settings_import_no_service_room() -> None:
+    """ServiceSettings is a data model; the domain objects it describes are the assembly's."""
+    assert {i for i in imports_of("service.settings") if _top(i) == "service"} == set()
+
+
+def test_the_live_service_and_the_replay_are_siblings() -> None:
+    """Both build from service.assembly; neither imports the other."""
+    assert not any(i.startswith("service.replay") for i in imports_of("service.runtime"))
+    for module in (m for m in MODULES if m.startswith("service.replay")):
+        assert "service.runtime" not in imports_of(module), module
+    for program in ("service.runtime", "service.replay.run"):
+        assert "service.assembly" in imports_of(program), program
+    # bench.robustness feeds its own samples: the assembly's recorder, not a copy of it
+    bench = ast.parse((REPO / "bench" / "robustness.py").read_text())
+    modules = {n.module for n in ast.walk(bench) if isinstance(n, ast.ImportFrom)}
+    assert "service.assembly" in modules and "service.diagnostics.live_values" not in modules
 
 
 def test_no_import_cycle() -> None:
