@@ -7,8 +7,9 @@ bits 3-0 the second digit and the low byte the last two digits: P0401 = ``04 01`
 U0100 = ``C1 00``. The service encodes with it, the scan tool decodes with it.
 
 Pure functions. The table holds the codes this project's service sets (P2279, P0401, P0106,
-P0111, U0100 and their relatives) and the ones a scan tool meets most often on petrol engines;
-a code outside it is shown as the code alone, since a wrong text is worse than none.
+P0111, U0100, P2226-P2230 barometric pressure, P0070-P0074 ambient air temperature, and their
+relatives) and the ones a scan tool meets most often on petrol engines; a code outside it is
+shown as the code alone, since a wrong text is worse than none.
 """
 
 from __future__ import annotations
@@ -23,6 +24,11 @@ _DTC_TEXT_RE = re.compile(r"^([PCBU])([0-3])([0-9A-F]{3})$")
 
 # SAE J2012 / ISO 15031-6 generic (ISO/SAE controlled) codes.
 DESCRIPTIONS: dict[str, str] = {
+    "P0070": "Ambient Air Temperature Sensor Circuit",
+    "P0071": "Ambient Air Temperature Sensor Range/Performance",
+    "P0072": "Ambient Air Temperature Sensor Circuit Low",
+    "P0073": "Ambient Air Temperature Sensor Circuit High",
+    "P0074": "Ambient Air Temperature Sensor Circuit Intermittent",
     "P0100": "Mass or Volume Air Flow Circuit",
     "P0101": "Mass or Volume Air Flow Circuit Range/Performance",
     "P0102": "Mass or Volume Air Flow Circuit Low Input",
@@ -89,6 +95,11 @@ DESCRIPTIONS: dict[str, str] = {
     "P0601": "Internal Control Module Memory Check Sum Error",
     "P0606": "Control Module Processor",
     "P0700": "Transmission Control System (MIL Request)",
+    "P2226": "Barometric Pressure Circuit",
+    "P2227": "Barometric Pressure Circuit Range/Performance",
+    "P2228": "Barometric Pressure Circuit Low",
+    "P2229": "Barometric Pressure Circuit High",
+    "P2230": "Barometric Pressure Circuit Intermittent/Erratic",
     "P2279": "Intake Air System Leak",
     "P2135": "Throttle/Pedal Position Sensor/Switch A / B Voltage Correlation",
     "U0001": "High Speed CAN Communication Bus",

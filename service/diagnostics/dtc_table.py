@@ -14,7 +14,21 @@ pressure-sensor    P0106  Manifold Absolute Pressure/Barometric Pressure Circuit
 temp-sensor        P0111  Intake Air Temperature Sensor 1 Circuit Range/Performance
 (stale frames)     U0100  Lost Communication With ECM/PCM "A"
 (trims at limit)   P1110  Air Path Adaptation At Limit (manufacturer-controlled code)
+(baro sensor)      P2226  Barometric Pressure Circuit (no value)
+                   P2227  Barometric Pressure Circuit Range/Performance (MAP, stuck)
+                   P2228  Barometric Pressure Circuit Low
+                   P2229  Barometric Pressure Circuit High
+                   P2230  Barometric Pressure Circuit Intermittent/Erratic
+(ambient T sensor) P0070  Ambient Air Temperature Sensor Circuit (no value)
+                   P0071  Ambient Air Temperature Sensor Range/Performance (cold soak)
+                   P0072  Ambient Air Temperature Sensor Circuit Low
+                   P0073  Ambient Air Temperature Sensor Circuit High
+                   P0074  Ambient Air Temperature Sensor Circuit Intermittent
 =================  =====  ============================================================
+
+The ambient sensors' codes are set by the plausibility checks of
+service/features/ambient_checks.py, each code its own monitor (docs/diagnosis.md); they run
+only where the vehicle maps the signal.
 """
 
 from __future__ import annotations
@@ -24,6 +38,7 @@ from dbc.states import FaultFamily
 
 __all__ = [
     "ADAPTATION_LIMIT_DTC",
+    "AMBIENT_DTCS",
     "FAMILY_DTC",
     "LOST_COMMUNICATION_DTC",
     "dtc_for_family",
@@ -51,6 +66,25 @@ LOST_COMMUNICATION_DTC = Dtc.parse("U0100")
 ADAPTATION_LIMIT_DTC = Dtc.parse("P1110")
 
 
+AMBIENT_DTCS: tuple[Dtc, ...] = tuple(
+    Dtc.parse(code)
+    for code in (
+        "P2226",
+        "P2227",
+        "P2228",
+        "P2229",
+        "P2230",
+        "P0070",
+        "P0071",
+        "P0072",
+        "P0073",
+        "P0074",
+    )
+)
+"""The barometric pressure (P2226-P2230) and ambient air temperature (P0070-P0074) sensor
+codes, one monitor each (SAE J2012)."""
+
+
 def dtc_for_family(family: FaultFamily) -> Dtc:
     """The DTC a fault family sets; ``ValueError`` for ``FaultFamily.NONE``."""
     try:
@@ -60,7 +94,8 @@ def dtc_for_family(family: FaultFamily) -> Dtc:
 
 
 def family_for_dtc(dtc: Dtc) -> FaultFamily | None:
-    """The fault family behind a DTC, None for the lost-communication and adaptation codes."""
+    """The fault family behind a DTC, None for the lost-communication, adaptation and
+    ambient sensor codes."""
     for family, code in FAMILY_DTC.items():
         if code == dtc:
             return family

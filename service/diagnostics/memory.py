@@ -11,8 +11,10 @@ One monitor per DTC of service/diagnostics/dtc_table.py. For each sample a monit
 P1110 a baseline trim is held at its bound), *passes* (the sample is classified and decides
 anything else; for P1110 the trims are within their bounds), or *does not run* (the
 classifier cannot decide: an unknown input, or no sample because communication is lost; P1110
-also with raw features, which have no trims). The rules (docs/obd.md maps them onto OBD-II's
-drive-cycle rules):
+also with raw features, which have no trims). The ambient sensors' codes (P2226-P2230,
+P0070-P0074) are monitors of their own: each sample carries their plausibility checks'
+results (``SampleVerdict.ambient_results``), failing, passing or, where absent, not run.
+The rules (docs/obd.md maps them onto OBD-II's drive-cycle rules):
 
 - ``pending_after_samples`` consecutive failing samples: the DTC is *pending* (mode 07) and,
   if no freeze frame is held, the freeze frame is stored;
@@ -40,6 +42,7 @@ from dbc.j2012 import Dtc
 from dbc.states import FaultFamily
 from service.diagnostics.dtc_table import (
     ADAPTATION_LIMIT_DTC,
+    AMBIENT_DTCS,
     FAMILY_DTC,
     LOST_COMMUNICATION_DTC,
     family_for_dtc,
@@ -67,6 +70,7 @@ MONITORED_DTCS: tuple[Dtc, ...] = (
     *FAMILY_DTC.values(),
     LOST_COMMUNICATION_DTC,
     ADAPTATION_LIMIT_DTC,
+    *AMBIENT_DTCS,
 )
 
 # Mode 06 limits on the estimated fault size: half the smallest Table 1 fault of each family
@@ -135,19 +139,26 @@ class SampleVerdict:
     ``family`` is the fault family the classifier decides (``FaultFamily.NONE`` = no fault),
     or None when it cannot decide (unknown input) or no sample was classified.
     ``adaptation_at_limit``: some baseline trim is held at its bound (None: no trims, or not
-    learnt yet).
+    learnt yet). ``ambient_results``: (DTC, failing) of each ambient sensor check that ran on
+    the sample (``AMBIENT_DTCS``; a code not listed did not run).
     """
 
     family: FaultFamily | None
     size_estimate_percent: float = 0.0
     communication_lost: bool = False
     adaptation_at_limit: bool | None = None
+    ambient_results: tuple[tuple[Dtc, bool], ...] = ()
 
     def __post_init__(self) -> None:
         if self.communication_lost and self.family is not None:
             raise ValueError("no sample is classified while communication is lost")
         if not math.isfinite(self.size_estimate_percent):
             raise ValueError(f"fault size estimate {self.size_estimate_percent!r} not finite")
+        if self.communication_lost and self.ambient_results:
+            raise ValueError("no ambient check runs while communication is lost")
+        for dtc, _ in self.ambient_results:
+            if dtc not in AMBIENT_DTCS:
+                raise ValueError(f"{dtc} is not an ambient sensor DTC")
 
     @classmethod
     def fault_free(cls) -> SampleVerdict:
@@ -368,10 +379,13 @@ class DtcMemory:
         events: list[DtcEvent] = []
         was_mil = self.mil_on
         self.samples_recorded += 1
+        ambient = dict(verdict.ambient_results)
         for dtc, record in self._records.items():
             family = family_for_dtc(dtc)
-            if dtc == LOST_COMMUNICATION_DTC:  # runs on every sample
-                failing: bool | None = verdict.communication_lost
+            if dtc in AMBIENT_DTCS:  # runs where the signal is mapped and its check ran
+                failing: bool | None = ambient.get(dtc)
+            elif dtc == LOST_COMMUNICATION_DTC:  # runs on every sample
+                failing = verdict.communication_lost
             elif dtc == ADAPTATION_LIMIT_DTC:  # runs where the front end has trims
                 failing = verdict.adaptation_at_limit
             elif verdict.family is None:

@@ -96,7 +96,7 @@ AMBIENT_DTC_TEXTS: dict[str, str] = {
     "P2229": "Barometric Pressure Circuit High",
     "P2230": "Barometric Pressure Circuit Intermittent/Erratic",
 }
-"""SAE J2012 texts of the codes these checks set (dbc/j2012.py's table lacks them yet)."""
+"""SAE J2012 texts of the codes these checks set (the same as dbc/j2012.py's table)."""
 
 _C_TO_K = 273.15
 

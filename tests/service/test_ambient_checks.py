@@ -31,7 +31,7 @@ def _statuses(check: AmbientCheck) -> dict[str, CheckStatus]:
 def test_dtc_texts_are_j2012_codes_and_agree_with_the_codec_table() -> None:
     for code, text in AMBIENT_DTC_TEXTS.items():
         assert str(Dtc.parse(code)) == code
-        assert DESCRIPTIONS.get(code, text) == text
+        assert DESCRIPTIONS[code] == text
 
 
 # --- baro -----------------------------------------------------------------------------------
