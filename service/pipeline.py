@@ -26,7 +26,7 @@ from dbc.codec import FrameCodec
 from service.bus.frame_time import stamp_text
 from service.bus.frames_rx import SensorFrameListener
 from service.bus.sampling import Outcome, Sample, SampleAssembler, SampleMode
-from service.bus.signal_map import CLASSIFIER_INPUTS, SignalMap
+from service.bus.signal_map import AMBIENT_INPUTS, CLASSIFIER_INPUTS, SignalMap
 from service.diagnostics.live_values import LiveValues
 
 __all__ = ["PipelineCounts", "LatestValues", "DiagnosisPipeline"]
@@ -50,14 +50,28 @@ class PipelineCounts(Protocol):
 
 
 class LatestValues:
-    """The newest value of each classifier input and whether it is fresh (thread-safe)."""
+    """The newest value of each input and whether it is fresh (thread-safe).
 
-    def __init__(self, signal_map: SignalMap, stale_timeout_s: float) -> None:
+    The ambient inputs are fresh within ``ambient_timeout_s`` (their frames are slower); the
+    barometric pressure falls back to the value learnt from MAP (:meth:`set_learnt_baro`)
+    where no baro signal is mapped or fresh.
+    """
+
+    def __init__(
+        self, signal_map: SignalMap, stale_timeout_s: float, ambient_timeout_s: float = 3.0
+    ) -> None:
         self._signal_map = signal_map
         self._stale_timeout_s = stale_timeout_s
+        self._ambient_timeout_s = ambient_timeout_s
         self._lock = threading.Lock()
         self._latest: dict[int, tuple[float, Mapping[str, float]]] = {}
         self._newest_stamp_s = -math.inf
+        self._learnt_baro_bar = math.nan
+
+    def set_learnt_baro(self, pressure_bar: float | None) -> None:
+        """The baro learnt from MAP (None: nothing learnt), for PID 0x33 without a sensor."""
+        with self._lock:
+            self._learnt_baro_bar = math.nan if pressure_bar is None else pressure_bar
 
     def update(self, frame_id: int, t_s: float, inputs: Mapping[str, float]) -> None:
         with self._lock:
@@ -76,8 +90,18 @@ class LatestValues:
                 if entry is None or source.input_name not in entry[1]:
                     continue
                 t_s, inputs = entry
-                values[source.input_name] = inputs[source.input_name]
-                fresh[source.input_name] = not silent and newest - t_s <= self._stale_timeout_s
+                name = source.input_name
+                timeout = (
+                    self._ambient_timeout_s if name in AMBIENT_INPUTS else self._stale_timeout_s
+                )
+                values[name] = inputs[name]
+                fresh[name] = not silent and newest - t_s <= timeout
+            learnt_baro = self._learnt_baro_bar
+        ambient = {
+            name: values[name] if fresh.get(name, False) else math.nan for name in AMBIENT_INPUTS
+        }
+        if not math.isfinite(ambient["ambient_pressure_bar"]):
+            ambient["ambient_pressure_bar"] = math.nan if silent else learnt_baro
         flags = {
             flag: all(fresh.get(name, False) for name in names) for flag, names in _VALIDITY_FLAGS
         }
@@ -88,6 +112,8 @@ class LatestValues:
             throttle_deg=values.get("throttle_deg", math.nan),
             intake_manifold_valid=flags["intake_manifold_valid"],
             engine_speed_throttle_valid=flags["engine_speed_throttle_valid"],
+            barometric_pressure_bar=ambient["ambient_pressure_bar"],
+            ambient_temperature_k=ambient["ambient_temperature_k"],
         )
 
 
@@ -110,6 +136,7 @@ class DiagnosisPipeline:
         stale_timeout_s: float,
         sample_mode: SampleMode | str = SampleMode.MEAN,
         on_frame: Callable[[], None] | None = None,
+        ambient_timeout_s: float = 3.0,
     ) -> None:
         self.signal_map = signal_map
         self._fast_frames_reported = False
@@ -119,8 +146,10 @@ class DiagnosisPipeline:
             stale_timeout_s=stale_timeout_s,
             mode=SampleMode(sample_mode),
             signals=tuple((name, 1.0) for name in CLASSIFIER_INPUTS),  # converted by the map
+            optional_signals=tuple((name, 1.0) for name in signal_map.ambient_inputs),
+            optional_timeout_s=ambient_timeout_s,
         )
-        self.latest = LatestValues(signal_map, stale_timeout_s)
+        self.latest = LatestValues(signal_map, stale_timeout_s, ambient_timeout_s)
         self.listener = SensorFrameListener(
             sensor_codec,
             self._on_valid_frame,

@@ -18,6 +18,12 @@ data sets are sampled) is kept for comparison (docs/service.md, measured).
 a period makes it a :class:`StaleSignals` outcome, not a sample: held or partial data is never
 classified. When every frame stops, the frame time stops too; :class:`WallClockWatchdog` is
 the receiver's clock for that.
+
+**Optional signals** (the ambient sensors: barometric pressure, ambient air temperature) are
+averaged the same way but never make a period stale: a vehicle may not have them, and
+production ECUs send them at 100-1000 ms. A period without one of their frames takes the
+latest value while it is younger than ``optional_timeout_s``, else NaN (not available, which
+the ambient checks diagnose).
 """
 
 from __future__ import annotations
@@ -62,6 +68,23 @@ class Sample:
     x_raw: tuple[float, float, float, float]
     frame_counts: tuple[int, ...]
     """Valid values of each signal averaged into the sample (0 = held from before)."""
+    optional: tuple[tuple[str, float], ...] = ()
+    """(name, value) of each optional signal the sampler has; NaN when not available."""
+
+    def optional_value(self, name: str) -> float | None:
+        """An optional signal's value (NaN: not available now), None if it is not mapped."""
+        for key, value in self.optional:
+            if key == name:
+                return value
+        return None
+
+    @property
+    def ambient_pressure_bar(self) -> float | None:
+        return self.optional_value("ambient_pressure_bar")
+
+    @property
+    def ambient_temperature_k(self) -> float | None:
+        return self.optional_value("ambient_temperature_k")
 
     @property
     def throttle_deg(self) -> float:
@@ -116,6 +139,8 @@ class SampleAssembler:
     stale_timeout_s: float = 0.25
     mode: SampleMode = SampleMode.MEAN
     signals: Sequence[tuple[str, float]] = CLASSIFIER_SIGNALS
+    optional_signals: Sequence[tuple[str, float]] = ()
+    optional_timeout_s: float = 3.0
     _acc: dict[str, _Accumulator] = field(init=False, repr=False)
     _period_start_s: float | None = field(init=False, repr=False, default=None)
 
@@ -124,8 +149,13 @@ class SampleAssembler:
             raise ValueError(f"sample period {self.period_s!r} s must be > 0")
         if not (math.isfinite(self.stale_timeout_s) and self.stale_timeout_s > 0):
             raise ValueError(f"stale timeout {self.stale_timeout_s!r} s must be > 0")
+        if not (math.isfinite(self.optional_timeout_s) and self.optional_timeout_s > 0):
+            raise ValueError(f"optional timeout {self.optional_timeout_s!r} s must be > 0")
         self.mode = SampleMode(self.mode)
-        self._acc = {name: _Accumulator() for name, _ in self.signals}
+        self._acc = self._accumulators()
+
+    def _accumulators(self) -> dict[str, _Accumulator]:
+        return {name: _Accumulator() for name, _ in (*self.signals, *self.optional_signals)}
 
     @property
     def period_start_s(self) -> float | None:
@@ -135,7 +165,7 @@ class SampleAssembler:
     def reset(self) -> None:
         """Forget everything: the next frame starts a new clock (and a startup grace)."""
         self._period_start_s = None
-        self._acc = {name: _Accumulator() for name, _ in self.signals}
+        self._acc = self._accumulators()
 
     def add(self, t_s: float, values: Mapping[str, float]) -> list[Sample | StaleSignals]:
         """Account one frame's values at stamp ``t_s``; outcomes of the periods it closes."""
@@ -187,9 +217,23 @@ class SampleAssembler:
             x.append((acc.total / acc.count if use_mean else acc.latest) * factor)
             counts.append(acc.count)
             acc.total, acc.count = 0.0, 0
+        optional = tuple(
+            (name, self._optional_value(self._acc[name], end_s) * factor)
+            for name, factor in self.optional_signals
+        )
         if stale:
             return StaleSignals(start_s, end_s, stale)
-        return Sample(start_s, end_s, (x[0], x[1], x[2], x[3]), tuple(counts))
+        return Sample(start_s, end_s, (x[0], x[1], x[2], x[3]), tuple(counts), optional)
+
+    def _optional_value(self, acc: _Accumulator, end_s: float) -> float:
+        """The period's mean (or latest), else the latest while young enough, else NaN."""
+        count, total = acc.count, acc.total
+        acc.total, acc.count = 0.0, 0
+        if self.mode is SampleMode.MEAN and count > 0:
+            return total / count
+        if count > 0 or end_s - acc.last_valid_s <= self.optional_timeout_s:
+            return acc.latest
+        return math.nan
 
 
 @dataclass

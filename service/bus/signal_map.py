@@ -9,6 +9,12 @@ units and usually without that protection: :class:`SignalMap` names, for each in
 (given as a named unit or as scale/offset), and whether the message is protected.
 :func:`build_signal_map` checks all of it against the database once, at start, and raises
 :class:`SignalMapError` naming the input, message, signal or unit that is wrong.
+
+Two **optional** inputs feed the residual front end's ambient, not the classifier:
+``ambient_pressure_bar`` (a barometric pressure sensor) and ``ambient_temperature_k`` (an
+ambient / inlet air temperature sensor), :data:`AMBIENT_INPUTS`. They are mapped like the
+others; by default from engine.dbc's ``Ambient`` frame where the database has it. A vehicle
+without them leaves them out (the service then learns baro from MAP, docs/diagnosis.md).
 """
 
 from __future__ import annotations
@@ -21,7 +27,9 @@ from typing import Any
 import cantools
 
 __all__ = [
+    "AMBIENT_INPUTS",
     "CLASSIFIER_INPUTS",
+    "DEFAULT_AMBIENT_SIGNALS",
     "DEFAULT_SIGNALS",
     "UNITS",
     "Conversion",
@@ -48,20 +56,35 @@ DEFAULT_SIGNALS: Mapping[str, tuple[str, str]] = {
 }
 """The mapping onto ``dbc/engine.dbc`` (the simulator's frames, CRC-8 and counter checked)."""
 
+AMBIENT_INPUTS = ("ambient_pressure_bar", "ambient_temperature_k")
+"""The optional inputs: barometric pressure and ambient air temperature (the front end's p_a
+and T_a, not classifier inputs)."""
+
+DEFAULT_AMBIENT_SIGNALS: Mapping[str, tuple[str, str]] = {
+    "ambient_pressure_bar": ("Ambient.BaroPressure", "bar"),
+    "ambient_temperature_k": ("Ambient.AmbientTemperature", "K"),
+}
+"""Their default mapping, used where the database has the message (engine.dbc's 0x122)."""
+
+_PRESSURE_UNITS: Mapping[str, tuple[float, float]] = {
+    "bar": (1.0, 0.0),
+    "mbar": (1e-3, 0.0),
+    "hPa": (1e-3, 0.0),
+    "kPa": (1e-2, 0.0),
+    "Pa": (1e-5, 0.0),
+    "psi": (0.0689475729, 0.0),
+}
+_TEMPERATURE_UNITS: Mapping[str, tuple[float, float]] = {"K": (1.0, 0.0), "degC": (1.0, 273.15)}
+
 # (scale, offset) from each named unit to the input's unit. Throttle percent is the one unit
 # that needs a property of the engine (the throttle's full travel), so it is handled apart.
 UNITS: Mapping[str, Mapping[str, tuple[float, float]]] = {
     "throttle_deg": {"deg": (1.0, 0.0), "rad": (180.0 / math.pi, 0.0)},
-    "manifold_pressure_bar": {
-        "bar": (1.0, 0.0),
-        "mbar": (1e-3, 0.0),
-        "hPa": (1e-3, 0.0),
-        "kPa": (1e-2, 0.0),
-        "Pa": (1e-5, 0.0),
-        "psi": (0.0689475729, 0.0),
-    },
-    "manifold_temperature_k": {"K": (1.0, 0.0), "degC": (1.0, 273.15)},
+    "manifold_pressure_bar": _PRESSURE_UNITS,
+    "manifold_temperature_k": _TEMPERATURE_UNITS,
     "engine_speed_krpm": {"rpm": (1e-3, 0.0), "krpm": (1.0, 0.0)},
+    "ambient_pressure_bar": _PRESSURE_UNITS,
+    "ambient_temperature_k": _TEMPERATURE_UNITS,
 }
 PERCENT = "percent"
 
@@ -117,10 +140,17 @@ class InputSource:
 
 @dataclass(frozen=True)
 class SignalMap:
-    """The four inputs' sources in one database (build it with :func:`build_signal_map`)."""
+    """The inputs' sources in one database (build it with :func:`build_signal_map`): the four
+    classifier inputs, then the ambient inputs that are mapped."""
 
     database: cantools.database.can.Database
     sources: tuple[InputSource, ...]
+
+    @property
+    def ambient_inputs(self) -> tuple[str, ...]:
+        """The optional ambient inputs this vehicle has (in :data:`AMBIENT_INPUTS` order)."""
+        mapped = {s.input_name for s in self.sources}
+        return tuple(name for name in AMBIENT_INPUTS if name in mapped)
 
     @property
     def frame_ids(self) -> tuple[int, ...]:
@@ -217,27 +247,37 @@ def build_signal_map(
 ) -> SignalMap:
     """Check ``signals`` (input name -> ``{signal, unit | scale/offset, protected}``).
 
-    None maps :data:`DEFAULT_SIGNALS` onto ``database`` (``dbc/engine.dbc``), all protected.
-    Every one of the four inputs must be mapped; two inputs on one message must agree on
-    whether it is protected.
+    None maps :data:`DEFAULT_SIGNALS` onto ``database`` (``dbc/engine.dbc``), all protected,
+    and :data:`DEFAULT_AMBIENT_SIGNALS` where the database has their message. Every one of
+    the four classifier inputs must be mapped, the ambient ones may be; two inputs on one
+    message must agree on whether it is protected.
     """
     if signals is None:
+        defaults = dict(DEFAULT_SIGNALS)
+        messages = {m.name for m in database.messages}
+        defaults.update(
+            (name, (ref, unit))
+            for name, (ref, unit) in DEFAULT_AMBIENT_SIGNALS.items()
+            if ref.split(".")[0] in messages
+        )
         signals = {
             name: {"signal": ref, "unit": unit, "protected": True}
-            for name, (ref, unit) in DEFAULT_SIGNALS.items()
+            for name, (ref, unit) in defaults.items()
         }
-    unknown = sorted(set(signals) - set(CLASSIFIER_INPUTS))
+    known = (*CLASSIFIER_INPUTS, *AMBIENT_INPUTS)
+    unknown = sorted(set(signals) - set(known))
     if unknown:
         raise SignalMapError(
-            f"unknown classifier input(s) {', '.join(unknown)} "
-            f"(the inputs are: {', '.join(CLASSIFIER_INPUTS)})"
+            f"unknown input(s) {', '.join(unknown)} (the inputs are: "
+            f"{', '.join(CLASSIFIER_INPUTS)}; optional: {', '.join(AMBIENT_INPUTS)})"
         )
     missing = [name for name in CLASSIFIER_INPUTS if name not in signals]
     if missing:
         raise SignalMapError(f"classifier input(s) not mapped: {', '.join(missing)}")
     sources = tuple(
         _source(database, name, signals[name], throttle_full_travel_deg)
-        for name in CLASSIFIER_INPUTS
+        for name in known
+        if name in signals
     )
     by_frame: dict[int, set[bool]] = {}
     for source in sources:

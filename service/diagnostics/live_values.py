@@ -4,6 +4,9 @@ Units are those of the paper's model (manifold pressure in bar, engine speed in 
 manifold temperature in K, throttle angle in degrees); the OBD handlers convert to the
 J1979 scalings. Each pair of values arrives in one frame of dbc/engine.dbc, so validity is
 held per frame: a stale or never-received frame makes its two values invalid.
+
+The ambient values (barometric pressure, ambient air temperature; PIDs 0x33 and 0x46) are
+optional: NaN where the vehicle has no such signal, it is stale, or (baro) nothing is learnt.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ class LiveValues:
     """``IntakeManifold`` (0x121): manifold pressure and temperature are fresh."""
     engine_speed_throttle_valid: bool = False
     """``EngineSpeedThrottle`` (0x120): engine speed and throttle angle are fresh."""
+    barometric_pressure_bar: float = math.nan
+    """The baro sensor's value, or the baro learnt from MAP; NaN: not available."""
+    ambient_temperature_k: float = math.nan
+    """The ambient air temperature sensor's value; NaN: not available."""
 
     def __post_init__(self) -> None:
         # A frame that decodes to a non-finite value is not a valid frame.
@@ -48,6 +55,8 @@ class LiveValues:
             "throttle_deg": _finite_or_none(self.throttle_deg),
             "intake_manifold_valid": self.intake_manifold_valid,
             "engine_speed_throttle_valid": self.engine_speed_throttle_valid,
+            "barometric_pressure_bar": _finite_or_none(self.barometric_pressure_bar),
+            "ambient_temperature_k": _finite_or_none(self.ambient_temperature_k),
         }
 
     @classmethod
@@ -73,6 +82,8 @@ class LiveValues:
             throttle_deg=number("throttle_deg"),
             intake_manifold_valid=flag("intake_manifold_valid"),
             engine_speed_throttle_valid=flag("engine_speed_throttle_valid"),
+            barometric_pressure_bar=number("barometric_pressure_bar"),
+            ambient_temperature_k=number("ambient_temperature_k"),
         )
 
 

@@ -330,7 +330,7 @@ GOOD = {
             "DME1 marked protected but has no *_Checksum",
         ),
         ({"engine_speed_krpm": None}, "not mapped: engine_speed_krpm"),
-        ({"boost_bar": {"signal": "DME2.MAP"}}, "unknown classifier input(s) boost_bar"),
+        ({"boost_bar": {"signal": "DME2.MAP"}}, "unknown input(s) boost_bar"),
     ],
 )
 def test_a_bad_mapping_names_what_is_wrong(tmp_path, change, message) -> None:
