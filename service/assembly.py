@@ -33,6 +33,7 @@ from service.classifier.model_io import ModelFileError, default_model_path, load
 from service.classifier.online import OnlineClassifier
 from service.diagnostics.memory import DebounceConfig, DtcMemory
 from service.engine_monitor import EngineDiagnosis
+from service.features.ambient_monitor import AmbientMonitor, BaroSourceSetting
 from service.features.baseline import BaselineConfig, BaselineTrims
 from service.features.nominal_engine import NominalEngine
 from service.features.residuals import ResidualFrontEnd
@@ -44,10 +45,13 @@ from service.state_store import StateStore
 
 __all__ = [
     "ADAPTED_MODEL_FILE",
+    "AMBIENT_FILE",
     "TRIMS_FILE",
     "Assembly",
     "AssemblyCounts",
     "ServiceConfig",
+    "ambient_monitor",
+    "ambient_state",
     "assemble",
     "configure",
     "engine_diagnosis",
@@ -62,6 +66,9 @@ log = logging.getLogger(__name__)
 
 ADAPTED_MODEL_FILE = "adapted-model.npz"
 TRIMS_FILE = "baseline-trims.json"
+AMBIENT_FILE = "ambient.json"
+"""The baro learnt from MAP at the last save (key-off) and when it was saved."""
+AMBIENT_STATE_VERSION = 1
 
 _FAULT_FRAME_ID = 0x3D0  # FdiFaultStatus in dbc/engine.dbc
 _OBD_RESERVED_IDS = range(0x7DF, 0x7F0)  # ISO 15765-4: functional, physical and responses
@@ -189,6 +196,7 @@ class ServiceConfig:
     sample_mode: SampleMode
     request_id: int
     response_id: int
+    baro_source: BaroSourceSetting = BaroSourceSetting.AUTO
 
 
 def configure(
@@ -198,8 +206,18 @@ def configure(
     (the commands call this first, so that a bad setting stops them before the bus opens)."""
     try:
         request_id, response_id = obd_ids(settings)
+        mapping = signal_map(settings, default_database)
+        baro_source = BaroSourceSetting(settings.baro_source)
+        if (
+            baro_source is BaroSourceSetting.SENSOR
+            and "ambient_pressure_bar" not in mapping.ambient_inputs
+        ):
+            raise ValueError(
+                "setting baro_source: 'sensor' needs a barometric pressure signal "
+                "(sensor_signals.ambient_pressure_bar, or engine.dbc's Ambient frame)"
+            )
         return ServiceConfig(
-            signal_map=signal_map(settings, default_database),
+            signal_map=mapping,
             debounce=debounce_config(settings),
             baseline=baseline_config(settings),
             identity=identity(settings),
@@ -207,6 +225,7 @@ def configure(
             sample_mode=SampleMode(settings.sample_mode),
             request_id=request_id,
             response_id=response_id,
+            baro_source=baro_source,
         )
     except SettingsError:
         raise
@@ -313,6 +332,55 @@ def engine_diagnosis(
     return EngineDiagnosis(classifier, front_end, stored or BaselineTrims(config=config))
 
 
+def _parse_ambient_state(data: object) -> dict[str, float | None]:
+    if not isinstance(data, dict) or data.get("version") != AMBIENT_STATE_VERSION:
+        raise ValueError(f"ambient state must be version {AMBIENT_STATE_VERSION}")
+    out: dict[str, float | None] = {}
+    for key in ("baro_bar", "saved_unix_s"):
+        value = data.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+            raise ValueError(f"ambient state {key!r} must be a number or null, got {value!r}")
+        out[key] = None if value is None else float(value)
+    return out
+
+
+def ambient_state(monitor: AmbientMonitor, now_unix_s: float) -> dict[str, object]:
+    """What :data:`AMBIENT_FILE` keeps: the baro to start the next drive cycle from and the
+    wall-clock time of the save (the next start's soak time)."""
+    return {
+        "version": AMBIENT_STATE_VERSION,
+        "baro_bar": monitor.value_to_store(),
+        "saved_unix_s": now_unix_s,
+    }
+
+
+def ambient_monitor(
+    config: ServiceConfig,
+    engine: NominalEngine,
+    store: StateStore | None = None,
+    now_unix_s: float | None = None,
+) -> AmbientMonitor:
+    """The ambient of the residuals for the mapped signals and ``baro_source``; with a
+    ``store``, starting from the baro kept at the last key-off (a corrupt file is set aside)
+    and the time since then (``now_unix_s``) as the soak of the cold-soak check."""
+    stored = None if store is None else store.load(AMBIENT_FILE, _parse_ambient_state)
+    stored_bar = engine_off_s = None
+    if stored is not None:
+        stored_bar = stored["baro_bar"]
+        saved = stored["saved_unix_s"]
+        if saved is not None and now_unix_s is not None and now_unix_s >= saved:
+            engine_off_s = now_unix_s - saved
+    mapped = config.signal_map.ambient_inputs
+    return AmbientMonitor(
+        engine,
+        config.baro_source,
+        has_baro_sensor="ambient_pressure_bar" in mapped,
+        has_temperature_sensor="ambient_temperature_k" in mapped,
+        stored_bar=stored_bar,
+        engine_off_s=engine_off_s,
+    )
+
+
 def offline_recorder(classifier: OnlineClassifier, *, trims: bool = True) -> PeriodRecorder:
     """The diagnosis, a fresh DTC memory and the record step with the default settings, for
     a caller that computes its samples (and residuals) itself: no frames, no state files."""
@@ -354,12 +422,15 @@ def assemble(
     codec: FrameCodec | None = None,
     config: ServiceConfig | None = None,
     on_frame: Callable[[], None] | None = None,
+    now_unix_s: float | None = None,
 ) -> Assembly:
-    """The parts for ``settings``; with a ``store``, the DTC memory, the adapted classifier
-    and the trims continue from its files, without one (a replay) all start afresh.
+    """The parts for ``settings``; with a ``store``, the DTC memory, the adapted classifier,
+    the trims and the learnt baro continue from its files, without one (a replay) all start
+    afresh.
 
     ``emit`` receives the pipeline's outcomes, ``on_frame`` is called for each valid sensor
-    frame. Raises :class:`SettingsError` or :class:`ModelFileError`.
+    frame; ``now_unix_s`` (the live service's wall clock) gives the soak since the last save.
+    Raises :class:`SettingsError` or :class:`ModelFileError`.
     """
     codec = codec or FrameCodec(load_engine_database())
     # The fault frame stays in engine.dbc; the sensor frames are the mapped database's.
@@ -376,6 +447,7 @@ def assemble(
         stale_timeout_s=settings.stale_timeout_s,
         sample_mode=config.sample_mode,
         on_frame=on_frame,
+        ambient_timeout_s=settings.ambient_timeout_s,
     )
     recorder = PeriodRecorder(
         engine_diagnosis(classifier, settings, store),
@@ -383,5 +455,7 @@ def assemble(
         period_s=settings.sample_period_s,
         counters=counters,
         latest=pipeline.latest,
+        ambient=ambient_monitor(config, config.nominal_engine, store, now_unix_s),
+        on_baro=pipeline.latest.set_learnt_baro,
     )
     return Assembly(settings, config, codec, sensor_codec, classifier, origin, pipeline, recorder)

@@ -17,6 +17,12 @@ samples (``DiagnosisStep.steady``): the quasi-steady enable condition, since a p
 across a transient mixes operating points the quasi-static nominal engine cannot follow
 (docs/diagnosis.md, enable condition).
 After the learning phase a trim held at its bound fails the adaptation monitor (P1110).
+
+Ambient (``step(..., ambient=AmbientInputs)``, service/features/ambient_monitor.py) only
+changes the residuals: p_a and T_a go to the front end, the classifier keeps its four
+inputs. Where ambient is not ready (baro not learnt, an implausible ambient sensor) the
+verdict is unknown as in the trims' learning phase, and neither the trims nor the network
+learn: the trims must never absorb what ambient explains.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from service.classifier.normalisation import MEASUREMENTS
 from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
 from service.diagnostics.memory import SampleVerdict
 from service.diagnostics.verdict import verdict_for
+from service.features.ambient import AmbientInputs
 from service.features.baseline import BaselineTrims
 from service.features.nominal_engine import NominalEngine
 from service.features.residuals import ResidualFrontEnd
@@ -80,10 +87,14 @@ def check_raw(x_raw: ArrayLike) -> Array:
 
 
 def residual_size_percent(
-    family: FaultFamily, residuals: ArrayLike, engine: NominalEngine | None = None
+    family: FaultFamily,
+    residuals: ArrayLike,
+    engine: NominalEngine | None = None,
+    ambient_temperature_k: float | None = None,
 ) -> float:
     """The size of a fault of ``family`` that the (trimmed) residuals show, in the units of
-    ``Fault.size_percent``: leak % of the inflow, EGR % closed, sensors % over/under.
+    ``Fault.size_percent``: leak % of the inflow, EGR % closed, sensors % over/under
+    (``ambient_temperature_k``: the T_a of the mixing temperature; default the engine's).
 
     - leak: the air-flow residual is the leak fraction (eq. 4 at equilibrium);
     - sensors: the pressure / temperature residual is the factor less one;
@@ -101,8 +112,13 @@ def residual_size_percent(
     if family is FaultFamily.EGR:
         engine = engine or NominalEngine()
         e = engine.egr_per_air
-        temp = engine.mixing_temperature_k * (1.0 + float(r[1]))
-        t_air, t_egr = engine.ambient_temperature_k, engine.egr_temperature_k
+        if ambient_temperature_k is None:
+            mixing, t_air = engine.mixing_temperature_k, engine.ambient_temperature_k
+        else:
+            mixing = float(engine.mixing_temperature(ambient_temperature_k))
+            t_air = ambient_temperature_k
+        temp = mixing * (1.0 + float(r[1]))
+        t_egr = engine.egr_temperature_k
         egr_from_temp = (temp - t_air) / (t_egr - temp) if temp < t_egr else e
         egr_from_flow = (1.0 + e) * (1.0 - float(r[2])) - 1.0
         closed = 1.0 - 0.5 * (egr_from_temp + egr_from_flow) / e
@@ -121,10 +137,13 @@ class DiagnosisStep:
     residuals: Array | None
     """The front end's residuals before the trims (None for raw features)."""
     ready: bool
-    """False during the trims' learning phase (the verdict is then unknown)."""
+    """False during the trims' learning phase or while ambient is not ready (the verdict is
+    then unknown)."""
     steady: bool = True
     """False when the residuals moved more than :data:`STEADY_LIMITS` since the previous
     sample, or there is none (the verdict is then unknown)."""
+    ambient: AmbientInputs | None = None
+    """The p_a and T_a the front end was given (None: the nominal engine's, not told)."""
 
 
 @dataclass
@@ -155,12 +174,20 @@ class EngineDiagnosis:
         self._previous = None
         self._steady_run = 0
 
-    def step(self, x_raw: ArrayLike, residuals: ArrayLike | None = None) -> DiagnosisStep:
+    def step(
+        self,
+        x_raw: ArrayLike,
+        residuals: ArrayLike | None = None,
+        *,
+        ambient: AmbientInputs | None = None,
+    ) -> DiagnosisStep:
         """Diagnose one raw sample ``[alpha_deg, p_bar, T_k, n_krpm]``.
 
         ``residuals`` may carry the front end's output for this sample when a caller has
         computed it for many engines at once (the benchmarks); the front end is then not
-        called (it must then not be used for this engine at all).
+        called (it must then not be used for this engine at all). ``ambient``: the p_a and
+        T_a of this sample and whether the monitors may run on them (None: the nominal
+        engine's, ready: bit for bit the front end before ambient was an input).
         Raises ``NonFiniteInputError`` (nothing changed) for a non-finite sample.
         """
         if self.front_end is None:
@@ -168,10 +195,16 @@ class EngineDiagnosis:
             size = 0.0 if diagnosis.family is FaultFamily.NONE else diagnosis.size_estimate_percent
             return DiagnosisStep(diagnosis, verdict_for(diagnosis, size), size, None, True)
         if residuals is None:
-            residuals = self.front_end(check_raw(x_raw))
+            x = check_raw(x_raw)
+            if ambient is None:
+                residuals = self.front_end(x)
+            else:
+                residuals = self.front_end(x, ambient.pressure_bar, ambient.temperature_k)
         r = np.asarray(residuals, dtype=np.float64)
         trimmed = r if self.trims is None else self.trims.correct(r)
-        ready = self.trims is None or not bool(self.trims.learning)
+        trims_ready = self.trims is None or not bool(self.trims.learning)
+        ambient_ready = ambient is None or ambient.ready
+        ready = trims_ready and ambient_ready
         previous, self._previous = self._previous, r
         quiet = previous is not None and bool(
             np.all(np.abs(r - previous) <= np.asarray(STEADY_LIMITS))
@@ -181,26 +214,31 @@ class EngineDiagnosis:
         # The network adapts (Fig. 4) only on trimmed inputs (not in the learning phase) in
         # quasi-steady conditions.
         diagnosis = self.classifier.step(trimmed, learn=ready and steady)
-        if self.trims is not None and (steady or not ready):
+        # The trims learn in their learning phase and on steady samples, never while
+        # ambient is not ready (they would absorb what ambient explains).
+        if self.trims is not None and ambient_ready and (steady or not trims_ready):
             confident = (
                 diagnosis.family is FaultFamily.NONE
                 and not diagnosis.unknown
                 and float(diagnosis.outputs[0]) >= self.trims.config.confidence
             )
             self.trims.learn(r, confident)
-        size = self._size(diagnosis.family, trimmed)
+        temperature = None if ambient is None else ambient.temperature_k
+        size = self._size(diagnosis.family, trimmed, temperature)
         at_limit = None if self.trims is None or not ready else bool(self.trims.at_limit.any())
         verdict = verdict_for(diagnosis, size, ready=ready and steady, adaptation_at_limit=at_limit)
-        return DiagnosisStep(diagnosis, verdict, size, r, ready, steady)
+        return DiagnosisStep(diagnosis, verdict, size, r, ready, steady, ambient)
 
-    def _size(self, family: FaultFamily, trimmed: Array) -> float:
+    def _size(
+        self, family: FaultFamily, trimmed: Array, ambient_temperature_k: float | None = None
+    ) -> float:
         if family is not self._size_family:
             self._size_family = family
             self._sizes.clear()
         if family is FaultFamily.NONE:
             return 0.0
         engine = self.front_end.engine if self.front_end is not None else None
-        size = residual_size_percent(family, trimmed, engine)
+        size = residual_size_percent(family, trimmed, engine, ambient_temperature_k)
         if math.isfinite(size):
             self._sizes.append(size)
         return sum(self._sizes) / len(self._sizes) if self._sizes else 0.0

@@ -7,13 +7,20 @@ a period without a sample (lost communication, with the latest received values).
 :meth:`PeriodRecorder.record` gives the period to the DTC memory and keeps what the fault
 frame is built from. The caller holds its own locks: the live service records under the lock
 its OBD server reads with.
+
+With an :class:`~service.features.ambient_monitor.AmbientMonitor`, each sample's ambient
+comes first: the baro learner (held while an air-path DTC is pending or confirmed), the
+ambient sensors' checks, the choice of p_a and T_a for the front end; the checks' results go
+to the DTC memory with the sample's verdict, as monitors of their own.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from numpy.typing import ArrayLike
@@ -23,11 +30,13 @@ from service.bus.frame_time import stamp_text
 from service.bus.frames_rx import RateLimitedLog
 from service.bus.sampling import Outcome, Sample, StaleSignals
 from service.classifier.online import Diagnosis, NonFiniteInputError
+from service.diagnostics.dtc_table import FAMILY_DTC
 from service.diagnostics.fault_frame import FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
 from service.diagnostics.verdict import live_values_of
 from service.engine_monitor import DiagnosisStep, EngineDiagnosis
+from service.features.ambient_monitor import AmbientMonitor, AmbientStep
 from service.features.baseline import BaselineTrims
 
 __all__ = ["Period", "PeriodCounts", "PeriodRecorder", "RecorderCounts", "trims_text"]
@@ -72,6 +81,8 @@ class Period:
     live: LiveValues
     step: DiagnosisStep | None = None
     """The diagnosis of the sample (None without one)."""
+    ambient: AmbientStep | None = None
+    """The sample's ambient (None: no ambient monitor, or no sample)."""
 
     @property
     def diagnosis(self) -> Diagnosis | None:
@@ -87,7 +98,10 @@ class PeriodRecorder:
     """The diagnosis of one engine and its DTC memory, period by period (module docstring).
 
     ``latest`` gives the latest received values for a period without a sample (the frame
-    pipeline's :class:`~service.pipeline.LatestValues`; none without frames).
+    pipeline's :class:`~service.pipeline.LatestValues`; none without frames). ``ambient``
+    (None: the nominal engine's ambient, as before it was an input) decides each sample's
+    p_a and T_a; ``on_baro`` hears the baro learnt from MAP after each sample (PID 0x33 of a
+    vehicle without a baro sensor).
     """
 
     def __init__(
@@ -98,9 +112,14 @@ class PeriodRecorder:
         period_s: float = 0.5,
         counters: RecorderCounts | None = None,
         latest: LatestValuesSource | None = None,
+        ambient: AmbientMonitor | None = None,
+        on_baro: Callable[[float | None], None] | None = None,
     ) -> None:
         self.diagnosis = diagnosis
         self.memory = memory
+        self.ambient = ambient
+        self._on_baro = on_baro
+        self._ambient_reason: str | None = None
         self.period_s = period_s
         self.counters: RecorderCounts = counters if counters is not None else PeriodCounts()
         self._latest = latest
@@ -150,20 +169,69 @@ class PeriodRecorder:
         ``residuals``: the front end's output for this sample, when the caller computed it
         for many engines at once (the benchmarks; see ``EngineDiagnosis.step``)."""
         self.counters.samples += 1
+        ambient = None
+        if self.ambient is not None and all(math.isfinite(v) for v in sample.x_raw):
+            ambient = self.ambient.update(
+                sample.end_s,
+                sample.x_raw,
+                ambient_pressure_bar=sample.ambient_pressure_bar,
+                ambient_temperature_k=sample.ambient_temperature_k,
+                hold=self._air_path_dtc_stored(),
+            )
+            self._report_ambient(ambient, sample.end_s)
+            if self._on_baro is not None:
+                self._on_baro(self.ambient.value_to_store())
+        # Ambient enters the residuals only: a caller's own residuals (the benchmarks) and
+        # raw features take none.
+        inputs = None
+        if ambient is not None and residuals is None and self.diagnosis.front_end is not None:
+            inputs = ambient.inputs
         try:
             with self.model_lock:
-                step = self.diagnosis.step(sample.x_raw, residuals)
+                step = self.diagnosis.step(sample.x_raw, residuals, ambient=inputs)
         except NonFiniteInputError as exc:
             self._error_log.warning("sample not classified: %s", exc)
             return None
         self._report_trims(step, sample.end_s)
-        family = step.verdict.family
+        verdict = step.verdict
+        live = live_values_of(sample)
+        if ambient is not None:
+            verdict = replace(verdict, ambient_results=ambient.results)
+            live = live_values_of(
+                sample,
+                barometric_pressure_bar=ambient.barometric_pressure_bar,
+                ambient_temperature_k=ambient.ambient_temperature_k,
+            )
+        family = verdict.family
         self.counters.diagnoses += 1
         if family is None:
             self.counters.unknown_inputs += 1
         elif family is not FaultFamily.NONE:
             self.counters.fault_diagnoses += 1
-        return Period(sample.end_s, sample, step.verdict, live_values_of(sample), step)
+        return Period(sample.end_s, sample, verdict, live, step, ambient)
+
+    def _air_path_dtc_stored(self) -> bool:
+        """An air-path DTC is pending or confirmed: baro is not learnt from MAP meanwhile."""
+        return any(self.memory.record_of(dtc).stored for dtc in FAMILY_DTC.values())
+
+    def _report_ambient(self, ambient: AmbientStep, end_s: float) -> None:
+        """Say when the air-path monitors stop or start waiting for ambient, and why."""
+        reason = "" if ambient.inputs.ready else ambient.inputs.reason
+        if reason == self._ambient_reason:
+            return
+        if reason:
+            log.info(
+                "%s: ambient not ready (%s): air-path monitors wait", stamp_text(end_s), reason
+            )
+        elif self._ambient_reason is not None:
+            log.info(
+                "%s: ambient ready (p_a %.3f bar, T_a %.1f K, baro %s)",
+                stamp_text(end_s),
+                ambient.inputs.pressure_bar,
+                ambient.inputs.temperature_k,
+                ambient.baro.source.value,
+            )
+        self._ambient_reason = reason
 
     def without_sample(self, end_s: float, *, silent: bool = False) -> Period:
         """A period with no sample (stale frames, or none at all): lost communication, with

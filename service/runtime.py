@@ -19,8 +19,9 @@ Threads, each with one job:
 The classifier's clock is the frames' time stamps (service/bus/sampling.py); the wall clock only
 paces housekeeping. State lives in the state directory: ``dtc-memory.json`` (written on every
 DTC status change, so a kill -9 loses no confirmed DTC), ``adapted-model.npz`` (the
-classifier as it has adapted) and ``baseline-trims.json`` (the residual front end's learnt
-trims, service/features/baseline.py), both saved every ``save_interval_s`` and at shutdown.
+classifier as it has adapted), ``baseline-trims.json`` (the residual front end's learnt
+trims, service/features/baseline.py) and ``ambient.json`` (the baro learnt from MAP, the
+value at key-off), saved every ``save_interval_s`` and at shutdown.
 """
 
 from __future__ import annotations
@@ -41,7 +42,9 @@ from dbc.codec import COUNTER_MODULO, FrameCodec
 from infra.reopening_bus import BusLostError
 from service.assembly import (
     ADAPTED_MODEL_FILE,
+    AMBIENT_FILE,
     TRIMS_FILE,
+    ambient_state,
     assemble,
     configure,
     prepare_state_dir,
@@ -166,6 +169,7 @@ class Service:
             codec=self.codec,
             config=self.config,
             on_frame=self._feed_watchdog,
+            now_unix_s=time.time(),
         )
         self.model_origin = parts.model_origin
         self.classifier = parts.classifier
@@ -526,6 +530,13 @@ class Service:
                 self.store.write_json(TRIMS_FILE, trims_state)
             except OSError as exc:
                 self._error_log.warning("trims not saved to %s: %s", self.store.directory, exc)
+        if self.recorder.ambient is not None:
+            try:
+                self.store.write_json(
+                    AMBIENT_FILE, ambient_state(self.recorder.ambient, time.time())
+                )
+            except OSError as exc:
+                self._error_log.warning("baro not saved to %s: %s", self.store.directory, exc)
 
     def relearn(self) -> None:
         """Forget the baseline trims (after a repair): the next samples are a new learning

@@ -29,6 +29,7 @@ from pydantic_settings import (
 )
 
 __all__ = [
+    "BaroSourceName",
     "SampleModeName",
     "SensorSignal",
     "ServiceSettings",
@@ -42,6 +43,9 @@ ENV_PREFIX = "FDI_"
 
 SampleModeName = Literal["mean", "latest"]
 """The values of ``service.bus.sampling.SampleMode``."""
+
+BaroSourceName = Literal["auto", "sensor", "learnt"]
+"""The values of ``service.features.ambient_monitor.BaroSourceSetting``."""
 
 _config_file: contextvars.ContextVar[Path | None] = contextvars.ContextVar(
     "fdi_config_file", default=None
@@ -199,6 +203,20 @@ class ServiceSettings(BaseSettings):
     )
     throttle_full_travel_deg: float | None = Field(
         None, gt=0, le=180, description="throttle full travel, for a throttle in percent"
+    )
+    baro_source: BaroSourceName = Field(
+        "auto",
+        description="ambient pressure of the residuals: 'sensor' (the mapped baro signal), "
+        "'learnt' (from MAP with the engine stopped or near WOT; the monitors wait until "
+        "learnt) or 'auto' (the sensor if mapped, else the learnt value, else the stored one, "
+        "else the nominal engine's; docs/diagnosis.md)",
+    )
+    ambient_timeout_s: float = Field(
+        3.0,
+        gt=0,
+        le=60,
+        description="an ambient signal (baro, ambient temperature) without a valid frame "
+        "this long is not available (production ECUs send them every 100-1000 ms)",
     )
 
     @field_validator("obd_request_id", "obd_response_id", mode="before")

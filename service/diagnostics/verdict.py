@@ -10,6 +10,8 @@ communication.
 
 from __future__ import annotations
 
+import math
+
 from dbc.states import FaultFamily
 from service.bus.sampling import Sample
 from service.classifier.online import Diagnosis
@@ -38,8 +40,14 @@ def verdict_for(
     return SampleVerdict(diagnosis.family, size, adaptation_at_limit=adaptation_at_limit)
 
 
-def live_values_of(sample: Sample) -> LiveValues:
-    """The live values (modes 01/02) of a sample: its four inputs, both frames valid."""
+def live_values_of(
+    sample: Sample,
+    *,
+    barometric_pressure_bar: float = math.nan,
+    ambient_temperature_k: float = math.nan,
+) -> LiveValues:
+    """The live values (modes 01/02) of a sample: its four inputs, both frames valid, and
+    the ambient values the caller has (NaN: not available)."""
     return LiveValues(
         manifold_pressure_bar=sample.manifold_pressure_bar,
         manifold_temperature_k=sample.manifold_temperature_k,
@@ -47,4 +55,6 @@ def live_values_of(sample: Sample) -> LiveValues:
         throttle_deg=sample.throttle_deg,
         intake_manifold_valid=True,
         engine_speed_throttle_valid=True,
+        barometric_pressure_bar=barometric_pressure_bar,
+        ambient_temperature_k=ambient_temperature_k,
     )

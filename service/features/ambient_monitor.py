@@ -1,0 +1,201 @@
+"""Ambient pressure and temperature for each sample: the sensors' checks, the learnt baro and
+the choice of what the residual front end uses (pure: one call per sample, no clock or file).
+
+:class:`AmbientMonitor` wires the parts of ``ambient.py`` and ``ambient_checks.py`` the way
+docs/diagnosis.md describes, for one vehicle:
+
+1. the baro learner is fed the sample's MAP, speed, throttle and T_a, with ``hold`` while an
+   air-path DTC is pending or confirmed (the caller says so: it owns the DTC memory), so that
+   a fault is never learnt into baro;
+2. the plausibility checks of the mapped ambient signals run (the learner's value as the
+   baro check's MAP reference where it was updated by this sample; the cold-soak check of
+   the ambient temperature at the first sample of a drive cycle, given the soak time);
+3. :func:`~service.features.ambient.select_ambient` decides p_a and T_a and whether the
+   air-path monitors may run (:class:`~service.features.ambient.AmbientInputs`);
+4. the checks' verdicts become one result per DTC (:attr:`AmbientStep.results`), the
+   monitors of the DTC memory.
+
+Where p_a comes from (:class:`BaroSourceSetting`, the ``baro_source`` setting):
+
+- ``sensor``: the baro signal (it must be mapped); implausible, the learnt value once ready,
+  else not ready;
+- ``learnt``: the value learnt from MAP in this drive cycle; not ready until then (a stored
+  value of the last cycle is the starting point, not trusted: the car may have been carried);
+- ``auto`` (the default): the baro signal where one is mapped (as ``sensor``); else the value
+  learnt in this cycle once there is one, else the stored value of the last cycle, else the
+  nominal engine's p_a, as before ambient was an input. Without a learning condition in a
+  drive (no engine-off phase, no wide-open throttle at low speed) that is the sea-level
+  front end, with its documented risk at altitude (docs/diagnosis.md); it keeps every
+  existing log and figure as it was.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+from dbc.j2012 import Dtc
+from service.features.ambient import (
+    AmbientInputs,
+    BaroLearner,
+    BaroLearnerConfig,
+    BaroSource,
+    BaroStatus,
+    select_ambient,
+)
+from service.features.ambient_checks import (
+    AmbientCheck,
+    AmbientTemperaturePlausibility,
+    BaroPlausibility,
+    CheckStatus,
+)
+from service.features.nominal_engine import NominalEngine
+
+__all__ = ["AmbientMonitor", "AmbientStep", "BaroSourceSetting", "check_results"]
+
+
+class BaroSourceSetting(enum.StrEnum):
+    """Where the front end's ambient pressure comes from (module docstring)."""
+
+    AUTO = "auto"
+    SENSOR = "sensor"
+    LEARNT = "learnt"
+
+
+@dataclass(frozen=True)
+class AmbientStep:
+    """What one sample's ambient gives: the front end's inputs, the learnt baro, the checks
+    and one (DTC, failing) per DTC whose check ran."""
+
+    inputs: AmbientInputs
+    baro: BaroStatus
+    baro_check: AmbientCheck | None
+    temperature_check: AmbientCheck | None
+    results: tuple[tuple[Dtc, bool], ...]
+    baro_reading_bar: float | None = None
+    """The baro sensor's reading (None: no sensor mapped; NaN: not available)."""
+    temperature_reading_k: float | None = None
+    """The ambient temperature sensor's reading (None: none mapped; NaN: not available)."""
+
+    @property
+    def barometric_pressure_bar(self) -> float:
+        """The baro this vehicle reports (PID 0x33): the sensor's reading, else the value
+        learnt from MAP (this cycle or the last); NaN when there is neither."""
+        reading = self.baro_reading_bar
+        if reading is not None and math.isfinite(reading):
+            return reading
+        return self.baro.pressure_bar if self.baro.source is not BaroSource.DEFAULT else math.nan
+
+    @property
+    def ambient_temperature_k(self) -> float:
+        """The ambient temperature this vehicle reports (PID 0x46); NaN: not available."""
+        reading = self.temperature_reading_k
+        return reading if reading is not None and math.isfinite(reading) else math.nan
+
+
+def check_results(check: AmbientCheck | None) -> tuple[tuple[Dtc, bool], ...]:
+    """One (DTC, failing) per DTC of ``check`` that ran: failing if a check of that DTC
+    failed, passing if one passed and none failed. A signal with no value (its circuit
+    check failed) runs no other check."""
+    if check is None:
+        return ()
+    circuit_failed = any(v.check == "circuit" and v.failed for v in check.verdicts)
+    outcome: dict[Dtc, bool] = {}
+    for verdict in check.verdicts:
+        if verdict.status is CheckStatus.NOT_RUN:
+            continue
+        if circuit_failed and verdict.check != "circuit":
+            continue
+        outcome[verdict.dtc] = outcome.get(verdict.dtc, False) or verdict.failed
+    return tuple(outcome.items())
+
+
+@dataclass
+class AmbientMonitor:
+    """One vehicle's ambient, sample by sample (module docstring).
+
+    ``has_baro_sensor`` / ``has_temperature_sensor``: the signals are mapped. ``stored_bar``:
+    the baro kept at the last key-off; ``engine_off_s``: how long the engine was off before
+    this drive cycle (None: unknown), for the ambient temperature's cold-soak check.
+    """
+
+    engine: NominalEngine = field(default_factory=NominalEngine)
+    baro_source: BaroSourceSetting = BaroSourceSetting.AUTO
+    has_baro_sensor: bool = False
+    has_temperature_sensor: bool = False
+    stored_bar: float | None = None
+    engine_off_s: float | None = None
+    learner_config: BaroLearnerConfig = field(default_factory=BaroLearnerConfig)
+    learner: BaroLearner = field(init=False)
+    baro_plausibility: BaroPlausibility = field(init=False, default_factory=BaroPlausibility)
+    temperature_plausibility: AmbientTemperaturePlausibility = field(
+        init=False, default_factory=AmbientTemperaturePlausibility
+    )
+    _first_sample: bool = field(init=False, default=True, repr=False)
+
+    def __post_init__(self) -> None:
+        self.baro_source = BaroSourceSetting(self.baro_source)
+        if self.baro_source is BaroSourceSetting.SENSOR and not self.has_baro_sensor:
+            raise ValueError("baro_source 'sensor' needs a mapped ambient_pressure_bar signal")
+        self.learner = BaroLearner(self.engine, self.learner_config, stored_bar=self.stored_bar)
+
+    @property
+    def uses_sensor(self) -> bool:
+        """p_a comes from the baro signal (else from the learner or the fallback)."""
+        return self.has_baro_sensor and self.baro_source is not BaroSourceSetting.LEARNT
+
+    def value_to_store(self) -> float | None:
+        """The baro to keep for the next drive cycle (None: nothing learnt)."""
+        return self.learner.value_to_store()
+
+    def update(
+        self,
+        time_s: float,
+        x_raw: tuple[float, float, float, float],
+        *,
+        ambient_pressure_bar: float | None = None,
+        ambient_temperature_k: float | None = None,
+        hold: bool = False,
+    ) -> AmbientStep:
+        """One sample ``[alpha_deg, p_bar, T_k, n_krpm]`` with the ambient signals' values
+        (None: not mapped; NaN: mapped but not available now). ``hold``: an air-path DTC is
+        pending or confirmed, do not learn baro from MAP."""
+        throttle_deg, map_bar, manifold_k, speed_krpm = x_raw
+        baro = ambient_pressure_bar if self.has_baro_sensor else None
+        temperature = ambient_temperature_k if self.has_temperature_sensor else None
+        temperature_check = None
+        if temperature is not None:
+            first = self._first_sample
+            temperature_check = self.temperature_plausibility.update(
+                time_s,
+                temperature,
+                manifold_temperature_k=manifold_k if first else None,
+                engine_off_s=self.engine_off_s if first else None,
+            )
+        self._first_sample = False
+        usable = temperature_check is not None and temperature_check.usable
+        usable_temperature = temperature if usable else None
+        status = self.learner.update(
+            time_s, map_bar, speed_krpm, throttle_deg, usable_temperature, hold=hold
+        )
+        baro_check = None
+        if baro is not None:
+            reference = status.pressure_bar if status.fresh else None
+            baro_check = self.baro_plausibility.update(time_s, baro, reference)
+        learnt = status
+        if self.baro_source is BaroSourceSetting.AUTO and not self.uses_sensor and not status.ready:
+            # The documented fallback: the stored value, else the nominal engine's p_a.
+            learnt = BaroStatus(status.pressure_bar, status.source, status.updated_s, True)
+        inputs = select_ambient(
+            self.engine,
+            baro_bar=baro if self.uses_sensor else None,
+            baro_check=baro_check,
+            learnt=learnt,
+            temperature_k=temperature,
+            temperature_check=temperature_check,
+        )
+        results = check_results(baro_check) + check_results(temperature_check)
+        return AmbientStep(
+            inputs, status, baro_check, temperature_check, results, baro, temperature
+        )
