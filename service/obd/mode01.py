@@ -13,13 +13,17 @@ PID   meaning                                data (J1979 scaling)
 0x0F  intake air temperature                 A - 40 degC (manifold temperature; -40..215 degC)
 0x11  throttle position                      100 A / 255 % of 90 deg full travel
 0x1C  OBD standard this vehicle conforms to  A (configurable; 5 = not OBD compliant)
+0x33  absolute barometric pressure           A kPa (the baro sensor, else baro learnt from MAP)
 0x41  monitor status this drive cycle     A: 0; B-D: monitors enabled / not complete this cycle
+0x46  ambient air temperature                A - 40 degC (the ambient temperature sensor)
 0x4D  time run with MIL on                   256 A + B minutes
 0x4E  time since trouble codes cleared       256 A + B minutes
 ====  =====================================  ====================================================
 
 A live PID whose frame is stale is not available: if nothing asked can be answered, the request
-is rejected with "conditions not correct" rather than answered with a made-up value.
+is rejected with "conditions not correct" rather than answered with a made-up value. So are
+0x33 on a vehicle without a baro sensor before anything is learnt, and 0x46 on one without
+an ambient temperature sensor (the nominal engine's T_a is no measurement).
 """
 
 from __future__ import annotations
@@ -61,7 +65,9 @@ PID_ENGINE_SPEED = 0x0C
 PID_INTAKE_AIR_TEMPERATURE = 0x0F
 PID_THROTTLE_POSITION = 0x11
 PID_OBD_STANDARD = 0x1C
+PID_BAROMETRIC_PRESSURE = 0x33
 PID_MONITOR_STATUS_THIS_CYCLE = 0x41
+PID_AMBIENT_AIR_TEMPERATURE = 0x46
 PID_TIME_WITH_MIL_ON = 0x4D
 PID_TIME_SINCE_CLEAR = 0x4E
 
@@ -104,11 +110,25 @@ def _throttle_position(live: LiveValues) -> bytes | None:
     return _byte(live.throttle_deg / THROTTLE_FULL_TRAVEL_DEG * 255.0)
 
 
+def _barometric_pressure(live: LiveValues) -> bytes | None:
+    if not math.isfinite(live.barometric_pressure_bar):
+        return None
+    return _byte(live.barometric_pressure_bar * 100.0)  # kPa, 0-255
+
+
+def _ambient_air_temperature(live: LiveValues) -> bytes | None:
+    if not math.isfinite(live.ambient_temperature_k):
+        return None
+    return _byte(live.ambient_temperature_k - _KELVIN_AT_0_DEGC + 40.0)  # A - 40 degC
+
+
 LIVE_PIDS: dict[int, Callable[[LiveValues], bytes | None]] = {
     PID_MANIFOLD_PRESSURE: _manifold_pressure,
     PID_ENGINE_SPEED: _engine_speed,
     PID_INTAKE_AIR_TEMPERATURE: _intake_air_temperature,
     PID_THROTTLE_POSITION: _throttle_position,
+    PID_BAROMETRIC_PRESSURE: _barometric_pressure,
+    PID_AMBIENT_AIR_TEMPERATURE: _ambient_air_temperature,
 }
 """The PIDs read from live values; service 02 reads the same from the freeze frame."""
 

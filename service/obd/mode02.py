@@ -1,10 +1,10 @@
 """Service 02: the freeze frame (SAE J1979 / ISO 15031-5 on CAN).
 
 ``02 PID FRAME [PID FRAME ...]`` (up to three pairs) -> ``42 PID FRAME data ...``. This ECU keeps
-frame 0 only: the conditions when the first DTC was set. PIDs: 0x00 (bitmap), 0x02 (the DTC
+frame 0 only: the conditions when the first DTC was set. PIDs: 0x00, 0x20, 0x40 (bitmaps), 0x02 (the DTC
 that stored the frame, ``00 00`` when none is stored) and the live PIDs of service 01 (0x0B
-manifold pressure, 0x0C engine speed, 0x0F intake air temperature, 0x11 throttle position),
-scaled the same way. The frozen fault size has no J1979 PID; it stays in the stored state
+manifold pressure, 0x0C engine speed, 0x0F intake air temperature, 0x11 throttle position,
+0x33 barometric pressure, 0x46 ambient air temperature), scaled the same way. The frozen fault size has no J1979 PID; it stays in the stored state
 (service/diagnostics/memory.py), and service 06 carries the current size estimate.
 """
 
@@ -16,6 +16,7 @@ from service.obd.responses import (
     NRC_SUBFUNCTION_NOT_SUPPORTED,
     POSITIVE_OFFSET,
     RequestRejected,
+    is_bitmap_id,
     supported_bitmap,
 )
 
@@ -31,8 +32,8 @@ SUPPORTED_PIDS = frozenset({PID_FREEZE_FRAME_DTC} | set(mode01.LIVE_PIDS))
 
 def _answer(pid: int, ecu: EcuView) -> bytes | None:
     frame = ecu.memory.freeze_frame
-    if pid == 0x00:
-        return supported_bitmap(0x00, SUPPORTED_PIDS)
+    if is_bitmap_id(pid) and (pid == 0x00 or any(p > pid for p in SUPPORTED_PIDS)):
+        return supported_bitmap(pid, SUPPORTED_PIDS)
     if pid == PID_FREEZE_FRAME_DTC:
         return b"\0\0" if frame is None else frame.dtc.to_bytes()
     if pid in mode01.LIVE_PIDS and frame is not None:

@@ -104,8 +104,8 @@ def decode_freeze_frame(pid, payload):
 def test_supported_pid_bitmaps():
     ecu = view()
     assert hexes(ask("0100", ecu)) == "41 00 80 32 80 11"
-    assert hexes(ask("0120", ecu)) == "41 20 00 00 00 01"
-    assert hexes(ask("0140", ecu)) == "41 40 80 0C 00 00"
+    assert hexes(ask("0120", ecu)) == "41 20 00 00 20 01"  # 0x33 baro
+    assert hexes(ask("0140", ecu)) == "41 40 84 0C 00 00"  # 0x41, 0x46 ambient T, 0x4D/0x4E
     listed = set()
     for base, command in ((0x00, obd.commands.PIDS_A), (0x20, obd.commands.PIDS_B),
                           (0x40, obd.commands.PIDS_C)):  # fmt: skip
@@ -166,6 +166,67 @@ def test_several_pids_in_one_request():
     ]
     # Unsupported PIDs among them are left out, as J1979 asks.
     assert hexes(ask("01050C", view())) == "41 0C 35 70"
+
+
+# 0.795 bar (2,000 m), 268.15 K (-5 degC).
+AMBIENT = LiveValues(
+    0.61, 331.2, 3.42, 30.0, True, True, barometric_pressure_bar=0.795, ambient_temperature_k=268.15
+)
+
+
+@pytest.mark.parametrize(
+    "live, request_hex, expected, command, value, unit",
+    [
+        (AMBIENT, "0133", "41 33 50", obd.commands.BAROMETRIC_PRESSURE, 80, "kilopascal"),
+        (AMBIENT, "0146", "41 46 23", obd.commands.AMBIANT_AIR_TEMP, -5, "degree_Celsius"),
+        (
+            LiveValues(barometric_pressure_bar=1.013),
+            "0133",
+            "41 33 65",
+            obd.commands.BAROMETRIC_PRESSURE,
+            101,
+            "kilopascal",
+        ),
+        (
+            LiveValues(ambient_temperature_k=213.15),
+            "0146",
+            "41 46 00",
+            obd.commands.AMBIANT_AIR_TEMP,
+            -40,
+            "degree_Celsius",
+        ),
+        (
+            LiveValues(ambient_temperature_k=318.15),
+            "0146",
+            "41 46 55",
+            obd.commands.AMBIANT_AIR_TEMP,
+            45,
+            "degree_Celsius",
+        ),
+    ],
+)
+def test_ambient_pids_byte_for_byte_and_decoded(live, request_hex, expected, command, value, unit):
+    answer = ask(request_hex, view(live=live))
+    assert hexes(answer) == expected
+    decoded = decode(command, answer)
+    assert decoded.magnitude == pytest.approx(value)
+    assert str(decoded.units) == unit
+
+
+def test_ambient_pids_without_a_value_are_not_available():
+    # No baro sensor and nothing learnt; no ambient temperature sensor: not made up.
+    for pid in ("33", "46"):
+        assert hexes(ask(f"01{pid}", view())) == "7F 01 22"
+        assert ask(f"01{pid}", view(), functional=True) is None
+    # Asked with a PID that is there, the missing one is left out.
+    assert hexes(ask("010B33", view())) == "41 0B 3D"
+
+
+def test_freeze_frame_keeps_the_ambient_values():
+    memory = DtcMemory(CONFIG)
+    fault(memory, FaultFamily.EGR, 48.5, 2, live=AMBIENT)
+    answer = ask("0233004600", view(memory=memory))  # the live values now have none
+    assert hexes(answer) == "42 33 00 50 46 00 23"
 
 
 def test_stale_frames_are_not_answered_with_made_up_values():
@@ -303,7 +364,11 @@ def test_freeze_frame_absent():
     assert decode_freeze_frame(0x02, ask("020200", ecu))[0] == "P0000"
     assert hexes(ask("020B00", ecu)) == "7F 02 12"
     assert ask("020B00", ecu, functional=True) is None
-    assert hexes(ask("020000", ecu)) == "42 00 00 40 32 80 00"
+    # 0x02, 0x0B, 0x0C, 0x0F, 0x11, and 0x20 set: 0x33 and 0x46 lie beyond it.
+    assert hexes(ask("020000", ecu)) == "42 00 00 40 32 80 01"
+    assert hexes(ask("022000", ecu)) == "42 20 00 00 00 20 01"
+    assert hexes(ask("024000", ecu)) == "42 40 00 04 00 00 00"
+    assert hexes(ask("026000", ecu)) == "7F 02 12"
 
 
 def test_freeze_frame_holds_the_conditions_when_the_dtc_was_set():
@@ -330,8 +395,11 @@ def test_freeze_frame_holds_the_conditions_when_the_dtc_was_set():
     # Several (PID, frame) pairs in one request; frame 1 does not exist.
     assert hexes(ask("020B000C00", ecu)) == "42 0B 00 55 0C 00 1F 40"
     assert hexes(ask("020B01", ecu)) == "7F 02 12"
-    bits = decode_freeze_frame(0x00, ask("020000", ecu))
-    assert {i + 1 for i, bit in enumerate(bits) if bit} == set(mode02.SUPPORTED_PIDS)
+    listed = set()
+    for base in (0x00, 0x20, 0x40):
+        bits = decode_freeze_frame(0x00, ask(f"02{base:02X}00", ecu))
+        listed |= {base + i + 1 for i, bit in enumerate(bits) if bit}
+    assert listed == set(mode02.SUPPORTED_PIDS) | {0x20, 0x40}
 
 
 @pytest.mark.parametrize("request_hex", ["02", "020B", "020B000C", "02" + "0B00" * 4])
