@@ -19,18 +19,19 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from typing import Protocol
 
 from numpy.typing import ArrayLike
 
+from dbc.j2012 import Dtc
 from dbc.states import FaultFamily
 from service.bus.frame_time import stamp_text
 from service.bus.frames_rx import RateLimitedLog
 from service.bus.sampling import Outcome, Sample, StaleSignals
 from service.classifier.online import Diagnosis, NonFiniteInputError
-from service.diagnostics.dtc_table import FAMILY_DTC
+from service.diagnostics.dtc_table import AMBIENT_TEMPERATURE_DTCS, BARO_DTCS, FAMILY_DTC
 from service.diagnostics.fault_frame import FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
@@ -176,7 +177,9 @@ class PeriodRecorder:
                 sample.x_raw,
                 ambient_pressure_bar=sample.ambient_pressure_bar,
                 ambient_temperature_k=sample.ambient_temperature_k,
-                hold=self._air_path_dtc_stored(),
+                hold=self._stored(FAMILY_DTC.values()),
+                baro_dtc_stored=self._stored(BARO_DTCS),
+                temperature_dtc_stored=self._stored(AMBIENT_TEMPERATURE_DTCS),
             )
             self._report_ambient(ambient, sample.end_s)
             if self._on_baro is not None:
@@ -210,9 +213,10 @@ class PeriodRecorder:
             self.counters.fault_diagnoses += 1
         return Period(sample.end_s, sample, verdict, live, step, ambient)
 
-    def _air_path_dtc_stored(self) -> bool:
-        """An air-path DTC is pending or confirmed: baro is not learnt from MAP meanwhile."""
-        return any(self.memory.record_of(dtc).stored for dtc in FAMILY_DTC.values())
+    def _stored(self, dtcs: Iterable[Dtc]) -> bool:
+        """One of ``dtcs`` is pending or confirmed (an air-path one: baro is not learnt from
+        MAP meanwhile; an ambient sensor's: that sensor is not used)."""
+        return any(self.memory.record_of(dtc).stored for dtc in dtcs)
 
     def _report_ambient(self, ambient: AmbientStep, end_s: float) -> None:
         """Say when the air-path monitors stop or start waiting for ambient, and why."""

@@ -39,6 +39,8 @@ from dbc.states import FaultFamily
 __all__ = [
     "ADAPTATION_LIMIT_DTC",
     "AMBIENT_DTCS",
+    "AMBIENT_TEMPERATURE_DTCS",
+    "BARO_DTCS",
     "FAMILY_DTC",
     "LOST_COMMUNICATION_DTC",
     "dtc_for_family",
@@ -66,23 +68,18 @@ LOST_COMMUNICATION_DTC = Dtc.parse("U0100")
 ADAPTATION_LIMIT_DTC = Dtc.parse("P1110")
 
 
-AMBIENT_DTCS: tuple[Dtc, ...] = tuple(
-    Dtc.parse(code)
-    for code in (
-        "P2226",
-        "P2227",
-        "P2228",
-        "P2229",
-        "P2230",
-        "P0070",
-        "P0071",
-        "P0072",
-        "P0073",
-        "P0074",
-    )
+BARO_DTCS: tuple[Dtc, ...] = tuple(
+    Dtc.parse(code) for code in ("P2226", "P2227", "P2228", "P2229", "P2230")
 )
-"""The barometric pressure (P2226-P2230) and ambient air temperature (P0070-P0074) sensor
-codes, one monitor each (SAE J2012)."""
+"""The barometric pressure sensor's codes (SAE J2012)."""
+
+AMBIENT_TEMPERATURE_DTCS: tuple[Dtc, ...] = tuple(
+    Dtc.parse(code) for code in ("P0070", "P0071", "P0072", "P0073", "P0074")
+)
+"""The ambient air temperature sensor's codes (SAE J2012)."""
+
+AMBIENT_DTCS: tuple[Dtc, ...] = (*BARO_DTCS, *AMBIENT_TEMPERATURE_DTCS)
+"""Both sensors' codes, one monitor each."""
 
 
 def dtc_for_family(family: FaultFamily) -> Dtc:

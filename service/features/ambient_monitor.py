@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from dbc.j2012 import Dtc
 from service.features.ambient import (
@@ -157,10 +157,16 @@ class AmbientMonitor:
         ambient_pressure_bar: float | None = None,
         ambient_temperature_k: float | None = None,
         hold: bool = False,
+        baro_dtc_stored: bool = False,
+        temperature_dtc_stored: bool = False,
     ) -> AmbientStep:
         """One sample ``[alpha_deg, p_bar, T_k, n_krpm]`` with the ambient signals' values
         (None: not mapped; NaN: mapped but not available now). ``hold``: an air-path DTC is
-        pending or confirmed, do not learn baro from MAP."""
+        pending or confirmed, do not learn baro from MAP. ``baro_dtc_stored`` /
+        ``temperature_dtc_stored``: one of the signal's own DTCs is pending or confirmed; the
+        signal is then not used (a wrong but steady reading after a jump passes the checks
+        again: only the DTC memory remembers it), as a production ECU substitutes a sensor
+        with a DTC."""
         throttle_deg, map_bar, manifold_k, speed_krpm = x_raw
         baro = ambient_pressure_bar if self.has_baro_sensor else None
         temperature = ambient_temperature_k if self.has_temperature_sensor else None
@@ -174,6 +180,8 @@ class AmbientMonitor:
                 engine_off_s=self.engine_off_s if first else None,
             )
         self._first_sample = False
+        if temperature_check is not None and temperature_dtc_stored:
+            temperature_check = replace(temperature_check, usable=False)
         usable = temperature_check is not None and temperature_check.usable
         usable_temperature = temperature if usable else None
         status = self.learner.update(
@@ -183,6 +191,8 @@ class AmbientMonitor:
         if baro is not None:
             reference = status.pressure_bar if status.fresh else None
             baro_check = self.baro_plausibility.update(time_s, baro, reference)
+            if baro_dtc_stored:
+                baro_check = replace(baro_check, usable=False)
         learnt = status
         if self.baro_source is BaroSourceSetting.AUTO and not self.uses_sensor and not status.ready:
             # The documented fallback: the stored value, else the nominal engine's p_a.

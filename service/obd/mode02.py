@@ -1,10 +1,11 @@
 """Service 02: the freeze frame (SAE J1979 / ISO 15031-5 on CAN).
 
 ``02 PID FRAME [PID FRAME ...]`` (up to three pairs) -> ``42 PID FRAME data ...``. This ECU keeps
-frame 0 only: the conditions when the first DTC was set. PIDs: 0x00, 0x20, 0x40 (bitmaps), 0x02 (the DTC
-that stored the frame, ``00 00`` when none is stored) and the live PIDs of service 01 (0x0B
-manifold pressure, 0x0C engine speed, 0x0F intake air temperature, 0x11 throttle position,
-0x33 barometric pressure, 0x46 ambient air temperature), scaled the same way. The frozen fault size has no J1979 PID; it stays in the stored state
+frame 0 only: the conditions when the first DTC was set. PIDs: 0x00, 0x20, 0x40 (bitmaps),
+0x02 (the DTC that stored the frame, ``00 00`` when none is stored) and the live PIDs of
+service 01 (0x0B manifold pressure, 0x0C engine speed, 0x0F intake air temperature, 0x11
+throttle position, 0x33 barometric pressure, 0x46 ambient air temperature), scaled the same
+way. The frozen fault size has no J1979 PID; it stays in the stored state
 (service/diagnostics/memory.py), and service 06 carries the current size estimate.
 """
 
