@@ -37,7 +37,7 @@ from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
 from service.diagnostics.verdict import live_values_of
 from service.engine_monitor import DiagnosisStep, EngineDiagnosis
-from service.features.ambient_monitor import AmbientMonitor, AmbientStep
+from service.features.ambient_monitor import ENGINE_RUNNING_KRPM, AmbientMonitor, AmbientStep
 from service.features.baseline import BaselineTrims
 
 __all__ = ["Period", "PeriodCounts", "PeriodRecorder", "RecorderCounts", "trims_text"]
@@ -192,6 +192,8 @@ class PeriodRecorder:
         try:
             with self.model_lock:
                 step = self.diagnosis.step(sample.x_raw, residuals, ambient=inputs)
+                if sample.engine_speed_krpm < ENGINE_RUNNING_KRPM:
+                    self.diagnosis.reset()  # the speed model starts at the running speed
         except NonFiniteInputError as exc:
             self._error_log.warning("sample not classified: %s", exc)
             return None

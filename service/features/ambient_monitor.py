@@ -15,6 +15,10 @@ docs/diagnosis.md describes, for one vehicle:
 4. the checks' verdicts become one result per DTC (:attr:`AmbientStep.results`), the
    monitors of the DTC memory.
 
+With the engine stopped or cranking (below :data:`ENGINE_RUNNING_KRPM`: key on before the
+start, a stall) the air-path monitors do not run either (``ready`` False, "engine not
+running"); the caller restarts the speed model at the next running sample.
+
 Where p_a comes from (:class:`BaroSourceSetting`, the ``baro_source`` setting):
 
 - ``sensor``: the baro signal (it must be mapped); implausible, the learnt value once ready,
@@ -52,7 +56,17 @@ from service.features.ambient_checks import (
 )
 from service.features.nominal_engine import NominalEngine
 
-__all__ = ["AmbientMonitor", "AmbientStep", "BaroSourceSetting", "check_results"]
+__all__ = [
+    "ENGINE_RUNNING_KRPM",
+    "AmbientMonitor",
+    "AmbientStep",
+    "BaroSourceSetting",
+    "check_results",
+]
+
+ENGINE_RUNNING_KRPM = 0.3
+"""Below this speed the engine is stopped or cranking (150-300 rpm): the air-path monitors do
+not run (the residual front end's speed range starts here), the baro learner reads MAP."""
 
 
 class BaroSourceSetting(enum.StrEnum):
@@ -205,6 +219,8 @@ class AmbientMonitor:
             temperature_k=temperature,
             temperature_check=temperature_check,
         )
+        if speed_krpm < ENGINE_RUNNING_KRPM:
+            inputs = replace(inputs, ready=False, reason="engine not running")
         results = check_results(baro_check) + check_results(temperature_check)
         return AmbientStep(
             inputs, status, baro_check, temperature_check, results, baro, temperature

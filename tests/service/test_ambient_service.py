@@ -1,0 +1,126 @@
+"""Altitude through the real service: the real engine simulation at 2,000 m (p_a 0.80 bar)
+sends its frames and an Ambient frame on a python-can ``virtual`` bus (tests/service/
+ambient_drive.py), and the real Service diagnoses them.
+
+- with a baro sensor: a healthy engine sets no DTC, a 10 % leak sets P2279; PID 0x33 reads
+  80 kPa;
+- without one (learnt baro): from a key-on phase (engine stopped, manifold at ambient) the
+  service learns 0.80 bar, sets no DTC on a healthy engine and P2279 for a leak; the value is
+  kept at key-off and used at the next start (``auto``) or re-learnt first (``learnt``);
+  ``learnt`` without any learning condition defers (never ready, no DTC);
+- a baro signal that jumps gives P2230 and no air-path DTC; one stuck at the sea-level
+  value while the key-on reading says 0.80 bar gives P2227, and the air-path monitors run on
+  the learnt baro, with no air-path DTC.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from simulator.faults import parse_fault
+from simulator.params import EngineParameters
+from tests.service.ambient_drive import ambient_database, run_drive, settings_for
+
+ALTITUDE = EngineParameters(ambient_pressure_bar=0.80)
+AIR_PATH = {"P2279", "P0401", "P0106", "P0111", "P1110"}
+LEAK_ONSET_S = 20.0
+
+
+def _air_path_codes(drive) -> set[str]:
+    return (drive.codes("pending") | drive.codes("confirmed")) & AIR_PATH
+
+
+def test_healthy_at_2000_m_with_a_baro_sensor_sets_no_dtc(tmp_path: Path) -> None:
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path, path, with_ambient_frame=True)
+    drive = run_drive(settings, database, ALTITUDE, 60.0, baro=lambda t: 0.80)
+    assert drive.events == []
+    live = drive.service.live_values()
+    assert live.barometric_pressure_bar == pytest.approx(0.80)
+    assert live.ambient_temperature_k == pytest.approx(298.0)
+    # The monitors ran: the trims' learning phase only was unknown.
+    assert drive.service.counters.unknown_inputs == 20
+
+
+def test_leak_at_2000_m_with_a_baro_sensor_sets_p2279(tmp_path: Path) -> None:
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path, path, with_ambient_frame=True)
+    leak = parse_fault(f"leak:0.1@{LEAK_ONSET_S}")
+    drive = run_drive(settings, database, ALTITUDE, 40.0, baro=lambda t: 0.80, faults=(leak,))
+    confirmed = drive.first("confirmed", "P2279")
+    assert confirmed is not None and confirmed - LEAK_ONSET_S <= 10.0
+    assert _air_path_codes(drive) == {"P2279"}
+    frame = drive.service.memory.freeze_frame
+    assert frame is not None and frame.live.barometric_pressure_bar == pytest.approx(0.80)
+
+
+def test_learnt_baro_from_key_on_at_2000_m(tmp_path: Path) -> None:
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path, path, with_ambient_frame=False)
+    drive = run_drive(settings, database, ALTITUDE, 60.0, key_on_s=4.0)
+    assert drive.events == []
+    # Not ready while the engine is stopped (8 samples), then the trims' learning phase.
+    assert drive.service.counters.unknown_inputs == 8 + 20
+    assert drive.service.live_values().barometric_pressure_bar == pytest.approx(0.80, abs=1e-3)
+    state = json.loads((settings.state_dir / "ambient.json").read_text())
+    assert state["baro_bar"] == pytest.approx(0.80, abs=1e-3)
+
+    leak = parse_fault(f"leak:0.1@{LEAK_ONSET_S}")
+    leaky = run_drive(
+        settings_for(tmp_path / "leak", path, with_ambient_frame=False),
+        database,
+        ALTITUDE,
+        40.0,
+        key_on_s=4.0,
+        faults=(leak,),
+    )
+    confirmed = leaky.first("confirmed", "P2279")
+    assert confirmed is not None and confirmed - (4.0 + LEAK_ONSET_S) <= 10.0
+    assert _air_path_codes(leaky) == {"P2279"}
+
+
+def test_stored_baro_at_the_next_start_auto_uses_it_learnt_defers(tmp_path: Path) -> None:
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path / "a", path, with_ambient_frame=False)
+    run_drive(settings, database, ALTITUDE, 15.0, key_on_s=4.0)  # trims learnt too
+    # Restarted with the engine running (no key-on phase): auto starts from the stored 0.80.
+    again = run_drive(settings, database, ALTITUDE, 30.0)
+    assert again.events == []
+    # Only the enable condition's first samples (no previous sample to be steady with).
+    assert again.service.counters.unknown_inputs <= 2
+    # 'learnt' trusts no stored value (the car may have been carried): it defers.
+    learnt = settings_for(tmp_path / "b", path, with_ambient_frame=False, baro_source="learnt")
+    (learnt.state_dir).mkdir(parents=True, exist_ok=True)
+    (learnt.state_dir / "ambient.json").write_text(
+        (settings.state_dir / "ambient.json").read_text()
+    )
+    deferred = run_drive(learnt, database, ALTITUDE, 30.0)
+    assert deferred.events == []
+    assert deferred.service.counters.unknown_inputs == deferred.service.counters.samples
+
+
+def test_a_jumping_baro_signal_sets_p2230_and_no_air_path_dtc(tmp_path: Path) -> None:
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path, path, with_ambient_frame=True)
+    drive = run_drive(settings, database, ALTITUDE, 60.0, baro=lambda t: 0.80 if t < 20 else 0.90)
+    assert "P2230" in drive.codes("confirmed")
+    assert _air_path_codes(drive) == set()
+    # Still suspended at the end: the jumped reading is steady again, the DTC remembers it.
+    step = drive.service.recorder.last_step
+    assert step is not None and not step.ready
+    assert step.ambient is not None and step.ambient.reason == "baro sensor implausible"
+
+
+def test_a_baro_stuck_at_sea_level_sets_p2227_and_the_learnt_baro_is_used(
+    tmp_path: Path,
+) -> None:
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path, path, with_ambient_frame=True)
+    drive = run_drive(settings, database, ALTITUDE, 60.0, key_on_s=8.0, baro=lambda t: 1.013)
+    assert "P2227" in drive.codes("confirmed")
+    assert _air_path_codes(drive) == set()
+    # The monitors ran on the learnt 0.80 bar after the key-on phase and the trims' phase.
+    assert drive.service.counters.unknown_inputs == 16 + 20
