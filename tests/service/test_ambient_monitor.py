@@ -295,3 +295,55 @@ def test_the_ambient_monitors_in_the_dtc_memory():
         )
     with pytest.raises(ValueError, match="not an ambient"):
         SampleVerdict(None, ambient_results=((Dtc.parse("P0401"), True),))
+
+
+# --- sea level unchanged; the state kept at key-off -------------------------------------------
+
+
+def test_auto_without_a_sensor_or_a_learning_condition_is_the_service_before_ambient(
+    shipped_residual: OnlineClassifier,
+):
+    """A noisy sea-level drive with a leak, sample by sample: the recorder with the default
+    AmbientMonitor gives the very residuals and verdicts of the one without."""
+    from service.recorder import PeriodRecorder
+    from simulator.faults import parse_fault
+    from simulator.simulation import EngineSimulation
+
+    def recorder(ambient: AmbientMonitor | None) -> PeriodRecorder:
+        trims = BaselineTrims(config=BaselineConfig(warmup_samples=20))
+        diagnosis = EngineDiagnosis(copy.deepcopy(shipped_residual), ResidualFrontEnd(), trims)
+        return PeriodRecorder(diagnosis, DtcMemory(), ambient=ambient)
+
+    plain, told = recorder(None), recorder(AmbientMonitor())
+    simulation = EngineSimulation(faults=[parse_fault("leak:0.08@15")], noise_fraction=0.02)
+    for k in range(60):
+        rows = simulation.sample(np.arange(k * 50, (k + 1) * 50) / 100.0)
+        sample = Sample(k * PERIOD_S, (k + 1) * PERIOD_S, tuple(rows.mean(axis=0)), (50,) * 4)
+        a, b = plain.classify(sample), told.classify(sample)
+        assert a is not None and b is not None and b.step is not None and a.step is not None
+        assert np.array_equal(a.step.residuals, b.step.residuals)
+        assert a.verdict == b.verdict and a.live == b.live
+        plain.record(a), told.record(b)
+    assert plain.memory.confirmed_dtcs() == told.memory.confirmed_dtcs() == [Dtc.parse("P2279")]
+
+
+def test_the_baro_and_the_soak_come_back_from_the_state_directory(tmp_path):
+    import json
+    import time
+
+    from service.assembly import AMBIENT_FILE, ambient_monitor, ambient_state
+    from service.state_store import StateStore
+
+    store = StateStore(tmp_path)
+    config = configure(load_settings(state_dir=tmp_path))
+    learnt = AmbientMonitor()
+    _run(learnt, (0.0, 0.80, 298.0, 0.0), 8)
+    now = time.time()
+    store.write_json(AMBIENT_FILE, ambient_state(learnt, now - 7 * 3600.0))
+    monitor = ambient_monitor(config, config.nominal_engine, store, now)
+    assert monitor.stored_bar == pytest.approx(0.80)
+    assert monitor.engine_off_s == pytest.approx(7 * 3600.0)
+    # A corrupt file is set aside by name; nothing is stored then.
+    (tmp_path / AMBIENT_FILE).write_text(json.dumps({"version": 9}))
+    fresh = ambient_monitor(config, config.nominal_engine, store, now)
+    assert fresh.stored_bar is None and store.set_aside
