@@ -1,12 +1,13 @@
 """Diagnosis wherever the engine runs: ``python -m bench.robustness`` writes docs/robustness.md.
 
 Every cell runs an engine through the service's own pipeline on simulated frame time: the
-batch simulator's sensor frames (``simulator.batch.simulate_frames``: 0x120 every 10 ms, 0x121
-every 20 ms, 2 % noise per frame, values quantised to the DBC signals' resolution as cantools
-encodes them), the service's ``SampleAssembler`` (0.5 s period means), the diagnosis
-(``service.engine_monitor.EngineDiagnosis``: front end, trims, RBF classifier, size) and DTC
-memory (default debouncing), built and recorded by the service's own assembly
-(``service.assembly.offline_recorder``). Only the bus and the frame checks are left out.
+batch simulator's sensor frames (``simulator.frame_traces.simulate_frames``: 0x120 every
+10 ms, 0x121 every 20 ms, 2 % noise per frame, values quantised to the DBC signals'
+resolution as cantools encodes them), the service's ``SampleAssembler`` (0.5 s period
+means), the diagnosis (``service.engine_monitor.EngineDiagnosis``: front end, trims, RBF
+classifier, size) and DTC memory (default debouncing), built and recorded by the service's
+own assembly (``service.assembly.offline_recorder``). Only the bus and the frame checks are
+left out.
 
 Four configurations on the same frames:
 
