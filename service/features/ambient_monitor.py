@@ -15,6 +15,12 @@ docs/diagnosis.md describes, for one vehicle:
 4. the checks' verdicts become one result per DTC (:attr:`AmbientStep.results`), the
    monitors of the DTC memory.
 
+The front end takes each sensor's mean over its last ``filter_samples`` usable readings (10,
+5 s at the 0.5 s period), the checks the sample's own reading. Baro and ambient temperature
+move slowly (a road climb 3.3e-4 bar/s: 0.0017 bar in 5 s), while a reading's noise moves
+every residual at once: 1 % of p_a is about 1 % of r_p, enough to break the quasi-steady
+enable condition. The mean restarts when the sensor is not usable.
+
 With the engine stopped or cranking (below :data:`ENGINE_RUNNING_KRPM`: key on before the
 start, a stall) the air-path monitors do not run either (``ready`` False, "engine not
 running"); the caller restarts the speed model at the next running sample.
@@ -37,6 +43,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 from dbc.j2012 import Dtc
@@ -141,14 +148,21 @@ class AmbientMonitor:
     stored_bar: float | None = None
     engine_off_s: float | None = None
     learner_config: BaroLearnerConfig = field(default_factory=BaroLearnerConfig)
+    filter_samples: int = 10
     learner: BaroLearner = field(init=False)
     baro_plausibility: BaroPlausibility = field(init=False, default_factory=BaroPlausibility)
     temperature_plausibility: AmbientTemperaturePlausibility = field(
         init=False, default_factory=AmbientTemperaturePlausibility
     )
     _first_sample: bool = field(init=False, default=True, repr=False)
+    _baro_readings: deque[float] = field(init=False, repr=False)
+    _temperature_readings: deque[float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        if self.filter_samples < 1:
+            raise ValueError(f"filter_samples={self.filter_samples} must be >= 1")
+        self._baro_readings = deque(maxlen=self.filter_samples)
+        self._temperature_readings = deque(maxlen=self.filter_samples)
         self.baro_source = BaroSourceSetting(self.baro_source)
         if self.baro_source is BaroSourceSetting.SENSOR and not self.has_baro_sensor:
             raise ValueError("baro_source 'sensor' needs a mapped ambient_pressure_bar signal")
@@ -196,8 +210,7 @@ class AmbientMonitor:
         self._first_sample = False
         if temperature_check is not None and temperature_dtc_stored:
             temperature_check = replace(temperature_check, usable=False)
-        usable = temperature_check is not None and temperature_check.usable
-        usable_temperature = temperature if usable else None
+        usable_temperature = _filtered(self._temperature_readings, temperature, temperature_check)
         status = self.learner.update(
             time_s, map_bar, speed_krpm, throttle_deg, usable_temperature, hold=hold
         )
@@ -211,12 +224,14 @@ class AmbientMonitor:
         if self.baro_source is BaroSourceSetting.AUTO and not self.uses_sensor and not status.ready:
             # The documented fallback: the stored value, else the nominal engine's p_a.
             learnt = BaroStatus(status.pressure_bar, status.source, status.updated_s, True)
+        filtered_baro = _filtered(self._baro_readings, baro, baro_check)
+        sensor_baro = baro if filtered_baro is None else filtered_baro  # unusable: raw
         inputs = select_ambient(
             self.engine,
-            baro_bar=baro if self.uses_sensor else None,
+            baro_bar=sensor_baro if self.uses_sensor else None,
             baro_check=baro_check,
             learnt=learnt,
-            temperature_k=temperature,
+            temperature_k=temperature if usable_temperature is None else usable_temperature,
             temperature_check=temperature_check,
         )
         if speed_krpm < ENGINE_RUNNING_KRPM:
@@ -225,3 +240,15 @@ class AmbientMonitor:
         return AmbientStep(
             inputs, status, baro_check, temperature_check, results, baro, temperature
         )
+
+
+def _filtered(
+    readings: deque[float], value: float | None, check: AmbientCheck | None
+) -> float | None:
+    """The mean of the last usable readings with ``value`` (None: not usable now; the mean
+    restarts)."""
+    if value is None or check is None or not check.usable or not math.isfinite(value):
+        readings.clear()
+        return None
+    readings.append(value)
+    return sum(readings) / len(readings)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from simulator.faults import parse_fault
@@ -43,6 +44,19 @@ def test_healthy_at_2000_m_with_a_baro_sensor_sets_no_dtc(tmp_path: Path) -> Non
     assert live.ambient_temperature_k == pytest.approx(298.0)
     # The monitors ran: the trims' learning phase only was unknown.
     assert drive.service.counters.unknown_inputs == 20
+
+
+def test_a_noisy_baro_sensor_is_filtered_for_the_front_end(tmp_path: Path) -> None:
+    # 2 % of p_a per frame (the simulator's noise fraction), 10x a real sensor's: the
+    # period means' 0.7 % would break the quasi-steady enable condition, the 5 s mean not.
+    rng = np.random.default_rng(5)
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path, path, with_ambient_frame=True)
+    drive = run_drive(
+        settings, database, ALTITUDE, 120.0, baro=lambda t: 0.80 * (1 + 0.02 * rng.normal())
+    )
+    assert drive.events == []
+    assert drive.service.counters.unknown_inputs <= 22
 
 
 def test_leak_at_2000_m_with_a_baro_sensor_sets_p2279(tmp_path: Path) -> None:
