@@ -138,3 +138,41 @@ def test_a_baro_stuck_at_sea_level_sets_p2227_and_the_learnt_baro_is_used(
     assert _air_path_codes(drive) == set()
     # The monitors ran on the learnt 0.80 bar after the key-on phase and the trims' phase.
     assert drive.service.counters.unknown_inputs == 16 + 20
+
+
+def test_winter_with_an_ambient_temperature_sensor(tmp_path: Path) -> None:
+    cold = EngineParameters(ambient_temperature_k=253.15)  # -20 degC at sea level
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path, path, with_ambient_frame=True)
+    drive = run_drive(settings, database, cold, 60.0, ambient_temperature=lambda t: 253.15)
+    assert drive.events == []
+    assert drive.service.live_values().ambient_temperature_k == pytest.approx(253.15)
+    egr = parse_fault(f"egr:0.5@{LEAK_ONSET_S}")
+    closed = run_drive(
+        settings_for(tmp_path / "egr", path, with_ambient_frame=True),
+        database,
+        cold,
+        40.0,
+        ambient_temperature=lambda t: 253.15,
+        faults=(egr,),
+    )
+    assert _air_path_codes(closed) == {"P0401"}
+    record = closed.service.memory.record_of(closed.service.memory.confirmed_dtcs()[0])
+    assert record.test_value_percent == pytest.approx(50.0, abs=5.0)
+
+
+def test_a_shorted_ambient_temperature_sensor_sets_p0072_and_no_air_path_dtc(
+    tmp_path: Path,
+) -> None:
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path, path, with_ambient_frame=True)
+    drive = run_drive(
+        settings,
+        database,
+        ALTITUDE,
+        60.0,
+        baro=lambda t: 0.80,
+        ambient_temperature=lambda t: 298.0 if t < 20 else 353.15,  # +80 degC: shorted
+    )
+    assert "P0072" in drive.codes("confirmed")
+    assert _air_path_codes(drive) == set()
