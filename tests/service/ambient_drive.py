@@ -116,11 +116,13 @@ def run_drive(
     ambient_temperature: Callable[[float], float] | None = None,
     noise_fraction: float = 0.02,
     seed: int = 7,
+    recorders: tuple[can.Listener, ...] = (),
 ) -> Drive:
     """Run the real service on a virtual bus over ``key_on_s`` of engine stopped and then
     ``duration_s`` of the simulation (the faults' onsets on the simulation's clock); the
     Ambient frame carries ``baro(t)`` / ``ambient_temperature(t)`` (t: the drive's time),
-    none when both are None. The service is stopped at the end (state saved)."""
+    none when both are None; ``recorders`` (python-can's ``can.Logger``) get every frame.
+    The service is stopped at the end (state saved)."""
     codec = FrameCodec(database)
     channel = f"ambient-{uuid.uuid4().hex[:8]}"
     ecu_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
@@ -195,10 +197,14 @@ def run_drive(
                 )
             for message in frames:
                 ecu_bus.send(message)
+                for recorder in recorders:
+                    recorder.on_message_received(message)
             last_s = t_s
         assert service.wait_for_sample(math.floor(last_s / 0.5) * 0.5, timeout_s=60.0)
     finally:
         service.stop()
         ecu_bus.shutdown()
         service_bus.shutdown()
+        for recorder in recorders:
+            recorder.stop()
     return drive

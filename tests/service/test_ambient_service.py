@@ -18,9 +18,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
+from service.replay.run import replay_log
 from simulator.faults import parse_fault
 from simulator.params import EngineParameters
 from tests.service.ambient_drive import ambient_database, run_drive, settings_for
@@ -69,6 +71,29 @@ def test_leak_at_2000_m_with_a_baro_sensor_sets_p2279(tmp_path: Path) -> None:
     assert _air_path_codes(drive) == {"P2279"}
     frame = drive.service.memory.freeze_frame
     assert frame is not None and frame.live.barometric_pressure_bar == pytest.approx(0.80)
+
+
+def test_the_replay_of_a_drive_at_altitude_gives_the_live_dtcs(tmp_path: Path) -> None:
+    """The same parts (service/assembly.py): ``fdi-service replay`` of the recorded frames
+    gives the live service's DTC events, with the baro learnt at key-on."""
+    database, path = ambient_database(tmp_path)
+    settings = settings_for(tmp_path, path, with_ambient_frame=False)
+    logged = tmp_path / "drive.log"
+    leak = parse_fault(f"leak:0.1@{LEAK_ONSET_S}")
+    live = run_drive(
+        settings,
+        database,
+        ALTITUDE,
+        35.0,
+        key_on_s=4.0,
+        faults=(leak,),
+        recorders=(can.Logger(str(logged)),),
+    )
+    report = replay_log(logged, settings)
+    assert [(e.kind, e.code) for e in report.events if e.code] == [
+        (kind, code) for _, kind, code in live.events
+    ]
+    assert report.dtcs["confirmed"] == ["P2279"]
 
 
 def test_learnt_baro_from_key_on_at_2000_m(tmp_path: Path) -> None:
