@@ -63,7 +63,8 @@ class FaultType(enum.IntEnum):
     UNKNOWN = 5
     COMMUNICATION_LOST = 6
     NOT_READY = 7
-    """The monitors are not ready: the baseline trims' learning phase."""
+    """The monitors are not ready: the baseline trims' learning phase, or ambient not ready
+    (baro not learnt, an implausible ambient sensor, the engine stopped)."""
     NOT_STEADY = 8
     """The monitors wait for quasi-steady conditions (a transient)."""
 

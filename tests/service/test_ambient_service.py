@@ -22,6 +22,7 @@ import can
 import numpy as np
 import pytest
 
+from service.diagnostics.fault_frame import FaultType
 from service.replay.run import replay_log
 from simulator.faults import parse_fault
 from simulator.params import EngineParameters
@@ -151,6 +152,7 @@ def test_a_jumping_baro_signal_sets_p2230_and_no_air_path_dtc(tmp_path: Path) ->
     step = drive.service.recorder.last_step
     assert step is not None and not step.ready
     assert step.ambient is not None and step.ambient.reason == "baro sensor implausible"
+    assert drive.service.recorder.fault_status().fault_type is FaultType.NOT_READY
 
 
 def test_a_baro_stuck_at_sea_level_sets_p2227_and_the_learnt_baro_is_used(
