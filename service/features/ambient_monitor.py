@@ -16,10 +16,17 @@ docs/diagnosis.md describes, for one vehicle:
    monitors of the DTC memory.
 
 The front end takes each sensor's mean over its last ``filter_samples`` usable readings (10,
-5 s at the 0.5 s period), the checks the sample's own reading. Baro and ambient temperature
-move slowly (a road climb 3.3e-4 bar/s: 0.0017 bar in 5 s), while a reading's noise moves
+5 s at the 0.5 s period), the checks the mean of the last ``check_samples`` readings (2, 1 s).
+Baro and ambient temperature move slowly (a road climb 3.3e-4 bar/s: 0.0017 bar in 5 s; an
+ambient temperature sensor is a thermal mass of 10-60 s), while a reading's noise moves
 every residual at once: 1 % of p_a is about 1 % of r_p, enough to break the quasi-steady
-enable condition. The mean restarts when the sensor is not usable.
+enable condition. The checks' 1 s mean keeps a reading's noise from tripping the jump checks
+(the simulator's 2 % per frame, 6 K at 298 K, made the 0.5 s means jump by more than 10 K in
+about 1 % of the samples) at the cost of the smallest jump caught: a step of the reading shows
+half in the first sample, so the ambient temperature's jump check (10 K between samples)
+catches steps from 20 K (a loose connector moves it by tens of K), the baro's (0.05 bar in
+20 s) is unchanged. The means restart when a reading is missing (and, the front end's, when
+the sensor is not usable).
 
 With the engine stopped or cranking (below :data:`ENGINE_RUNNING_KRPM`: key on before the
 start, a stall) the air-path monitors do not run either (``ready`` False, "engine not
@@ -149,6 +156,7 @@ class AmbientMonitor:
     engine_off_s: float | None = None
     learner_config: BaroLearnerConfig = field(default_factory=BaroLearnerConfig)
     filter_samples: int = 10
+    check_samples: int = 2
     learner: BaroLearner = field(init=False)
     baro_plausibility: BaroPlausibility = field(init=False, default_factory=BaroPlausibility)
     temperature_plausibility: AmbientTemperaturePlausibility = field(
@@ -157,12 +165,16 @@ class AmbientMonitor:
     _first_sample: bool = field(init=False, default=True, repr=False)
     _baro_readings: deque[float] = field(init=False, repr=False)
     _temperature_readings: deque[float] = field(init=False, repr=False)
+    _baro_checked: deque[float] = field(init=False, repr=False)
+    _temperature_checked: deque[float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if self.filter_samples < 1:
-            raise ValueError(f"filter_samples={self.filter_samples} must be >= 1")
+        if self.filter_samples < 1 or self.check_samples < 1:
+            raise ValueError("filter_samples and check_samples must be >= 1")
         self._baro_readings = deque(maxlen=self.filter_samples)
         self._temperature_readings = deque(maxlen=self.filter_samples)
+        self._baro_checked = deque(maxlen=self.check_samples)
+        self._temperature_checked = deque(maxlen=self.check_samples)
         self.baro_source = BaroSourceSetting(self.baro_source)
         if self.baro_source is BaroSourceSetting.SENSOR and not self.has_baro_sensor:
             raise ValueError("baro_source 'sensor' needs a mapped ambient_pressure_bar signal")
@@ -203,7 +215,7 @@ class AmbientMonitor:
             first = self._first_sample
             temperature_check = self.temperature_plausibility.update(
                 time_s,
-                temperature,
+                _mean_of_last(self._temperature_checked, temperature),
                 manifold_temperature_k=manifold_k if first else None,
                 engine_off_s=self.engine_off_s if first else None,
             )
@@ -217,7 +229,8 @@ class AmbientMonitor:
         baro_check = None
         if baro is not None:
             reference = status.pressure_bar if status.fresh else None
-            baro_check = self.baro_plausibility.update(time_s, baro, reference)
+            checked = _mean_of_last(self._baro_checked, baro)
+            baro_check = self.baro_plausibility.update(time_s, checked, reference)
             if baro_dtc_stored:
                 baro_check = replace(baro_check, usable=False)
         learnt = status
@@ -250,5 +263,14 @@ def _filtered(
     if value is None or check is None or not check.usable or not math.isfinite(value):
         readings.clear()
         return None
+    readings.append(value)
+    return sum(readings) / len(readings)
+
+
+def _mean_of_last(readings: deque[float], value: float) -> float:
+    """The mean of the last readings with ``value``; a missing one (NaN) restarts it."""
+    if not math.isfinite(value):
+        readings.clear()
+        return value
     readings.append(value)
     return sum(readings) / len(readings)
