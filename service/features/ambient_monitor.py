@@ -143,7 +143,10 @@ def check_results(check: AmbientCheck | None) -> tuple[tuple[Dtc, bool], ...]:
 class AmbientMonitor:
     """One vehicle's ambient, sample by sample (module docstring).
 
-    ``has_baro_sensor`` / ``has_temperature_sensor``: the signals are mapped. ``stored_bar``:
+    ``has_baro_sensor`` / ``has_temperature_sensor``: the signals are mapped; a mapped signal
+    counts from its first reading on (before it, the vehicle has no such sensor; after it, a
+    missing reading is the circuit DTC), but for ``baro_source = "sensor"``, which expects it
+    from the start. ``stored_bar``:
     the baro kept at the last key-off; ``engine_off_s``: how long the engine was off before
     this drive cycle (None: unknown), for the ambient temperature's cold-soak check.
     """
@@ -163,6 +166,8 @@ class AmbientMonitor:
         init=False, default_factory=AmbientTemperaturePlausibility
     )
     _first_sample: bool = field(init=False, default=True, repr=False)
+    _baro_seen: bool = field(init=False, default=False, repr=False)
+    _temperature_seen: bool = field(init=False, default=False, repr=False)
     _baro_readings: deque[float] = field(init=False, repr=False)
     _temperature_readings: deque[float] = field(init=False, repr=False)
     _baro_checked: deque[float] = field(init=False, repr=False)
@@ -183,7 +188,20 @@ class AmbientMonitor:
     @property
     def uses_sensor(self) -> bool:
         """p_a comes from the baro signal (else from the learner or the fallback)."""
-        return self.has_baro_sensor and self.baro_source is not BaroSourceSetting.LEARNT
+        return self._baro_present() and self.baro_source is not BaroSourceSetting.LEARNT
+
+    def _baro_present(self) -> bool:
+        # 'sensor' expects the signal from the start; otherwise a mapped signal counts once
+        # it has been received (a log recorded before the Ambient frame existed has none).
+        expected = self.baro_source is BaroSourceSetting.SENSOR
+        return self.has_baro_sensor and (self._baro_seen or expected)
+
+    def _reading(self, value: float | None, mapped: bool, present: bool) -> float | None:
+        """The reading the checks and the front end get: None where the vehicle has no such
+        sensor (not mapped, or mapped and never received), NaN where it has gone missing."""
+        if not mapped or value is None:
+            return None
+        return value if present or math.isfinite(value) else None
 
     def value_to_store(self) -> float | None:
         """The baro to keep for the next drive cycle (None: nothing learnt)."""
@@ -208,8 +226,12 @@ class AmbientMonitor:
         again: only the DTC memory remembers it), as a production ECU substitutes a sensor
         with a DTC."""
         throttle_deg, map_bar, manifold_k, speed_krpm = x_raw
-        baro = ambient_pressure_bar if self.has_baro_sensor else None
-        temperature = ambient_temperature_k if self.has_temperature_sensor else None
+        baro = self._reading(ambient_pressure_bar, self.has_baro_sensor, self._baro_present())
+        temperature = self._reading(
+            ambient_temperature_k, self.has_temperature_sensor, self._temperature_seen
+        )
+        self._baro_seen |= baro is not None and math.isfinite(baro)
+        self._temperature_seen |= temperature is not None and math.isfinite(temperature)
         temperature_check = None
         if temperature is not None:
             first = self._first_sample

@@ -201,9 +201,10 @@ def test_scenario_on_vcan0_with_can_utils_and_an_interface_fault(processes, tmp_
     subprocess.run(["ip", "link", "add", "dev", CHANNEL, "type", "vcan"], check=True)
     subprocess.run(["ip", "link", "set", "up", CHANNEL], check=True)
     back = time.monotonic()
-    with can.Bus(interface="socketcan", channel=CHANNEL) as tester, ObdClient(
-        tester, timeout=0.05
-    ) as obd:
+    with (
+        can.Bus(interface="socketcan", channel=CHANNEL) as tester,
+        ObdClient(tester, timeout=0.05) as obd,
+    ):
         while not obd.request(bytes([0x01, 0x00]), ecu=0x7E8):
             assert time.monotonic() - back < 60 * TIME_SCALE, "no OBD answer after vcan0 came back"
     first_answer_s = time.monotonic() - back

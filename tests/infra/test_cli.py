@@ -104,15 +104,15 @@ def test_a_module_that_is_not_optional_still_fails_loudly(tmp_path: Path) -> Non
 
 
 # A subcommand module that needs matplotlib when imported, and one that needs it when run.
-_PLOT_COMMAND = '''
+_PLOT_COMMAND = """
 import matplotlib
 
 def add_parser(sub, summary):
     parser = sub.add_parser("plot", help=summary)
     parser.set_defaults(func=lambda args: 0)
     return parser
-'''
-_LAZY_PLOT_COMMAND = '''
+"""
+_LAZY_PLOT_COMMAND = """
 def add_parser(sub, summary):
     parser = sub.add_parser("lazy-plot", help=summary)
     parser.set_defaults(func=run)
@@ -121,7 +121,7 @@ def add_parser(sub, summary):
 def run(args):
     import matplotlib.pyplot
     return 0
-'''
+"""
 
 
 @pytest.mark.parametrize("program", sorted(PROGRAMS))

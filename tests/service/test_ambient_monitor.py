@@ -347,3 +347,16 @@ def test_the_baro_and_the_soak_come_back_from_the_state_directory(tmp_path):
     (tmp_path / AMBIENT_FILE).write_text(json.dumps({"version": 9}))
     fresh = ambient_monitor(config, config.nominal_engine, store, now)
     assert fresh.stored_bar is None and store.set_aside
+
+
+def test_a_mapped_signal_never_received_is_no_sensor_but_for_baro_source_sensor():
+    """A log recorded before the Ambient frame existed replays as before; 'sensor' expects
+    the frame from the start."""
+    x = _steady_x(1.013)
+    auto = AmbientMonitor(has_baro_sensor=True, has_temperature_sensor=True)
+    steps = _run(auto, x, 6, ambient_pressure_bar=math.nan, ambient_temperature_k=math.nan)
+    assert all(s.results == () and s.inputs == AmbientInputs(1.013, 298.0, True) for s in steps)
+    assert not auto.uses_sensor
+    strict = AmbientMonitor(baro_source="sensor", has_baro_sensor=True)
+    step = _run(strict, x, 2, ambient_pressure_bar=math.nan)[-1]
+    assert (Dtc.parse("P2226"), True) in step.results and not step.inputs.ready

@@ -75,8 +75,9 @@ def _closed_port() -> int:
 
 def test_no_scheduler_at_the_address_is_an_error_naming_it() -> None:
     address = f"tcp://127.0.0.1:{_closed_port()}"
-    with pytest.raises(SweepError, match=address), open_sweep(
-        scheduler=address, connect_timeout_s=1.0
+    with (
+        pytest.raises(SweepError, match=address),
+        open_sweep(scheduler=address, connect_timeout_s=1.0),
     ):
         pass
 
