@@ -17,6 +17,13 @@ samples (``DiagnosisStep.steady``): the quasi-steady enable condition, since a p
 across a transient mixes operating points the quasi-static nominal engine cannot follow
 (docs/diagnosis.md, enable condition).
 After the learning phase a trim held at its bound fails the adaptation monitor (P1110).
+
+None of it runs while the engine is not running (:func:`engine_running`: key on, engine
+stopped, cranking, a stall): there is no air path to diagnose, and the residuals of a
+stopped engine (no flow, no speed) are saturated, not small. The service recorder
+(service/recorder.py) gives such a sample to no part here: no classification, no adaptation,
+no trim learning (a service started with the key on would otherwise learn its trims from a
+stopped engine), and the speed model restarts when the engine runs.
 """
 
 from __future__ import annotations
@@ -38,12 +45,14 @@ from service.features.nominal_engine import NominalEngine
 from service.features.residuals import ResidualFrontEnd
 
 __all__ = [
+    "ENGINE_RUNNING_KRPM",
     "SIZE_WINDOW",
     "STEADY_LIMITS",
     "STEADY_SAMPLES",
     "DiagnosisStep",
     "EngineDiagnosis",
     "check_raw",
+    "engine_running",
     "residual_size_percent",
 ]
 
@@ -61,6 +70,16 @@ transient still carries its tail (the manifold's temperature, the speed settling
 SIZE_WINDOW = 10
 """Samples (5 s) averaged into the reported size: the EGR estimate's 3-point noise per sample
 falls to 1 point, and a growing fault is followed within seconds."""
+
+
+ENGINE_RUNNING_KRPM = 0.4
+"""The engine speed from which the engine counts as running: above cranking (150-300 rpm),
+below any idle (600-900 rpm); the air-path monitors' first enable condition."""
+
+
+def engine_running(engine_speed_krpm: float) -> bool:
+    """Whether a sample's engine speed is that of a running engine (NaN: not)."""
+    return engine_speed_krpm >= ENGINE_RUNNING_KRPM
 
 
 def check_raw(x_raw: ArrayLike) -> Array:

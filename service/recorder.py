@@ -3,7 +3,9 @@ replay and the benchmarks share (no bus, no threads, no clock).
 
 A sample is diagnosed (``EngineDiagnosis``: front end, trims, classifier with on-line
 adaptation, eq. 5-12 and Fig. 4) into a :class:`Period`; stale signals, or a silent bus, make
-a period without a sample (lost communication, with the latest received values).
+a period without a sample (lost communication, with the latest received values). A sample
+of an engine that is not running (``engine_monitor.engine_running``: key on, engine off) is
+diagnosed by nothing: its period says so, and no air-path monitor runs on it.
 :meth:`PeriodRecorder.record` gives the period to the DTC memory and keeps what the fault
 frame is built from. The caller holds its own locks: the live service records under the lock
 its OBD server reads with.
@@ -27,7 +29,7 @@ from service.diagnostics.fault_frame import FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
 from service.diagnostics.verdict import live_values_of
-from service.engine_monitor import DiagnosisStep, EngineDiagnosis
+from service.engine_monitor import DiagnosisStep, EngineDiagnosis, engine_running
 from service.features.baseline import BaselineTrims
 
 __all__ = ["Period", "PeriodCounts", "PeriodRecorder", "RecorderCounts", "trims_text"]
@@ -71,7 +73,9 @@ class Period:
     verdict: SampleVerdict
     live: LiveValues
     step: DiagnosisStep | None = None
-    """The diagnosis of the sample (None without one)."""
+    """The diagnosis of the sample (None without one, or with the engine not running)."""
+    engine_running: bool = True
+    """False: the sample's engine is not running, nothing diagnosed it (no monitor ran)."""
 
     @property
     def diagnosis(self) -> Diagnosis | None:
@@ -106,6 +110,8 @@ class PeriodRecorder:
         self._latest = latest
         self.model_lock = threading.Lock()  # the classifier: stepped here, saved elsewhere
         self.communication_lost = False
+        self.engine_running = True
+        """As of the last recorded sample (the fault frame says NotReady while not)."""
         self.last_step: DiagnosisStep | None = None
         """The latest recorded sample's diagnosis (the fault frame's)."""
         self._trims_were_learning = self._trims_learning()
@@ -150,6 +156,16 @@ class PeriodRecorder:
         ``residuals``: the front end's output for this sample, when the caller computed it
         for many engines at once (the benchmarks; see ``EngineDiagnosis.step``)."""
         self.counters.samples += 1
+        if not engine_running(sample.engine_speed_krpm):
+            with self.model_lock:
+                self.diagnosis.reset()  # the speed model restarts when the engine runs
+            return Period(
+                sample.end_s,
+                sample,
+                SampleVerdict.unknown(),
+                live_values_of(sample),
+                engine_running=False,
+            )
         try:
             with self.model_lock:
                 step = self.diagnosis.step(sample.x_raw, residuals)
@@ -181,6 +197,8 @@ class PeriodRecorder:
         if period.sample is not None and self.communication_lost:
             log.info("%s: sensor frames back", stamp_text(period.end_s))
         self.communication_lost = period.sample is None
+        if period.sample is not None:
+            self.engine_running = period.engine_running
         if period.step is not None:
             self.last_step = period.step
         return tuple(self.memory.record(period.verdict, period.live))
@@ -195,6 +213,7 @@ class PeriodRecorder:
             size_percent=None if step is None else step.size_percent,
             ready=step is None or step.ready,
             steady=step is None or step.steady,
+            engine_running=self.engine_running,
         )
 
     # --- the trims -------------------------------------------------------------------------

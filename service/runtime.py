@@ -338,7 +338,12 @@ class Service:
         observers."""
         if isinstance(outcome, _WatchdogExpired):
             if not self.recorder.communication_lost:
-                log.warning("no valid sensor frame on the wall clock: lost communication")
+                log.warning(
+                    "no valid sensor frame on the wall clock: lost communication"
+                    if self.memory.sensors_seen_this_cycle
+                    else "no valid sensor frame yet in this cycle: no sample (no U0100 before "
+                    "the sensor frames have been seen)"
+                )
             periods = [self.recorder.without_sample(self.last_sample_end_s, silent=self._silent())]
         else:
             periods = self.recorder.periods(outcome, silent=self._silent())

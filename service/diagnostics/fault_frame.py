@@ -63,7 +63,8 @@ class FaultType(enum.IntEnum):
     UNKNOWN = 5
     COMMUNICATION_LOST = 6
     NOT_READY = 7
-    """The monitors are not ready: the baseline trims' learning phase."""
+    """The monitors are not ready: the baseline trims' learning phase, or the engine is not
+    running (key on, engine off)."""
     NOT_STEADY = 8
     """The monitors wait for quasi-steady conditions (a transient)."""
 
@@ -115,6 +116,7 @@ def fault_status(
     size_percent: float | None = None,
     ready: bool = True,
     steady: bool = True,
+    engine_running: bool = True,
 ) -> FaultStatus:
     """The frame's content from the latest diagnosis and the DTC memory; ``size_percent``
     is the reported fault size (default: the classifier's estimate), ``ready`` and ``steady``
@@ -122,7 +124,8 @@ def fault_status(
 
     ``diagnosis`` is None before the first classified sample. While communication is lost the
     classifier's fields say so (type 6, state not available), whatever the last diagnosis was;
-    an unknown input says type 5; while the monitors do not run, type 7 or 8 and no state.
+    an unknown input says type 5; while the monitors do not run, type 7 or 8 and no state;
+    with the engine not running (``engine_running`` False, key on), type 7 (not ready).
     """
     record = memory.most_recent_stored()
     if record is None:
@@ -140,6 +143,8 @@ def fault_status(
     )
     if communication_lost:
         return replace(frame, fault_type=FaultType.COMMUNICATION_LOST, sensor_comm_lost=True)
+    if not engine_running:
+        return replace(frame, fault_type=FaultType.NOT_READY)
     if diagnosis is None:
         return frame
     if not diagnosis.unknown and not (ready and steady):

@@ -10,9 +10,12 @@ One monitor per DTC of service/diagnostics/dtc_table.py. For each sample a monit
 *fails* (the classifier decides its fault family; for U0100 the sensor frames are stale; for
 P1110 a baseline trim is held at its bound), *passes* (the sample is classified and decides
 anything else; for P1110 the trims are within their bounds), or *does not run* (the
-classifier cannot decide: an unknown input, or no sample because communication is lost; P1110
-also with raw features, which have no trims). The rules (docs/obd.md maps them onto OBD-II's
-drive-cycle rules):
+classifier cannot decide: an unknown input, the engine not running, or no sample because
+communication is lost; P1110 also with raw features, which have no trims). U0100 runs only
+once the sensor frames have been seen alive (a period with a sample) in the operation cycle,
+as production ECUs enable their lost-communication monitors: a service started before the
+engine ECU (key on, the ECU still booting, a bench not yet sending) stores no U0100; after
+that, a loss is a fault. The rules (docs/obd.md maps them onto OBD-II's drive-cycle rules):
 
 - ``pending_after_samples`` consecutive failing samples: the DTC is *pending* (mode 07) and,
   if no freeze frame is held, the freeze frame is stored;
@@ -310,6 +313,9 @@ class DtcMemory:
         self.since_clear_s = 0.0
         """Time since the DTCs were last cleared (PID 0x4E)."""
         self.samples_recorded = 0
+        self.sensors_seen_this_cycle = False
+        """A period with a sample was recorded in this operation cycle: U0100's enable
+        condition (not persisted: a restart is a new key cycle)."""
 
     # --- reading -------------------------------------------------------------------------
 
@@ -368,10 +374,14 @@ class DtcMemory:
         events: list[DtcEvent] = []
         was_mil = self.mil_on
         self.samples_recorded += 1
+        if not verdict.communication_lost:
+            self.sensors_seen_this_cycle = True
         for dtc, record in self._records.items():
             family = family_for_dtc(dtc)
-            if dtc == LOST_COMMUNICATION_DTC:  # runs on every sample
-                failing: bool | None = verdict.communication_lost
+            if dtc == LOST_COMMUNICATION_DTC:  # runs once the frames were seen in the cycle
+                failing: bool | None = (
+                    verdict.communication_lost if self.sensors_seen_this_cycle else None
+                )
             elif dtc == ADAPTATION_LIMIT_DTC:  # runs where the front end has trims
                 failing = verdict.adaptation_at_limit
             elif verdict.family is None:
@@ -404,6 +414,7 @@ class DtcMemory:
             record.ran_this_cycle = record.failed_this_cycle = record.passed_this_cycle = False
             # Debouncing starts afresh in every cycle.
             record.fail_streak = record.pass_streak = 0
+        self.sensors_seen_this_cycle = False
         return events
 
     def clear(self) -> list[DtcEvent]:
