@@ -27,6 +27,7 @@ from pydantic import ValidationError
 
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
+from service.bus.pid_map import PidMap, build_pid_map
 from service.bus.sampling import Outcome, SampleMode
 from service.bus.signal_map import SignalMap, SignalMapError, build_signal_map
 from service.classifier.model_io import ModelFileError, default_model_path, load_model
@@ -54,6 +55,8 @@ __all__ = [
     "load_classifier",
     "load_sensor_database",
     "offline_recorder",
+    "pid_map",
+    "polled_log_settings",
     "prepare_state_dir",
     "sensor_codec_for",
 ]
@@ -161,6 +164,38 @@ def nominal_engine(settings: ServiceSettings) -> NominalEngine:
             f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
         )
         raise ValueError(f"setting nominal_engine: {problems}") from None
+
+
+def pid_map(settings: ServiceSettings, *, source: str = "the log") -> PidMap:
+    """The columns of a PID log (the ``pid_log`` table); SettingsError naming the setting,
+    or saying that there is none (``source``: what needs it, for the message)."""
+    table = settings.pid_log
+    if table is None:
+        raise SettingsError(
+            f"{source} is an OBD-II PID log (CSV): it needs a [fdi-service.pid_log] table in "
+            "the settings file (--config), the columns that feed the four inputs with their "
+            "units (docs/hardware.md, 'Replaying an OBD-II PID log')"
+        )
+    try:
+        return build_pid_map(
+            {name: entry.model_dump() for name, entry in table.columns.items()},
+            time_column=table.time_column,
+            time_unit=table.time_unit,
+            stale_timeout_s=table.stale_timeout_s,
+            throttle_full_travel_deg=settings.throttle_full_travel_deg,
+        )
+    except ValueError as exc:
+        raise SettingsError(f"invalid settings: setting pid_log.columns: {exc}") from None
+
+
+def polled_log_settings(settings: ServiceSettings, mapping: PidMap) -> ServiceSettings:
+    """The settings a PID log is diagnosed with: each period takes the latest polled value
+    (a logger repeats a value in every row until its next poll: a mean would count one poll
+    many times), and an input is stale after the log's own timeout, matched to its polling
+    (about 1-2 s per PID), not the frames' 0.25 s."""
+    return settings.model_copy(
+        update={"sample_mode": SampleMode.LATEST.value, "stale_timeout_s": mapping.stale_timeout_s}
+    )
 
 
 def prepare_state_dir(settings: ServiceSettings) -> Path:

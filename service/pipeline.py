@@ -64,6 +64,17 @@ class LatestValues:
             self._latest[frame_id] = (t_s, inputs)
             self._newest_stamp_s = max(self._newest_stamp_s, t_s)
 
+    def update_inputs(self, t_s: float, inputs: Mapping[str, float]) -> None:
+        """Inputs that came without a frame (a PID log's row), kept as if their mapped frames
+        had carried them; an input not in the row keeps its latest value."""
+        with self._lock:
+            for source in self._signal_map.sources:
+                if source.input_name in inputs:
+                    held = dict(self._latest.get(source.frame_id, (t_s, {}))[1])
+                    held[source.input_name] = inputs[source.input_name]
+                    self._latest[source.frame_id] = (t_s, held)
+            self._newest_stamp_s = max(self._newest_stamp_s, t_s)
+
     def live_values(self, *, silent: bool = False) -> LiveValues:
         """The latest values; a frame is valid while its stamp is within the stale timeout
         of the newest stamp and the bus is not ``silent`` (the wall-clock watchdog)."""
@@ -133,6 +144,14 @@ class DiagnosisPipeline:
     def feed(self, msg: can.Message) -> None:
         """One frame, as the Notifier would hand it to :attr:`listener`."""
         self.listener.on_message_received(msg)
+
+    def feed_inputs(self, t_s: float, inputs: Mapping[str, float]) -> None:
+        """Inputs already in the classifier's units that came without a frame (a row of an
+        OBD-II PID log, service/replay/pid_log.py) at stamp ``t_s``: into the sampler as a
+        frame's would go."""
+        self.latest.update_inputs(t_s, inputs)
+        for outcome in self.sampler.add(t_s, inputs):
+            self._emit(outcome)
 
     def _on_valid_frame(self, frame_id: int, t_s: float, values: Mapping[str, float]) -> None:
         # Notifier thread when live: keep it short, and never let an error out of it.

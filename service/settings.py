@@ -29,6 +29,8 @@ from pydantic_settings import (
 )
 
 __all__ = [
+    "PidColumn",
+    "PidLogSettings",
     "SampleModeName",
     "SensorSignal",
     "ServiceSettings",
@@ -99,6 +101,42 @@ class SensorSignal(BaseModel):
     offset: float | None = None
     protected: bool = Field(
         False, description="the message carries this project's CRC-8 and alive counter"
+    )
+
+
+class PidColumn(BaseModel):
+    """The column of a PID log that feeds one classifier input (a ``[fdi-service.pid_log.
+    columns]`` entry): ``input = scale * value + offset``, or a named ``unit`` as in
+    :class:`SensorSignal`."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    column: str = Field(description="the column's header (a trailing ' (unit)' may be left off)")
+    unit: str | None = None
+    scale: float | None = None
+    offset: float | None = None
+
+
+class PidLogSettings(BaseModel):
+    """How to read an OBD-II PID log, a CSV file of polled PIDs (a ``[fdi-service.pid_log]``
+    table; service/replay/pid_log.py, docs/hardware.md)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    time_column: str = Field(description="the column of the rows' times")
+    time_unit: Literal["s", "ms", "datetime"] = Field(
+        "s", description="seconds or milliseconds (since any origin), or ISO 8601 date-times"
+    )
+    columns: dict[str, PidColumn] = Field(
+        description="classifier input -> {column, unit or scale/offset}, the inputs and units "
+        "of sensor_signals"
+    )
+    stale_timeout_s: float = Field(
+        5.0,
+        gt=0,
+        le=60,
+        description="an input with no value in the log this long is stale (a PID is polled "
+        "about every 1-2 s: a few polls, not the frames' 0.25 s)",
     )
 
 
@@ -199,6 +237,9 @@ class ServiceSettings(BaseSettings):
     )
     throttle_full_travel_deg: float | None = Field(
         None, gt=0, le=180, description="throttle full travel, for a throttle in percent"
+    )
+    pid_log: PidLogSettings | None = Field(
+        None, description="the columns of an OBD-II PID log (CSV) that replay reads"
     )
 
     @field_validator("obd_request_id", "obd_response_id", mode="before")

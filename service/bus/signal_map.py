@@ -29,6 +29,7 @@ __all__ = [
     "SignalMap",
     "SignalMapError",
     "build_signal_map",
+    "conversion_of",
     "unit_conversion",
 ]
 
@@ -101,6 +102,26 @@ def unit_conversion(
             "or give scale and offset)"
         )
     return Conversion(*known[unit])
+
+
+def conversion_of(
+    input_name: str, entry: Mapping[str, Any], throttle_full_travel_deg: float | None = None
+) -> Conversion:
+    """The conversion an entry gives (a named ``unit``, or ``scale`` and ``offset``) to
+    ``input_name``'s unit; SignalMapError naming what is wrong."""
+    unit, scale, offset = entry.get("unit"), entry.get("scale"), entry.get("offset")
+    if unit is not None and (scale is not None or offset is not None):
+        raise SignalMapError(f"{input_name}: give either unit or scale/offset, not both")
+    if unit is not None:
+        return unit_conversion(input_name, str(unit), throttle_full_travel_deg)
+    conversion = Conversion(
+        1.0 if scale is None else float(scale), 0.0 if offset is None else float(offset)
+    )
+    if not (math.isfinite(conversion.scale) and conversion.scale != 0):
+        raise SignalMapError(f"{input_name}: scale {scale!r} must be finite and not 0")
+    if not math.isfinite(conversion.offset):
+        raise SignalMapError(f"{input_name}: offset {offset!r} must be finite")
+    return conversion
 
 
 @dataclass(frozen=True)
@@ -182,19 +203,7 @@ def _source(
         )
     if message.is_extended_frame:
         raise SignalMapError(f"{input_name}: {message_name} has a 29-bit ID; only 11-bit IDs")
-    unit, scale, offset = entry.get("unit"), entry.get("scale"), entry.get("offset")
-    if unit is not None and (scale is not None or offset is not None):
-        raise SignalMapError(f"{input_name}: give either unit or scale/offset, not both")
-    if unit is not None:
-        conversion = unit_conversion(input_name, str(unit), throttle_full_travel_deg)
-    else:
-        conversion = Conversion(
-            1.0 if scale is None else float(scale), 0.0 if offset is None else float(offset)
-        )
-        if not (math.isfinite(conversion.scale) and conversion.scale != 0):
-            raise SignalMapError(f"{input_name}: scale {scale!r} must be finite and not 0")
-        if not math.isfinite(conversion.offset):
-            raise SignalMapError(f"{input_name}: offset {offset!r} must be finite")
+    conversion = conversion_of(input_name, entry, throttle_full_travel_deg)
     protected = bool(entry.get("protected", False))
     if protected:
         suffixes = {"_Checksum", "_AliveCounter"}

@@ -13,7 +13,7 @@ from service.classifier.model_io import ModelFileError
 from service.commands.run import add_settings_arguments, settings_from_args
 from service.replay.log_source import SUFFIXES, LogReadError
 from service.replay.plot import PlotUnavailable, plot_replay
-from service.replay.run import replay_log
+from service.replay.run import FORMATS, replay_log
 from service.settings import SettingsError
 
 __all__ = ["add_parser", "run"]
@@ -41,12 +41,25 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
             "(checks, signal map, sampler on the log's time stamps, classifier with on-line "
             "adaptation, DTC memory), as fast as possible, and write the DTC timeline, the "
             "counters and the samples as JSON and a PNG plot. Any log python-can reads: "
-            f"{', '.join(SUFFIXES)} (.mf4 needs asammdf), also gzipped."
+            f"{', '.join(SUFFIXES)} (.mf4 needs asammdf), also gzipped; or an OBD-II PID log "
+            "(a CSV of polled PIDs, as OBD loggers and apps write them), its columns given "
+            "by the settings file's [fdi-service.pid_log] table (docs/hardware.md)."
         ),
         epilog="example: engine-sim run -i virtual --speed max --duration 120 "
         "--fault leak:0.1@30s --log drive.blf && fdi-service replay drive.blf",
     )
-    parser.add_argument("log", type=Path, metavar="LOG", help="the CAN log to diagnose")
+    parser.add_argument(
+        "log", type=Path, metavar="LOG", help="the CAN log or OBD-II PID log to diagnose"
+    )
+    parser.add_argument(
+        "--format",
+        choices=FORMATS,
+        default="auto",
+        dest="log_format",
+        help="the log's format: 'can' (python-can's formats, by suffix), 'pid-csv' (an OBD-II "
+        "PID log), or 'auto' (default): a .csv file whose header is not python-can's CAN log "
+        "header is a PID log",
+    )
     parser.add_argument(
         "--report",
         type=Path,
@@ -78,7 +91,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         report = replay_log(
-            args.log, settings, progress=not args.no_progress and sys.stderr.isatty()
+            args.log,
+            settings,
+            progress=not args.no_progress and sys.stderr.isatty(),
+            log_format_name=args.log_format,
         )
     except (LogReadError, ModelFileError, SettingsError) as exc:
         print(f"{name}: {exc}", file=sys.stderr)

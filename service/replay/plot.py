@@ -7,7 +7,7 @@ from __future__ import annotations
 import io
 import math
 
-from service.replay.report import NO_SAMPLE, UNKNOWN, ReplayReport
+from service.replay.report import ENGINE_OFF, NO_SAMPLE, UNKNOWN, ReplayReport
 
 __all__ = ["PlotUnavailable", "plot_replay"]
 
@@ -17,7 +17,16 @@ _PANELS = (
     ("manifold temperature [K]", 2, 1.0),
     ("engine speed [rpm]", 3, 1000.0),
 )
-_STATES = ("none", "leak", "egr", "temp-sensor", "pressure-sensor", UNKNOWN, NO_SAMPLE)
+_STATES = (
+    "none",
+    "leak",
+    "egr",
+    "temp-sensor",
+    "pressure-sensor",
+    UNKNOWN,
+    ENGINE_OFF,
+    NO_SAMPLE,
+)
 _EVENT_STYLE = {"pending": ("tab:orange", "--"), "confirmed": ("tab:red", "-")}
 _HEALED_STYLE = ("tab:green", ":")
 

@@ -22,6 +22,8 @@ CLASSIFIER_INPUT_NAMES = (
     "engine_speed_krpm",
 )
 NO_SAMPLE = "no sample"
+ENGINE_OFF = "engine off"
+"""A sample of an engine not running (key on, engine off): no monitor ran on it."""
 EPOCH_LIKE_S = 1e8
 """Stamps beyond this (1973 as Unix time) are wall-clock time: shown from the log's start."""
 UNKNOWN = "unknown"
@@ -45,7 +47,7 @@ class SamplePoint:
 
     t_s: float
     inputs: tuple[float, float, float, float] | None  # None: no sample (stale signals)
-    state: str  # the fault family decided, "none", "unknown" or "no sample"
+    state: str  # the fault family decided, "none", "unknown", "engine off" or "no sample"
     size_estimate_percent: float | None = None
 
 
@@ -93,11 +95,12 @@ class ReplayReport:
     def text_lines(self) -> list[str]:
         """The summary a person reads: the log, the DTC timeline, the counters."""
         log, counters = self.log, self.counters
+        records = "row" if log.get("format") == "pid-csv" else "frame"
         lines = [
-            f"log        {log['path']} ({log['format']}): {log['records']} frame(s), "
+            f"log        {log['path']} ({log['format']}): {log['records']} {records}(s), "
             f"{log['start_s']:.3f}-{log['end_s']:.3f} s"
             if log.get("records")
-            else f"log        {log['path']} ({log['format']}): no frames",
+            else f"log        {log['path']} ({log['format']}): no {records}s",
         ]
         origin = self.time_origin_s
         if origin:

@@ -1,4 +1,5 @@
-"""Diagnose a recorded drive: the frames of a CAN log through the live service's pipeline.
+"""Diagnose a recorded drive: the frames of a CAN log, or the rows of an OBD-II PID log,
+through the live service's pipeline.
 
 The frames go, in file order, through the parts the live service is built from
 (service/assembly.py: checks, the settings' signal map, the sampler on the log's time stamps,
@@ -10,6 +11,11 @@ frames are counted by reason; records the log reader cannot parse are counted an
 gaps in the sensor frames are periods without a sample (lost communication, U0100), as live,
 one per sample period of the gap (live, the wall-clock watchdog counts them; a log's clock
 is its stamps).
+
+A PID log (service/replay/pid_log.py: a CSV of polled PIDs, the settings' ``pid_log``
+columns) is read and checked whole first, then its rows go into the same sampler as a frame's
+values would, with each period taking the latest polled value and the log's own stale
+timeout (``assembly.polled_log_settings``).
 """
 
 from __future__ import annotations
@@ -24,13 +30,15 @@ from pathlib import Path
 import can
 from tqdm import tqdm
 
-from service.assembly import assemble
+from service.assembly import assemble, pid_map, polled_log_settings
 from service.bus.frame_time import stamp_text
 from service.bus.sampling import Outcome, Sample
 from service.diagnostics.memory import DtcEvent, DtcEventKind
 from service.recorder import Period
 from service.replay.log_source import LogCounters, file_size, read_log
+from service.replay.pid_log import looks_like_pid_log, read_pid_log
 from service.replay.report import (
+    ENGINE_OFF,
     NO_SAMPLE,
     UNKNOWN,
     ReplayReport,
@@ -39,9 +47,13 @@ from service.replay.report import (
 )
 from service.settings import ServiceSettings
 
-__all__ = ["ReplayCounters", "replay_log"]
+__all__ = ["FORMATS", "ReplayCounters", "log_format", "replay_log"]
 
 log = logging.getLogger(__name__)
+
+FORMATS = ("auto", "can", "pid-csv")
+"""``auto``: a ``.csv`` file whose header is not python-can's is a PID log, anything else a
+CAN log."""
 
 _SIZED_KINDS = (DtcEventKind.PENDING, DtcEventKind.CONFIRMED, DtcEventKind.FREEZE_FRAME_STORED)
 
@@ -59,6 +71,8 @@ class ReplayCounters:
     stale_periods: int = 0
     gaps: int = 0
     """Stretches of periods without a sample (one gap may span many periods)."""
+    engine_off_samples: int = 0
+    """Samples of an engine not running (key on, engine off): no monitor ran."""
     diagnoses: int = 0
     fault_diagnoses: int = 0
     unknown_inputs: int = 0
@@ -84,6 +98,13 @@ class _Replay:
 
     def feed(self, msg: can.Message) -> None:
         self.pipeline.feed(msg)
+        self._flush()
+
+    def feed_row(self, t_s: float, inputs: dict[str, float]) -> None:
+        self.pipeline.feed_inputs(t_s, inputs)
+        self._flush()
+
+    def _flush(self) -> None:
         for outcome in self._outcomes:
             self._period(outcome)
         self._outcomes.clear()
@@ -98,7 +119,10 @@ class _Replay:
 
     def _note(self, period: Period, events: tuple[DtcEvent, ...]) -> None:
         diagnosis = period.diagnosis
-        if period.sample is None or diagnosis is None:
+        if period.sample is not None and not period.engine_running:
+            state, size = ENGINE_OFF, None
+            self.counters.engine_off_samples += 1
+        elif period.sample is None or diagnosis is None:
             state, size = NO_SAMPLE, None
         else:
             state = UNKNOWN if diagnosis.unknown else diagnosis.family.value
@@ -139,12 +163,30 @@ class _Replay:
         self._events(end_s, self.memory.end_operation_cycle())
 
 
-def replay_log(path: Path, settings: ServiceSettings, *, progress: bool = False) -> ReplayReport:
-    """Diagnose the log at ``path``; see the module docstring.
+def log_format(path: Path, requested: str = "auto") -> str:
+    """``can`` or ``pid-csv``: ``requested``, or for ``auto`` what the file looks like."""
+    if requested != "auto":
+        return requested
+    return "pid-csv" if looks_like_pid_log(path) else "can"
 
-    Raises :class:`service.replay.log_source.LogReadError` when it is not a readable CAN log,
-    :class:`service.classifier.model_io.ModelFileError` for an unreadable model.
+
+def replay_log(
+    path: Path, settings: ServiceSettings, *, progress: bool = False, log_format_name: str = "auto"
+) -> ReplayReport:
+    """Diagnose the log at ``path``; see the module docstring. ``log_format_name``: one of
+    :data:`FORMATS`.
+
+    Raises :class:`service.replay.log_source.LogReadError` when it is not a readable log
+    (:class:`~service.replay.pid_log.PidLogError` for a PID log),
+    :class:`service.classifier.model_io.ModelFileError` for an unreadable model,
+    :class:`service.settings.SettingsError` for a PID log without its ``pid_log`` settings.
     """
+    if log_format(path, log_format_name) == "pid-csv":
+        return _replay_pid_log(path, settings, progress=progress)
+    return _replay_can_log(path, settings, progress=progress)
+
+
+def _replay_can_log(path: Path, settings: ServiceSettings, *, progress: bool) -> ReplayReport:
     replay = _Replay(settings)
     log_counters = LogCounters()
     first_s = last_s = math.nan
@@ -169,9 +211,9 @@ def replay_log(path: Path, settings: ServiceSettings, *, progress: bool = False)
     counters.frames = listener.frames
     counters.bad_frames = listener.bad_frames
     counters.ignored_frames = listener.ignored
-    memory = replay.memory
-    return ReplayReport(
-        log={
+    return _report(
+        replay,
+        {
             "path": str(path),
             "format": "".join(path.suffixes[-2:]) if path.suffix == ".gz" else path.suffix,
             "records": log_counters.records,
@@ -180,10 +222,47 @@ def replay_log(path: Path, settings: ServiceSettings, *, progress: bool = False)
             "unreadable_tail": log_counters.unreadable_tail,
             "model": replay.model_origin,
         },
-        counters={
-            **asdict(counters),
-            "bad_frames_by_reason": dict(listener.bad_by_reason),
+        {"bad_frames_by_reason": dict(listener.bad_by_reason)},
+    )
+
+
+def _replay_pid_log(path: Path, settings: ServiceSettings, *, progress: bool) -> ReplayReport:
+    mapping = pid_map(settings, source=str(path))
+    pid_log = read_pid_log(path, mapping)  # read and checked whole before anything runs
+    replay = _Replay(polled_log_settings(settings, mapping))
+    rows = pid_log.rows
+    bar = tqdm(rows, unit="row", desc=path.name, disable=not progress, file=sys.stderr)
+    with bar:
+        for row in bar:
+            replay.feed_row(row.t_s, row.inputs)
+    replay.end()
+    counters = replay.counters
+    counters.records = pid_log.counters.rows
+    return _report(
+        replay,
+        {
+            "path": str(path),
+            "format": "pid-csv",
+            "records": len(rows),
+            "start_s": rows[0].t_s,
+            "end_s": rows[-1].t_s,
+            "columns": mapping.describe(),
+            "times": pid_log.times,
+            "stale_timeout_s": mapping.stale_timeout_s,
+            "refresh_s": pid_log.refresh_s,
+            "model": replay.model_origin,
         },
+        {"pid_log": asdict(pid_log.counters)},
+    )
+
+
+def _report(
+    replay: _Replay, log_info: dict[str, object], extra_counters: dict[str, object]
+) -> ReplayReport:
+    memory = replay.memory
+    return ReplayReport(
+        log=log_info,
+        counters={**asdict(replay.counters), **extra_counters},
         events=replay.events,
         samples=replay.samples,
         dtcs={
