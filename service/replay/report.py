@@ -61,6 +61,9 @@ class ReplayReport:
     samples: list[SamplePoint] = field(default_factory=list)
     dtcs: dict[str, list[str]] = field(default_factory=dict)
     """The DTC memory at the end: confirmed, pending, permanent codes."""
+    readiness: dict[str, bool] = field(default_factory=dict)
+    """Per air-path monitor (fault family), whether it completed in the log (PID 01's
+    readiness: a passing run, or its fault detected)."""
 
     @property
     def time_origin_s(self) -> float:
@@ -78,6 +81,7 @@ class ReplayReport:
             "log": self.log,
             "counters": self.counters,
             "dtcs": self.dtcs,
+            "readiness": self.readiness,
             "events": [_finite(asdict(e)) for e in self.events],
             "samples": [
                 {
@@ -114,6 +118,13 @@ class ReplayReport:
             lines.append(f"t={event.t_s - origin:9.2f} s  {what}{size}{text}")
         for status in ("confirmed", "pending", "permanent"):
             lines.append(f"{status:<10} {', '.join(self.dtcs.get(status, [])) or 'none'}")
+        if self.readiness:
+            lines.append(
+                "readiness  "
+                + " ".join(
+                    f"{k}={'complete' if v else 'incomplete'}" for k, v in self.readiness.items()
+                )
+            )
         lines.append("counters   " + " ".join(f"{k}={v}" for k, v in counters.items()))
         return lines
 

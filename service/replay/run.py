@@ -33,6 +33,7 @@ from tqdm import tqdm
 from service.assembly import assemble, pid_map, polled_log_settings
 from service.bus.frame_time import stamp_text
 from service.bus.sampling import Outcome, Sample
+from service.diagnostics.dtc_table import FAMILY_DTC
 from service.diagnostics.memory import DtcEvent, DtcEventKind
 from service.recorder import Period
 from service.replay.log_source import LogCounters, file_size, read_log
@@ -265,6 +266,7 @@ def _report(
         counters={**asdict(replay.counters), **extra_counters},
         events=replay.events,
         samples=replay.samples,
+        readiness={family.value: memory.monitor_complete(family) for family in FAMILY_DTC},
         dtcs={
             "confirmed": [d.code for d in memory.confirmed_dtcs()],
             "pending": [d.code for d in memory.pending_dtcs()],
