@@ -285,6 +285,7 @@ def test_four_dtcs_need_a_multi_frame_answer_and_all_decode():
 
 def test_lost_communication_dtc_decodes_as_u0100():
     memory = DtcMemory(CONFIG)
+    memory.record(SampleVerdict.unknown(), LiveValues())  # the frames seen once in the cycle
     for _ in range(4):
         memory.record(SampleVerdict.lost_communication(), LiveValues())
     answer = ask("03", view(memory, live=LiveValues()))
