@@ -58,6 +58,21 @@ def test_sent_on_change_but_not_for_the_size_alone_and_every_cycle():
         FaultFramePacer(cycle_s=0)
 
 
+def _leak_10() -> Diagnosis:
+    """The classifier's decision of a 10 % leak."""
+    state = state_by_slug("leak-10")
+    return Diagnosis(
+        state=state.index,
+        family=state.family,
+        size_percent=state.size_percent,
+        size_estimate_percent=10.0,
+        outputs=np.zeros(len(STATES)),
+        residuals=np.zeros(len(STATES)),
+        fired=True,
+        unknown=False,
+    )
+
+
 @pytest.mark.parametrize(
     ("ready", "steady", "expected"),
     [
@@ -70,17 +85,7 @@ def test_sent_on_change_but_not_for_the_size_alone_and_every_cycle():
 def test_no_fault_family_while_the_monitors_do_not_run(ready, steady, expected):
     """The classifier names a leak; the frame names it only when the monitors ran on the
     sample, and says why not otherwise, as the DBC's value table reads it."""
-    state = state_by_slug("leak-10")
-    leak = Diagnosis(
-        state=state.index,
-        family=state.family,
-        size_percent=state.size_percent,
-        size_estimate_percent=10.0,
-        outputs=np.zeros(len(STATES)),
-        residuals=np.zeros(len(STATES)),
-        fired=True,
-        unknown=False,
-    )
+    leak = _leak_10()
     status = fault_status(
         leak, DtcMemory(), communication_lost=False, size_percent=9.6, ready=ready, steady=steady
     )
@@ -90,3 +95,19 @@ def test_no_fault_family_while_the_monitors_do_not_run(ready, steady, expected):
     assert (str(decoded["FaultType"]), str(decoded["ClassifierState"])) == expected
     assert decoded["FaultSize"] == pytest.approx(9.6 if ready and steady else 0.0)
     assert decoded["UnknownInput"] == 0
+
+
+@pytest.mark.parametrize("last", [None, "leak-10"])
+def test_not_ready_while_the_engine_is_not_running(last):
+    """Key on, engine off: whatever the last diagnosis was (or none yet), the frame says
+    NotReady, names no family and no size, and no lost communication."""
+    diagnosis = None if last is None else _leak_10()
+    status = fault_status(diagnosis, DtcMemory(), communication_lost=False, engine_running=False)
+    decoded = CODEC.database.decode_message(
+        FAULT_FRAME, CODEC.encode(FAULT_FRAME, status.signals(), 0), decode_choices=True
+    )
+    assert (str(decoded["FaultType"]), str(decoded["ClassifierState"])) == (
+        "NotReady",
+        "NotAvailable",
+    )
+    assert decoded["FaultSize"] == 0.0 and decoded["SensorCommLost"] == 0
