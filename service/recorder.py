@@ -132,9 +132,12 @@ class PeriodRecorder:
             return [] if period is None else [period]
         if not self.communication_lost:
             log.warning(
-                "%s: sensor frames stale (%s): no sample, lost communication",
+                "%s: sensor frames stale (%s): no sample, %s",
                 stamp_text(outcome.end_s),
                 ", ".join(outcome.signals),
+                "lost communication"
+                if self.memory.sensors_seen_this_cycle
+                else "not yet seen in this cycle (no U0100 before they have been)",
             )
         return [
             self.without_sample(end_s, silent=silent)

@@ -18,6 +18,8 @@ What the reader does with the files as they are (docs/hardware.md):
   no new value in that row (loggers that write only the PIDs polled in a row); the input keeps
   its latest value and is counted. Any other text is an error, not skipped: a cell such as
   ``NO DATA`` or ``12,5`` means a wrong column or a wrong export, which skipping would hide.
+- **Separators**: commas, or the semicolons or tabs that some apps write (whichever the
+  header has most of); a decimal comma in a cell is not a number.
 - **Rows of different lengths**: a trailing comma (one empty field more than the header) is
   ignored; a row shorter than the header has its missing cells blank; a last row cut short
   (the logger stopped while writing it) is dropped and counted; extra non-empty fields are an
@@ -197,7 +199,9 @@ def read_pid_log(path: Path, mapping: PidMap) -> PidLog:
         raise PidLogError(f"{path}: no such file")
     try:
         with path.open(encoding="utf-8-sig", newline="") as file:
-            lines = _records(csv.reader(file))
+            delimiter = _delimiter(file.readline(_MAX_SNIFF_BYTES))
+            file.seek(0)
+            lines = _records(csv.reader(file, delimiter=delimiter))
     except UnicodeDecodeError as exc:
         raise PidLogError(
             f"{path}: not a text CSV file ({exc.reason} at byte {exc.start})"
@@ -277,6 +281,12 @@ def read_pid_log(path: Path, mapping: PidMap) -> PidLog:
         "spread between changes of a repeated stamp" if spread else "as logged",
         _refresh_intervals(rows, list(input_index)),
     )
+
+
+def _delimiter(header: str) -> str:
+    """The header's field separator: a comma, or the semicolon or tab of exports made for a
+    locale with a decimal comma, whichever the header has most of."""
+    return max((",", ";", "\t"), key=header.count)
 
 
 def _records(reader: Any) -> list[tuple[int, list[str]]]:

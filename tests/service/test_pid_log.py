@@ -215,6 +215,29 @@ def test_blank_cells_are_held_and_a_cut_last_row_is_dropped(tmp_path):
     assert replay(path, write_config(tmp_path)) == 0
 
 
+def test_blank_speed_before_start_is_no_sample_and_no_dtc(tmp_path):
+    # A logger that writes nothing for the PIDs the ECU does not answer before start.
+    rows = carobd_rows(duration_s=40.0)
+    for row in rows[:6]:
+        row[1] = row[4] = ""
+    path = write_log(tmp_path / "blank-start.csv", rows)
+    assert replay(path, write_config(tmp_path)) == 0
+    report = report_of(path)
+    assert report["samples"][0]["state"] == "no sample"
+    assert not any(e["code"] == "U0100" for e in report["events"])
+    assert report["events"][0]["t_s"] > 10.0  # nothing from the blank start
+    assert report["dtcs"]["confirmed"] == []
+
+
+def test_semicolon_separated_exports(tmp_path):
+    rows = carobd_rows(duration_s=30.0)
+    path = tmp_path / "semicolons.csv"
+    lines = [";".join(HEADER)] + [";".join(row) for row in rows]
+    path.write_text("\n".join(lines) + "\n")
+    assert replay(path, write_config(tmp_path)) == 0
+    assert report_of(path)["log"]["records"] == len(rows)
+
+
 def test_absolute_and_millisecond_times(tmp_path):
     rows = carobd_rows(duration_s=30.0)
     header = ("Device Time", *HEADER[1:])
