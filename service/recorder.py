@@ -3,7 +3,9 @@ replay and the benchmarks share (no bus, no threads, no clock).
 
 A sample is diagnosed (``EngineDiagnosis``: front end, trims, classifier with on-line
 adaptation, eq. 5-12 and Fig. 4) into a :class:`Period`; stale signals, or a silent bus, make
-a period without a sample (lost communication, with the latest received values).
+a period without a sample (lost communication, with the latest received values). A sample
+of an engine that is not running (``engine_monitor.engine_running``: key on, engine off) is
+diagnosed by nothing: its period says so, and no air-path monitor runs on it.
 :meth:`PeriodRecorder.record` gives the period to the DTC memory and keeps what the fault
 frame is built from. The caller holds its own locks: the live service records under the lock
 its OBD server reads with.
@@ -36,8 +38,8 @@ from service.diagnostics.fault_frame import FaultStatus, fault_status
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
 from service.diagnostics.verdict import live_values_of
-from service.engine_monitor import DiagnosisStep, EngineDiagnosis
-from service.features.ambient_monitor import ENGINE_RUNNING_KRPM, AmbientMonitor, AmbientStep
+from service.engine_monitor import DiagnosisStep, EngineDiagnosis, engine_running
+from service.features.ambient_monitor import AmbientMonitor, AmbientStep
 from service.features.baseline import BaselineTrims
 
 __all__ = ["Period", "PeriodCounts", "PeriodRecorder", "RecorderCounts", "trims_text"]
@@ -81,7 +83,9 @@ class Period:
     verdict: SampleVerdict
     live: LiveValues
     step: DiagnosisStep | None = None
-    """The diagnosis of the sample (None without one)."""
+    """The diagnosis of the sample (None without one, or with the engine not running)."""
+    engine_running: bool = True
+    """False: the sample's engine is not running, nothing diagnosed it (no monitor ran)."""
     ambient: AmbientStep | None = None
     """The sample's ambient (None: no ambient monitor, or no sample)."""
 
@@ -126,6 +130,8 @@ class PeriodRecorder:
         self._latest = latest
         self.model_lock = threading.Lock()  # the classifier: stepped here, saved elsewhere
         self.communication_lost = False
+        self.engine_running = True
+        """As of the last recorded sample (the fault frame says NotReady while not)."""
         self.last_step: DiagnosisStep | None = None
         """The latest recorded sample's diagnosis (the fault frame's)."""
         self._trims_were_learning = self._trims_learning()
@@ -146,9 +152,12 @@ class PeriodRecorder:
             return [] if period is None else [period]
         if not self.communication_lost:
             log.warning(
-                "%s: sensor frames stale (%s): no sample, lost communication",
+                "%s: sensor frames stale (%s): no sample, %s",
                 stamp_text(outcome.end_s),
                 ", ".join(outcome.signals),
+                "lost communication"
+                if self.memory.sensors_seen_this_cycle
+                else "not yet seen in this cycle (no U0100 before they have been)",
             )
         return [
             self.without_sample(end_s, silent=silent)
@@ -170,20 +179,18 @@ class PeriodRecorder:
         ``residuals``: the front end's output for this sample, when the caller computed it
         for many engines at once (the benchmarks; see ``EngineDiagnosis.step``)."""
         self.counters.samples += 1
-        ambient = None
-        if self.ambient is not None and all(math.isfinite(v) for v in sample.x_raw):
-            ambient = self.ambient.update(
-                sample.end_s,
-                sample.x_raw,
-                ambient_pressure_bar=sample.ambient_pressure_bar,
-                ambient_temperature_k=sample.ambient_temperature_k,
-                hold=self._stored(FAMILY_DTC.values()),
-                baro_dtc_stored=self._stored(BARO_DTCS),
-                temperature_dtc_stored=self._stored(AMBIENT_TEMPERATURE_DTCS),
+        ambient = self._ambient(sample)
+        if not engine_running(sample.engine_speed_krpm):
+            with self.model_lock:
+                self.diagnosis.reset()  # the speed model restarts when the engine runs
+            # No air-path monitor runs; the baro learner read MAP, the ambient checks ran.
+            stopped = SampleVerdict.unknown()
+            if ambient is not None:
+                stopped = replace(stopped, ambient_results=ambient.results)
+            live = self._live_values(sample, ambient)
+            return Period(
+                sample.end_s, sample, stopped, live, engine_running=False, ambient=ambient
             )
-            self._report_ambient(ambient, sample.end_s)
-            if self._on_baro is not None:
-                self._on_baro(self.ambient.value_to_store())
         # Ambient enters the residuals only: a caller's own residuals (the benchmarks) and
         # raw features take none.
         inputs = None
@@ -192,28 +199,49 @@ class PeriodRecorder:
         try:
             with self.model_lock:
                 step = self.diagnosis.step(sample.x_raw, residuals, ambient=inputs)
-                if sample.engine_speed_krpm < ENGINE_RUNNING_KRPM:
-                    self.diagnosis.reset()  # the speed model starts at the running speed
         except NonFiniteInputError as exc:
             self._error_log.warning("sample not classified: %s", exc)
             return None
         self._report_trims(step, sample.end_s)
         verdict = step.verdict
-        live = live_values_of(sample)
         if ambient is not None:
             verdict = replace(verdict, ambient_results=ambient.results)
-            live = live_values_of(
-                sample,
-                barometric_pressure_bar=ambient.barometric_pressure_bar,
-                ambient_temperature_k=ambient.ambient_temperature_k,
-            )
+        live = self._live_values(sample, ambient)
         family = verdict.family
         self.counters.diagnoses += 1
         if family is None:
             self.counters.unknown_inputs += 1
         elif family is not FaultFamily.NONE:
             self.counters.fault_diagnoses += 1
-        return Period(sample.end_s, sample, verdict, live, step, ambient)
+        return Period(sample.end_s, sample, verdict, live, step, ambient=ambient)
+
+    def _ambient(self, sample: Sample) -> AmbientStep | None:
+        """The sample's ambient (None without an ambient monitor or a finite sample)."""
+        if self.ambient is None or not all(math.isfinite(v) for v in sample.x_raw):
+            return None
+        ambient = self.ambient.update(
+            sample.end_s,
+            sample.x_raw,
+            ambient_pressure_bar=sample.ambient_pressure_bar,
+            ambient_temperature_k=sample.ambient_temperature_k,
+            hold=self._stored(FAMILY_DTC.values()),
+            baro_dtc_stored=self._stored(BARO_DTCS),
+            temperature_dtc_stored=self._stored(AMBIENT_TEMPERATURE_DTCS),
+        )
+        self._report_ambient(ambient, sample.end_s)
+        if self._on_baro is not None:
+            self._on_baro(self.ambient.value_to_store())
+        return ambient
+
+    @staticmethod
+    def _live_values(sample: Sample, ambient: AmbientStep | None) -> LiveValues:
+        if ambient is None:
+            return live_values_of(sample)
+        return live_values_of(
+            sample,
+            barometric_pressure_bar=ambient.barometric_pressure_bar,
+            ambient_temperature_k=ambient.ambient_temperature_k,
+        )
 
     def _stored(self, dtcs: Iterable[Dtc]) -> bool:
         """One of ``dtcs`` is pending or confirmed (an air-path one: baro is not learnt from
@@ -255,6 +283,8 @@ class PeriodRecorder:
         if period.sample is not None and self.communication_lost:
             log.info("%s: sensor frames back", stamp_text(period.end_s))
         self.communication_lost = period.sample is None
+        if period.sample is not None:
+            self.engine_running = period.engine_running
         if period.step is not None:
             self.last_step = period.step
         return tuple(self.memory.record(period.verdict, period.live))
@@ -269,6 +299,7 @@ class PeriodRecorder:
             size_percent=None if step is None else step.size_percent,
             ready=step is None or step.ready,
             steady=step is None or step.steady,
+            engine_running=self.engine_running,
         )
 
     # --- the trims -------------------------------------------------------------------------

@@ -28,9 +28,9 @@ catches steps from 20 K (a loose connector moves it by tens of K), the baro's (0
 20 s) is unchanged. The means restart when a reading is missing (and, the front end's, when
 the sensor is not usable).
 
-With the engine stopped or cranking (below :data:`ENGINE_RUNNING_KRPM`: key on before the
-start, a stall) the air-path monitors do not run either (``ready`` False, "engine not
-running"); the caller restarts the speed model at the next running sample.
+With the engine stopped or cranking the service recorder runs no air-path monitor at all
+(``service.engine_monitor.engine_running``), but still calls :meth:`AmbientMonitor.update`:
+the engine-off reading is where the learner takes baro and the baro check its reference.
 
 Where p_a comes from (:class:`BaroSourceSetting`, the ``baro_source`` setting):
 
@@ -70,17 +70,7 @@ from service.features.ambient_checks import (
 )
 from service.features.nominal_engine import NominalEngine
 
-__all__ = [
-    "ENGINE_RUNNING_KRPM",
-    "AmbientMonitor",
-    "AmbientStep",
-    "BaroSourceSetting",
-    "check_results",
-]
-
-ENGINE_RUNNING_KRPM = 0.3
-"""Below this speed the engine is stopped or cranking (150-300 rpm): the air-path monitors do
-not run (the residual front end's speed range starts here), the baro learner reads MAP."""
+__all__ = ["AmbientMonitor", "AmbientStep", "BaroSourceSetting", "check_results"]
 
 
 class BaroSourceSetting(enum.StrEnum):
@@ -269,8 +259,6 @@ class AmbientMonitor:
             temperature_k=temperature if usable_temperature is None else usable_temperature,
             temperature_check=temperature_check,
         )
-        if speed_krpm < ENGINE_RUNNING_KRPM:
-            inputs = replace(inputs, ready=False, reason="engine not running")
         results = check_results(baro_check) + check_results(temperature_check)
         return AmbientStep(
             inputs, status, baro_check, temperature_check, results, baro, temperature

@@ -158,8 +158,7 @@ def test_auto_without_a_sensor_is_the_nominal_engine_until_something_is_learnt()
     assert math.isnan(step.barometric_pressure_bar)  # PID 0x33: not available
     # A key-on reading at 2,000 m is learnt and used at once.
     stopped = (0.0, 0.80, 298.0, 0.0)
-    steps = _run(monitor, stopped, 8, t0=10.0)
-    assert steps[0].inputs.reason == "engine not running"
+    _run(monitor, stopped, 8, t0=10.0)
     running = _run(monitor, _steady_x(0.80), 2, t0=14.0)[-1]
     assert running.inputs.ready and running.inputs.pressure_bar == pytest.approx(0.80)
     assert running.barometric_pressure_bar == pytest.approx(0.80)

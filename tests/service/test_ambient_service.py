@@ -102,8 +102,9 @@ def test_learnt_baro_from_key_on_at_2000_m(tmp_path: Path) -> None:
     settings = settings_for(tmp_path, path, with_ambient_frame=False)
     drive = run_drive(settings, database, ALTITUDE, 60.0, key_on_s=4.0)
     assert drive.events == []
-    # Not ready while the engine is stopped (8 samples), then the trims' learning phase.
-    assert drive.service.counters.unknown_inputs == 8 + 20
+    # The 8 samples of the stopped engine are diagnosed by nothing; then the trims' phase.
+    assert drive.service.counters.diagnoses == drive.service.counters.samples - 8
+    assert drive.service.counters.unknown_inputs == 20
     assert drive.service.live_values().barometric_pressure_bar == pytest.approx(0.80, abs=1e-3)
     state = json.loads((settings.state_dir / "ambient.json").read_text())
     assert state["baro_bar"] == pytest.approx(0.80, abs=1e-3)
@@ -164,7 +165,7 @@ def test_a_baro_stuck_at_sea_level_sets_p2227_and_the_learnt_baro_is_used(
     assert "P2227" in drive.codes("confirmed")
     assert _air_path_codes(drive) == set()
     # The monitors ran on the learnt 0.80 bar after the key-on phase and the trims' phase.
-    assert drive.service.counters.unknown_inputs == 16 + 20
+    assert drive.service.counters.unknown_inputs == 20
 
 
 def test_winter_with_an_ambient_temperature_sensor(tmp_path: Path) -> None:
