@@ -7,6 +7,14 @@ indicated efficiency, friction, pumping and load power. EGR is 1/6 of the total 
 inflow when healthy; a stuck valve passes (1 - fraction closed) of that. lambda = 1 with ideal
 fuelling (no fuel film, see docs/engine-model.md). Everything is scalar float arithmetic so a
 fixed-step integrator can call it cheaply.
+
+Ambient pressure p_a and temperature T_a are the engine's ``ambient_pressure_bar`` /
+``ambient_temperature_k`` unless a call gives them (``ambient_pressure_bar=``,
+``ambient_temperature_k=``: the ambient of that instant, for a run whose ambient follows a
+profile). They enter the throttle flow of eq. 1 (p_a / sqrt(T_a) and the pressure ratio
+p_i / p_a), the enthalpy the fresh air brings in eq. 1-2 (m_at T_a, hence the mixing
+temperature), the pumping loss of eq. 3 ((p_a - p_i) V_d) and the steady-state solver (p_i
+below p_a). Given as the engine's own values, every result is bit for bit what it is without.
 """
 
 from __future__ import annotations
@@ -39,6 +47,7 @@ __all__ = [
     "load_power_kw",
     "torque_delay_s",
     "mixing_temperature_k",
+    "ambient_or_engine",
     "flows",
     "derivatives",
     "steady_state",
@@ -86,15 +95,37 @@ class SteadyState:
     flows: Flows
 
 
+def ambient_or_engine(
+    params: EngineParameters,
+    ambient_pressure_bar: float | None,
+    ambient_temperature_k: float | None,
+) -> tuple[float, float]:
+    """(p_a [bar], T_a [K]): the ones given, else the engine's own parameters."""
+    return (
+        params.ambient_pressure_bar if ambient_pressure_bar is None else ambient_pressure_bar,
+        params.ambient_temperature_k if ambient_temperature_k is None else ambient_temperature_k,
+    )
+
+
 def throttle_flow_kg_s(
-    params: EngineParameters, throttle_deg: float, manifold_pressure_bar: float
+    params: EngineParameters,
+    throttle_deg: float,
+    manifold_pressure_bar: float,
+    *,
+    ambient_pressure_bar: float | None = None,
+    ambient_temperature_k: float | None = None,
 ) -> float:
-    """Air mass flow past the throttle plate (Hendricks): m_at1 p_a/sqrt(T_a) b1 b2 + m_at0."""
-    ratio = manifold_pressure_bar / params.ambient_pressure_bar
+    """Air mass flow past the throttle plate (Hendricks): m_at1 p_a/sqrt(T_a) b1 b2 + m_at0.
+
+    The inflow m_at of eq. 1: the ambient density upstream of the plate (p_a / sqrt(T_a)) and
+    the pressure ratio p_i / p_a across it (beta2) set it.
+    """
+    pa, ta = ambient_or_engine(params, ambient_pressure_bar, ambient_temperature_k)
+    ratio = manifold_pressure_bar / pa
     return (
         params.throttle_flow_coefficient
-        * params.ambient_pressure_bar
-        / math.sqrt(params.ambient_temperature_k)
+        * pa
+        / math.sqrt(ta)
         * throttle_angle_coefficient(throttle_deg)
         * pressure_ratio_coefficient(ratio, params.critical_pressure_ratio)
         + params.throttle_leakage_kg_s
@@ -164,19 +195,19 @@ def friction_power_kw(params: EngineParameters, engine_speed_krpm: float) -> flo
 
 
 def pumping_power_kw(
-    params: EngineParameters, manifold_pressure_bar: float, engine_speed_krpm: float
+    params: EngineParameters,
+    manifold_pressure_bar: float,
+    engine_speed_krpm: float,
+    *,
+    ambient_pressure_bar: float | None = None,
 ) -> float:
-    """P_p: the pumping loop's work, (p_a - p_i) V_d per two revolutions [kW].
+    """P_p of eq. 3: the pumping loop's work, (p_a - p_i) V_d per two revolutions [kW].
 
     V_d[L] 1e-3 * dp[bar] 1e5 * n[krpm] 1000/120 / 1000 = V_d dp n / 1.2; an exhaust back
-    pressure of p_a is assumed.
+    pressure of p_a (the ambient, at altitude lower) is assumed.
     """
-    return (
-        params.displacement_l
-        * (params.ambient_pressure_bar - manifold_pressure_bar)
-        * engine_speed_krpm
-        / 1.2
-    )
+    pa = params.ambient_pressure_bar if ambient_pressure_bar is None else ambient_pressure_bar
+    return params.displacement_l * (pa - manifold_pressure_bar) * engine_speed_krpm / 1.2
 
 
 def load_power_kw(
@@ -191,10 +222,20 @@ def torque_delay_s(params: EngineParameters, engine_speed_krpm: float) -> float:
     return 60.0 * params.torque_delay_revolutions / (1000.0 * max(engine_speed_krpm, 0.3))
 
 
-def mixing_temperature_k(params: EngineParameters, egr_closed_fraction: float = 0.0) -> float:
-    """Steady T_i: the inflows' mixing temperature (what eq. 1-2 give at equilibrium)."""
+def mixing_temperature_k(
+    params: EngineParameters,
+    egr_closed_fraction: float = 0.0,
+    *,
+    ambient_temperature_k: float | None = None,
+) -> float:
+    """Steady T_i: the inflows' mixing temperature (what eq. 1-2 give at equilibrium).
+
+    The fresh air enters at the ambient T_a (m_at T_a of eq. 1, kappa T_a of eq. 2), the EGR
+    at T_EGR: (T_a + e T_EGR) / (1 + e) with e the EGR per air.
+    """
+    ta = params.ambient_temperature_k if ambient_temperature_k is None else ambient_temperature_k
     egr = healthy_egr_ratio(params) * (1.0 - egr_closed_fraction)
-    return (params.ambient_temperature_k + egr * params.egr_temperature_k) / (1.0 + egr)
+    return (ta + egr * params.egr_temperature_k) / (1.0 + egr)
 
 
 def flows(
@@ -204,13 +245,21 @@ def flows(
     *,
     leak_fraction: float = 0.0,
     egr_closed_fraction: float = 0.0,
+    ambient_pressure_bar: float | None = None,
+    ambient_temperature_k: float | None = None,
 ) -> Flows:
-    """The manifold's mass flows at ``state``.
+    """The manifold's mass flows at ``state`` (at the ambient given, else the engine's).
 
     The fresh-air fraction of the gas the ports take in is taken quasi-statically as that of
     the inflow (the manifold's mixing is much faster than the speed dynamics).
     """
-    m_at = throttle_flow_kg_s(params, throttle_deg, state.manifold_pressure_bar)
+    m_at = throttle_flow_kg_s(
+        params,
+        throttle_deg,
+        state.manifold_pressure_bar,
+        ambient_pressure_bar=ambient_pressure_bar,
+        ambient_temperature_k=ambient_temperature_k,
+    )
     m_egr = egr_flow_kg_s(params, m_at, egr_closed_fraction)
     inflow = m_at + m_egr
     return Flows(
@@ -236,18 +285,24 @@ def derivatives(
     egr_closed_fraction: float = 0.0,
     load_factor: float = 1.0,
     delayed_fuel_kg_s: float | None = None,
+    ambient_pressure_bar: float | None = None,
+    ambient_temperature_k: float | None = None,
 ) -> Derivatives:
     """dp_i/dt (eq. 1, with the leak of eq. 4), dT_i/dt (eq. 2), dn/dt (eq. 3).
 
     ``delayed_fuel_kg_s`` is m_f(t - Delta_tau_d); without it the present fuel flow is used
-    (no delay, as at a steady state).
+    (no delay, as at a steady state). The ambient (given, else the engine's) sets the throttle
+    flow and the fresh air's enthalpy m_at T_a of eq. 1-2, and the pumping loss of eq. 3.
     """
+    pa, t_a = ambient_or_engine(params, ambient_pressure_bar, ambient_temperature_k)
     f = flows(
         params,
         state,
         throttle_deg,
         leak_fraction=leak_fraction,
         egr_closed_fraction=egr_closed_fraction,
+        ambient_pressure_bar=pa,
+        ambient_temperature_k=t_a,
     )
     p = state.manifold_pressure_bar
     temp = state.manifold_temperature_k
@@ -255,7 +310,6 @@ def derivatives(
     kappa = params.heat_capacity_ratio
     r = params.gas_constant
     v = params.manifold_volume_m3
-    t_a = params.ambient_temperature_k
     t_egr = params.egr_temperature_k
     outflow = f.port_kg_s + f.leak_kg_s
     # eq. 1 / eq. 4: the leak leaves at T_i like the port flow.
@@ -277,7 +331,7 @@ def derivatives(
     )
     loss_kw = (
         friction_power_kw(params, n)
-        + pumping_power_kw(params, p, n)
+        + pumping_power_kw(params, p, n, ambient_pressure_bar=pa)
         + load_power_kw(params, n, load_factor)
     )
     # eq. 3: I n dn/dt = H_u eta_i m_f(t - dtau) - (P_f + P_p + P_b).
@@ -292,15 +346,24 @@ def _steady_pressure(
     n: float,
     leak_fraction: float,
     egr_closed_fraction: float,
+    ambient_pressure_bar: float,
+    ambient_temperature_k: float,
 ) -> float:
-    """p_i at which throttle + EGR in = port + leak out (mass balance), for given T_i and n."""
+    """p_i at which throttle + EGR in = port + leak out (mass balance), for given T_i and n
+    (the root lies below the ambient pressure)."""
     inflow_per_air = 1.0 + healthy_egr_ratio(params) * (1.0 - egr_closed_fraction)
 
     def imbalance(p: float) -> float:
-        m_at = throttle_flow_kg_s(params, throttle_deg, p)
+        m_at = throttle_flow_kg_s(
+            params,
+            throttle_deg,
+            p,
+            ambient_pressure_bar=ambient_pressure_bar,
+            ambient_temperature_k=ambient_temperature_k,
+        )
         return m_at * inflow_per_air * (1.0 - leak_fraction) - port_flow_kg_s(params, p, temp, n)
 
-    top = params.ambient_pressure_bar
+    top = ambient_pressure_bar
     bottom = params.port_flow_offset_bar / params.port_flow_slope
     return float(brentq(imbalance, bottom, top, xtol=1e-12))
 
@@ -312,16 +375,23 @@ def steady_state(
     leak_fraction: float = 0.0,
     egr_closed_fraction: float = 0.0,
     load_factor: float = 1.0,
+    ambient_pressure_bar: float | None = None,
+    ambient_temperature_k: float | None = None,
 ) -> SteadyState:
-    """The equilibrium of eq. 1-3 at a throttle angle (the torque delay does not matter there).
+    """The equilibrium of eq. 1-3 at a throttle angle (the torque delay does not matter there),
+    at the ambient given (else the engine's).
 
     T_i is the inflows' mixing temperature, p_i closes the mass balance at each speed, and the
     speed is the root of the power balance of eq. 3 (nested Brent searches).
     """
-    temp = mixing_temperature_k(params, egr_closed_fraction)
+    pa, ta = ambient_or_engine(params, ambient_pressure_bar, ambient_temperature_k)
+    ambient = {"ambient_pressure_bar": pa, "ambient_temperature_k": ta}
+    temp = mixing_temperature_k(params, egr_closed_fraction, ambient_temperature_k=ta)
 
     def state_at(n: float) -> AirPathState:
-        p = _steady_pressure(params, throttle_deg, temp, n, leak_fraction, egr_closed_fraction)
+        p = _steady_pressure(
+            params, throttle_deg, temp, n, leak_fraction, egr_closed_fraction, pa, ta
+        )
         return AirPathState(p, temp, n)
 
     def speed_rate(n: float) -> float:
@@ -332,6 +402,7 @@ def steady_state(
             leak_fraction=leak_fraction,
             egr_closed_fraction=egr_closed_fraction,
             load_factor=load_factor,
+            **ambient,
         )
         return d.engine_speed_krpm_s
 
@@ -339,7 +410,7 @@ def steady_state(
     if speed_rate(low) <= 0.0 or speed_rate(high) >= 0.0:
         raise ValueError(
             f"no steady state in {low}-{high} krpm at throttle {throttle_deg} deg "
-            f"(load factor {load_factor})"
+            f"(load factor {load_factor}, ambient {pa:g} bar, {ta:g} K)"
         )
     n = float(brentq(speed_rate, low, high, xtol=1e-12))
     state = state_at(n)
@@ -352,6 +423,7 @@ def steady_state(
             throttle_deg,
             leak_fraction=leak_fraction,
             egr_closed_fraction=egr_closed_fraction,
+            **ambient,
         ),
     )
 
@@ -364,8 +436,15 @@ def steady_throttle_for_speed(
     egr_closed_fraction: float = 0.0,
     load_factor: float = 1.0,
     throttle_range_deg: tuple[float, float] = (5.0, 85.0),
+    ambient_pressure_bar: float | None = None,
+    ambient_temperature_k: float | None = None,
 ) -> SteadyState:
-    """The steady state whose speed is ``engine_speed_krpm`` (the PID's equilibrium)."""
+    """The steady state whose speed is ``engine_speed_krpm`` (the PID's equilibrium), at the
+    ambient given (else the engine's)."""
+    ambient = {
+        "ambient_pressure_bar": ambient_pressure_bar,
+        "ambient_temperature_k": ambient_temperature_k,
+    }
 
     def speed_error(throttle: float) -> float:
         try:
@@ -375,6 +454,7 @@ def steady_throttle_for_speed(
                 leak_fraction=leak_fraction,
                 egr_closed_fraction=egr_closed_fraction,
                 load_factor=load_factor,
+                **ambient,
             )
         except ValueError:  # no equilibrium: the engine stalls at this throttle
             return -engine_speed_krpm
@@ -393,4 +473,5 @@ def steady_throttle_for_speed(
         leak_fraction=leak_fraction,
         egr_closed_fraction=egr_closed_fraction,
         load_factor=load_factor,
+        **ambient,
     )

@@ -1,7 +1,9 @@
-"""Operating modes (Sec. 5.1 and 6): throttle profiles, speed references with a PID, loads.
+"""Operating modes (Sec. 5.1 and 6): throttle profiles, speed references with a PID, loads,
+and the ambient the engine runs in.
 
-One family of time profiles serves all three inputs: an open-loop throttle angle [deg], a
-closed-loop speed reference [krpm] and a load-power factor [-] (multiplying k_b n^3):
+One family of time profiles serves all five inputs: an open-loop throttle angle [deg], a
+closed-loop speed reference [krpm], a load-power factor [-] (multiplying k_b n^3), and the
+ambient pressure [bar] and temperature [K] (:class:`Ambient`):
 
 =====================  ===============================  ======================================
 text                   profile                          value at time t
@@ -11,25 +13,36 @@ text                   profile                          value at time t
 ``sine:25:35:20``      :class:`Sine` (low, high, period) 30 + 5 sin(2 pi t / 20)
 ``saw:25:35:20``       :class:`Sawtooth`                ramps 25 -> 35 in each 20 s, then drops
 ``random:20:40:6``     :class:`RandomSteps` (hold 6 s)  a new uniform value in 20-40 every 6 s
+``ramp:1.013:0.75:0:1200``  :class:`Ramp` (start, end,  1.013 until 0 s, linear to 0.75 over
+                       at, duration)                    1200 s, then 0.75
+``roundtrip:1.013:0.75:60:1200:300``  :class:`RoundTrip`  1.013 until 60 s, to 0.75 over 1200 s,
+                       (start, end, at, ramp[, hold])   held 300 s, back to 1.013 over 1200 s
 =====================  ===============================  ======================================
 
 (``sawtooth:`` and ``random:20:40:6:SEED`` are accepted too.) An :class:`OperatingMode` is an
 open-loop throttle profile *or* a speed reference (then :class:`SpeedController`, a PID on the
 throttle, plays the driver of Sec. 6), plus a load profile. :func:`parse_mode` reads
 ``constant:30``, ``step:22:38@5`` ... (open loop) or ``pid:3.0``, ``pid:sine:2.5:3.5:30``
-(closed loop); :func:`parse_load` reads a load profile. A :class:`Scenario` (mode, load,
-faults, noise, ageing) loads from JSON for ``engine-sim run --scenario FILE``.
+(closed loop); :func:`parse_load` reads a load profile. :class:`Ambient` holds the ambient
+pressure and temperature profiles (each within :data:`AMBIENT_PRESSURE_RANGE_BAR` /
+:data:`AMBIENT_TEMPERATURE_RANGE_K`; none: the engine's constant ``ambient_pressure_bar`` /
+``ambient_temperature_k``), read by :func:`parse_ambient_pressure` and
+:func:`parse_ambient_temperature`. A :class:`Scenario` (mode, load, ambient, faults, noise,
+ageing) loads from JSON for ``engine-sim run --scenario FILE``.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -47,7 +60,13 @@ __all__ = [
     "Sine",
     "Sawtooth",
     "RandomSteps",
+    "Ramp",
+    "RoundTrip",
     "Profile",
+    "AnyProfile",
+    "Ambient",
+    "AMBIENT_PRESSURE_RANGE_BAR",
+    "AMBIENT_TEMPERATURE_RANGE_K",
     "PidGains",
     "OperatingMode",
     "SpeedController",
@@ -55,6 +74,8 @@ __all__ = [
     "parse_profile",
     "parse_mode",
     "parse_load",
+    "parse_ambient_pressure",
+    "parse_ambient_temperature",
     "load_scenario",
     "NOMINAL_THROTTLE_DEG",
 ]
@@ -76,6 +97,11 @@ class _Profile(BaseModel):
         """The value the run starts from (its initial steady state is computed there)."""
         return self(0.0)
 
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """(lowest, highest) value the profile takes at any time."""
+        raise NotImplementedError
+
 
 class Constant(_Profile):
     kind: Literal["constant"] = "constant"
@@ -83,6 +109,10 @@ class Constant(_Profile):
 
     def __call__(self, t_s: float) -> float:
         return self.value
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        return self.value, self.value
 
 
 class Step(_Profile):
@@ -100,13 +130,26 @@ class Step(_Profile):
     def start_value(self) -> float:
         return self.initial
 
+    @property
+    def bounds(self) -> tuple[float, float]:
+        return min(self.initial, self.final), max(self.initial, self.final)
 
-class Sine(_Profile):
+
+class _Between(_Profile):
+    """A profile that moves between ``low`` and ``high``."""
+
+    low: float
+    high: float
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        return min(self.low, self.high), max(self.low, self.high)
+
+
+class Sine(_Between):
     """Oscillates between ``low`` and ``high``, starting at the middle and rising."""
 
     kind: Literal["sine"] = "sine"
-    low: float
-    high: float
     period_s: float = Field(gt=0)
 
     def __call__(self, t_s: float) -> float:
@@ -114,12 +157,10 @@ class Sine(_Profile):
         return mid + 0.5 * (self.high - self.low) * math.sin(2.0 * math.pi * t_s / self.period_s)
 
 
-class Sawtooth(_Profile):
+class Sawtooth(_Between):
     """Ramps from ``low`` to ``high`` over each period, then drops back."""
 
     kind: Literal["sawtooth"] = "sawtooth"
-    low: float
-    high: float
     period_s: float = Field(gt=0)
 
     def __call__(self, t_s: float) -> float:
@@ -127,12 +168,10 @@ class Sawtooth(_Profile):
         return self.low + (self.high - self.low) * phase
 
 
-class RandomSteps(_Profile):
+class RandomSteps(_Between):
     """A new value drawn uniformly from [low, high] every ``hold_s`` (seeded, repeatable)."""
 
     kind: Literal["random"] = "random"
-    low: float
-    high: float
     hold_s: float = Field(default=6.0, gt=0)
     seed: int = 0
 
@@ -143,7 +182,50 @@ class RandomSteps(_Profile):
         return self.low + (self.high - self.low) * float(draw)
 
 
-Profile = Annotated[Constant | Step | Sine | Sawtooth | RandomSteps, Field(discriminator="kind")]
+def _clipped(x: float) -> float:
+    """x within [0, 1] (the arithmetic simulator.profile_arrays repeats on arrays)."""
+    return min(max(x, 0.0), 1.0)
+
+
+class _Travel(_Profile):
+    """A profile that travels from ``start`` to ``end``."""
+
+    start: float
+    end: float
+    at_s: float = Field(default=0.0, ge=0)
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        return min(self.start, self.end), max(self.start, self.end)
+
+
+class Ramp(_Travel):
+    """``start`` until ``at_s``, then linear to ``end`` over ``duration_s``, then ``end``
+    (a climb or a descent: ``ramp:1.013:0.75:0:1200`` for 1,013 -> 750 mbar in 20 min)."""
+
+    kind: Literal["ramp"] = "ramp"
+    duration_s: float = Field(gt=0)
+
+    def __call__(self, t_s: float) -> float:
+        return self.start + (self.end - self.start) * _clipped((t_s - self.at_s) / self.duration_s)
+
+
+class RoundTrip(_Travel):
+    """``start`` until ``at_s``, linear to ``end`` over ``ramp_s``, held there ``hold_s``, and
+    back to ``start`` over ``ramp_s`` (up a mountain pass and down again)."""
+
+    kind: Literal["roundtrip"] = "roundtrip"
+    ramp_s: float = Field(gt=0)
+    hold_s: float = Field(default=0.0, ge=0)
+
+    def __call__(self, t_s: float) -> float:
+        out = _clipped((t_s - self.at_s) / self.ramp_s)
+        back = _clipped((t_s - self.at_s - self.ramp_s - self.hold_s) / self.ramp_s)
+        return self.start + (self.end - self.start) * (out - back)
+
+
+AnyProfile = Constant | Step | Sine | Sawtooth | RandomSteps | Ramp | RoundTrip
+Profile = Annotated[AnyProfile, Field(discriminator="kind")]
 
 
 class PidGains(BaseModel):
@@ -217,10 +299,12 @@ _PROFILE_ARITY = {
     "saw": 3,
     "sawtooth": 3,
     "random": 3,
+    "ramp": 4,
+    "roundtrip": 4,
 }
 
 
-def parse_profile(text: str) -> Constant | Step | Sine | Sawtooth | RandomSteps:
+def parse_profile(text: str) -> AnyProfile:
     """Parse a profile text (see the module docstring); ValueError names what is wrong."""
     spec = text.strip().lower()
     try:
@@ -239,10 +323,19 @@ def parse_profile(text: str) -> Constant | Step | Sine | Sawtooth | RandomSteps:
         if kind == "random" and len(values) == 4:
             low, high, hold, seed = values
             return RandomSteps(low=low, high=high, hold_s=hold, seed=int(seed))
+        if kind == "roundtrip" and len(values) == 5:
+            start, end, at_s, ramp_s, hold_s = values
+            return RoundTrip(start=start, end=end, at_s=at_s, ramp_s=ramp_s, hold_s=hold_s)
         if len(values) != _PROFILE_ARITY[kind]:
             raise ValueError(f"{kind} takes {_PROFILE_ARITY[kind]} numbers")
         if kind == "constant":
             return Constant(value=values[0])
+        if kind == "ramp":
+            start, end, at_s, duration_s = values
+            return Ramp(start=start, end=end, at_s=at_s, duration_s=duration_s)
+        if kind == "roundtrip":
+            start, end, at_s, ramp_s = values
+            return RoundTrip(start=start, end=end, at_s=at_s, ramp_s=ramp_s)
         low, high, period = values
         if kind == "sine":
             return Sine(low=low, high=high, period_s=period)
@@ -251,9 +344,19 @@ def parse_profile(text: str) -> Constant | Step | Sine | Sawtooth | RandomSteps:
         return Sawtooth(low=low, high=high, period_s=period)
     except (ValueError, ValidationError) as exc:
         raise ValueError(
-            f"bad profile {text!r} ({exc}); expected e.g. 30, constant:30, step:22:38@5, "
-            "sine:25:35:20, saw:25:35:20, random:20:40:6"
+            f"bad profile {text!r} ({_reason(exc)}); expected e.g. 30, constant:30, "
+            "step:22:38@5, sine:25:35:20, saw:25:35:20, random:20:40:6, "
+            "ramp:1.013:0.75:0:1200, roundtrip:1.013:0.75:60:1200:300"
         ) from None
+
+
+def _reason(exc: Exception) -> str:
+    """A ValueError's text, or a pydantic error's first message with its field."""
+    if isinstance(exc, ValidationError):
+        first = exc.errors()[0]
+        where = ".".join(str(part) for part in first["loc"])
+        return f"{where}: {first['msg']}" if where else str(first["msg"])
+    return str(exc)
 
 
 def parse_mode(text: str, load: str | None = None) -> OperatingMode:
@@ -269,20 +372,120 @@ def parse_mode(text: str, load: str | None = None) -> OperatingMode:
     return OperatingMode.open_loop(parse_profile(spec), load_profile)
 
 
-def parse_load(text: str) -> Constant | Step | Sine | Sawtooth | RandomSteps:
+def parse_load(text: str) -> AnyProfile:
     """A load-power factor profile: ``1.0``, ``sine:0.8:1.2:30``, ``saw:0.8:1.2:30`` ..."""
     return parse_profile(text)
 
 
+# --- ambient ------------------------------------------------------------------------------------
+
+AMBIENT_PRESSURE_RANGE_BAR = (0.5, 1.1)
+"""Ambient pressures a profile may take [bar]: about 5,500 m up to a deep low at sea level."""
+AMBIENT_TEMPERATURE_RANGE_K = (230.0, 330.0)
+"""Ambient temperatures a profile may take [K]: -43 to +57 degC."""
+
+_AMBIENT_QUANTITIES = {
+    "pressure": (AMBIENT_PRESSURE_RANGE_BAR, "bar", "1.013 at sea level, 0.80 at about 2,000 m"),
+    "temperature": (AMBIENT_TEMPERATURE_RANGE_K, "K", "298 = 25 degC, 268 = -5 degC"),
+}
+
+
+def check_ambient(quantity: str, profile: AnyProfile) -> AnyProfile:
+    """``profile`` if every value it takes lies in the range of ambient ``quantity``
+    (``pressure`` or ``temperature``); ValueError naming the values and the range if not."""
+    (low, high), unit, hint = _AMBIENT_QUANTITIES[quantity]
+    lowest, highest = profile.bounds
+    if not (math.isfinite(lowest) and math.isfinite(highest)):
+        raise ValueError(f"ambient {quantity} must be finite, got {lowest:g}-{highest:g}")
+    if lowest < low or highest > high:
+        taken = f"{lowest:g}" if lowest == highest else f"{lowest:g}-{highest:g}"
+        raise ValueError(
+            f"ambient {quantity} {taken} {unit} is outside {low:g}-{high:g} {unit} "
+            f"(in {unit}: {hint})"
+        )
+    return profile
+
+
+def _as_profile(value: object) -> object:
+    """A profile field of the ambient: a text (``ramp:1.013:0.75:0:1200``) is parsed."""
+    if isinstance(value, str):
+        return parse_profile(value)
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return Constant(value=float(value))
+    return value
+
+
+def _in_range(quantity: str) -> Callable[[AnyProfile | None], AnyProfile | None]:
+    def check(profile: AnyProfile | None) -> AnyProfile | None:
+        return None if profile is None else check_ambient(quantity, profile)
+
+    return check
+
+
+AmbientPressure = Annotated[
+    Profile | None, BeforeValidator(_as_profile), AfterValidator(_in_range("pressure"))
+]
+"""An ambient pressure profile field [bar] (a text or a number is read as a profile)."""
+AmbientTemperature = Annotated[
+    Profile | None, BeforeValidator(_as_profile), AfterValidator(_in_range("temperature"))
+]
+"""An ambient temperature profile field [K] (a text or a number is read as a profile)."""
+
+
+def parse_ambient_pressure(text: str) -> AnyProfile:
+    """An ambient pressure profile [bar] within :data:`AMBIENT_PRESSURE_RANGE_BAR`:
+    ``0.8``, ``ramp:1.013:0.75:0:1200``, ``roundtrip:1.013:0.75:60:1200:300`` ..."""
+    return check_ambient("pressure", parse_profile(text))
+
+
+def parse_ambient_temperature(text: str) -> AnyProfile:
+    """An ambient temperature profile [K] within :data:`AMBIENT_TEMPERATURE_RANGE_K`:
+    ``268``, ``ramp:268:288:0:3600``, ``sine:293:303:600`` ..."""
+    return check_ambient("temperature", parse_profile(text))
+
+
+class Ambient(BaseModel):
+    """The ambient the engine runs in: pressure [bar] and temperature [K] profiles.
+
+    ``None`` is the engine's own constant (``EngineParameters.ambient_pressure_bar`` /
+    ``ambient_temperature_k``): a run given no ambient is exactly the run it was before the
+    ambient could change. Values are checked against :data:`AMBIENT_PRESSURE_RANGE_BAR` and
+    :data:`AMBIENT_TEMPERATURE_RANGE_K`; a text or a number is read as a profile.
+    """
+
+    model_config = _FROZEN
+    pressure: AmbientPressure = None
+    temperature: AmbientTemperature = None
+
+    def pressure_profile(self, params: EngineParameters) -> AnyProfile:
+        """The pressure profile [bar]; the engine's constant when none is given."""
+        return self.pressure or Constant(value=params.ambient_pressure_bar)
+
+    def temperature_profile(self, params: EngineParameters) -> AnyProfile:
+        """The temperature profile [K]; the engine's constant when none is given."""
+        return self.temperature or Constant(value=params.ambient_temperature_k)
+
+    @property
+    def given(self) -> bool:
+        """True when a profile replaces one of the engine's constants."""
+        return self.pressure is not None or self.temperature is not None
+
+
 class Scenario(BaseModel):
-    """What a run does: operating mode, faults (``parse_fault`` texts), noise, the engine.
+    """What a run does: operating mode, ambient, faults (``parse_fault`` texts), noise, the
+    engine.
 
     ``engine`` holds :class:`EngineParameters` fields that differ from the nominal engine;
     ``aged`` is the displacement increase of Sec. 6.3 as a fraction (``true`` = 0.01), applied
-    on top of ``engine``. JSON example::
+    on top of ``engine``. ``ambient_pressure`` [bar] and ``ambient_temperature`` [K] are
+    profiles (objects, or texts as on the command line; see :class:`Ambient`), by default the
+    engine's constants. JSON example::
 
         {"mode": {"speed_reference": {"kind": "sine", "low": 2.5, "high": 3.5,
                                       "period_s": 30}},
+         "ambient_pressure": "roundtrip:1.013:0.75:60:1200:300",
+         "ambient_temperature": {"kind": "ramp", "start": 288, "end": 276,
+                                 "at_s": 60, "duration_s": 1200},
          "faults": ["leak:0.10@20s", "leak:0.20@60s/600s", "pressure-over-20@60"],
          "engine": {"displacement_l": 1.29, "egr_temperature_k": 515},
          "noise_fraction": 0.02, "aged": 0.02, "seed": 1}
@@ -290,11 +493,17 @@ class Scenario(BaseModel):
 
     model_config = _FROZEN
     mode: OperatingMode = OperatingMode(throttle=Constant(value=NOMINAL_THROTTLE_DEG))
+    ambient_pressure: AmbientPressure = None
+    ambient_temperature: AmbientTemperature = None
     faults: tuple[str, ...] = ()
     noise_fraction: float = Field(default=0.0, ge=0, le=0.5)
     engine: EngineParameters | None = None
     aged: bool | float = False
     seed: int | None = None
+
+    def ambient(self) -> Ambient:
+        """The scenario's :class:`Ambient` (the engine's constants where none is given)."""
+        return Ambient(pressure=self.ambient_pressure, temperature=self.ambient_temperature)
 
     @field_validator("aged")
     @classmethod

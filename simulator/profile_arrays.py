@@ -12,11 +12,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from simulator.modes import Constant, RandomSteps, Sawtooth, Sine, Step
+from simulator.modes import AnyProfile, Constant, Ramp, RandomSteps, RoundTrip, Sawtooth, Sine, Step
 
 __all__ = ["ProfileArray"]
-
-AnyProfile = Constant | Step | Sine | Sawtooth | RandomSteps
 
 
 def _column(profiles: Sequence[AnyProfile], name: str) -> np.ndarray:
@@ -28,6 +26,11 @@ def rows(index: Sequence[int]) -> slice | np.ndarray:
     if len(index) and list(index) == list(range(index[0], index[0] + len(index))):
         return slice(index[0], index[0] + len(index))
     return np.array(index, dtype=np.intp)
+
+
+def _clipped(x: np.ndarray) -> np.ndarray:
+    """x within [0, 1]: the arithmetic of simulator.modes' ramps, element by element."""
+    return np.minimum(np.maximum(x, 0.0), 1.0)
 
 
 class ProfileArray:
@@ -51,6 +54,12 @@ class ProfileArray:
             index, (low, high, period) = self._sines
             self._sines = index, [0.5 * (low + high), 0.5 * (high - low), period]
         self._saws = self._group(profiles, by_kind.get(Sawtooth), ("low", "high", "period_s"))
+        self._ramps = self._group(
+            profiles, by_kind.get(Ramp), ("start", "end", "at_s", "duration_s")
+        )
+        self._trips = self._group(
+            profiles, by_kind.get(RoundTrip), ("start", "end", "at_s", "ramp_s", "hold_s")
+        )
         self._random_index = rows(by_kind.get(RandomSteps, []))
         self._random = [p for p in profiles if isinstance(p, RandomSteps)]
         self._random_hold = np.array([p.hold_s for p in self._random])
@@ -97,6 +106,14 @@ class ProfileArray:
         if self._saws is not None:
             index, (low, high, period) = self._saws
             values[index] = low + (high - low) * ((t_s / period) % 1.0)
+        if self._ramps is not None:
+            index, (start, end, at, duration) = self._ramps
+            values[index] = start + (end - start) * _clipped((t_s - at) / duration)
+        if self._trips is not None:
+            index, (start, end, at, ramp, hold) = self._trips
+            out = _clipped((t_s - at) / ramp)
+            back = _clipped((t_s - at - ramp - hold) / ramp)
+            values[index] = start + (end - start) * (out - back)
         if self._random:
             self._update_random(t_s)
             values[self._random_index] = self._random_value
