@@ -3,9 +3,10 @@
 :class:`BatchSimulation` runs N engines in lockstep on one time grid (the 5 ms RK4 step of
 :class:`~simulator.simulation.EngineSimulation`), each engine with its own
 :class:`~simulator.params.EngineParameters`, operating mode (open-loop throttle profile, or a
-speed reference with its own PID state), load profile, faults (onsets, sizes, ramps) and
-noise seed. It evaluates the same equations with the same held inputs, delayed fuel, PID and
-noise draws as the single-engine simulation, so engine k of a batch agrees with an
+speed reference with its own PID state), load profile, ambient pressure and temperature
+profiles (:class:`~simulator.modes.Ambient`), faults (onsets, sizes, ramps) and noise seed. It
+evaluates the same equations with the same held inputs, delayed fuel, PID and noise draws as
+the single-engine simulation, so engine k of a batch agrees with an
 ``EngineSimulation`` of the same run to rounding (tests/simulator/test_batch.py checks 1e-9 on
 every state), and engine k's trace is identical whatever the batch around it. The faults as
 arrays are :mod:`simulator.fault_arrays`, the noise :mod:`simulator.batch_noise`.
@@ -33,10 +34,10 @@ from dbc.states import Fault, FaultFamily
 from simulator import model
 from simulator.batch_noise import BatchNoise
 from simulator.fault_arrays import FaultArray
-from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, PidGains
+from simulator.modes import NOMINAL_THROTTLE_DEG, Ambient, Constant, OperatingMode, PidGains
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.profile_arrays import ProfileArray, rows
-from simulator.simulation import DEFAULT_STEP_S, reference_measurement
+from simulator.simulation import DEFAULT_STEP_S, ambient_noise_seed, reference_measurement
 
 __all__ = [
     "EngineRun",
@@ -76,6 +77,7 @@ class EngineRun:
     faults: tuple[Fault, ...] = ()
     noise_fraction: float = 0.0
     seed: int | None = None
+    ambient: Ambient = field(default_factory=Ambient)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.noise_fraction) and 0.0 <= self.noise_fraction <= 0.5):
@@ -94,12 +96,16 @@ def _start(
     leak_fraction: float,
     egr_closed_fraction: float,
     load_factor: float,
+    ambient_pressure_bar: float,
+    ambient_temperature_k: float,
 ) -> tuple[float, float, float, float, float]:
     """(p, T, n, throttle, fuel) of the starting steady state, as EngineSimulation starts."""
     conditions = {
         "leak_fraction": leak_fraction,
         "egr_closed_fraction": egr_closed_fraction,
         "load_factor": load_factor,
+        "ambient_pressure_bar": ambient_pressure_bar,
+        "ambient_temperature_k": ambient_temperature_k,
     }
     if pid is not None:
         ss = model.steady_throttle_for_speed(
@@ -141,7 +147,16 @@ class BatchSimulation:
         self.step_s = step_s
         self.size = n = len(self.runs)
         self._k = 0
-        self._constants([r.params for r in self.runs])
+        self._pressures = ProfileArray([r.ambient.pressure_profile(r.params) for r in self.runs])
+        self._temperatures = ProfileArray(
+            [r.ambient.temperature_profile(r.params) for r in self.runs]
+        )
+        self._ambient_varies = not (self._pressures.constant and self._temperatures.constant)
+        self._ambient_start = (
+            self._pressures.start_values().copy(),
+            self._temperatures.start_values().copy(),
+        )
+        self._constants([r.params for r in self.runs], *self._ambient_start)
         by_family: dict[FaultFamily, list[list[Fault]]] = {
             family: [[] for _ in range(n)] for family in FAMILIES
         }
@@ -205,19 +220,33 @@ class BatchSimulation:
         std[:, 0] = 0.0
         noisy = [k for k, r in enumerate(self.runs) if r.noise_fraction > 0.0]
         self._noise = BatchNoise([r.seed for r in self.runs], std, noisy)
+        ambient_std = np.array(
+            [
+                np.abs([r.params.ambient_pressure_bar, r.params.ambient_temperature_k])
+                * r.noise_fraction
+                for r in self.runs
+            ]
+        )
+        self._ambient_noise = BatchNoise(
+            [ambient_noise_seed(r.seed) for r in self.runs], ambient_std, noisy
+        )
 
-    def _constants(self, params: Sequence[EngineParameters]) -> None:
+    def _constants(
+        self, params: Sequence[EngineParameters], pa: np.ndarray, ta: np.ndarray
+    ) -> None:
+        """Per-engine coefficients; ``pa`` / ``ta`` the ambient the run starts at."""
+
         def column(values: Iterator[float]) -> np.ndarray:
             return np.fromiter(values, dtype=np.float64, count=len(params))
 
-        self._inv_pa = column(1.0 / p.ambient_pressure_bar for p in params)
-        self._pa = column(p.ambient_pressure_bar for p in params)
+        start = [(float(p0), float(t0)) for p0, t0 in zip(pa, ta, strict=True)]
+        self._inv_pa = column(1.0 / p0 for p0, _ in start)
+        self._pa = column(p0 for p0, _ in start)
         self._pc = column(p.critical_pressure_ratio for p in params)
+        self._throttle_flow_coefficient = column(p.throttle_flow_coefficient for p in params)
         self._throttle_k = column(
-            p.throttle_flow_coefficient
-            * p.ambient_pressure_bar
-            / math.sqrt(p.ambient_temperature_k)
-            for p in params
+            p.throttle_flow_coefficient * p0 / math.sqrt(t0)
+            for p, (p0, t0) in zip(params, start, strict=True)
         )
         self._throttle_leak = column(p.throttle_leakage_kg_s for p in params)
         self._throttle_leak_any = bool(np.any(self._throttle_leak != 0.0))
@@ -225,7 +254,7 @@ class BatchSimulation:
         self._offset = column(p.port_flow_offset_bar for p in params)
         self._port_k = column(p.displacement_m3 * 1000.0 / (120.0 * p.gas_constant) for p in params)
         self._egr_ratio = column(model.healthy_egr_ratio(p) for p in params)
-        self._t_ambient = column(p.ambient_temperature_k for p in params)
+        self._t_ambient = column(t0 for _, t0 in start)
         self._t_egr = column(p.egr_temperature_k for p in params)
         self._kappa_r_v = column(
             p.heat_capacity_ratio * p.gas_constant / p.manifold_volume_m3 for p in params
@@ -262,6 +291,8 @@ class BatchSimulation:
                     float(leak0[k]),
                     float(egr0[k]),
                     float(loads0[k]),
+                    float(self._ambient_start[0][k]),
+                    float(self._ambient_start[1][k]),
                 )
             )
         return np.array(rows)
@@ -321,6 +352,8 @@ class BatchSimulation:
         stage = self._stage
         leak, _ = self._families[FaultFamily.LEAK].at(t)
         closed, _ = self._families[FaultFamily.EGR].at(t)
+        if self._ambient_varies:
+            stage.set_ambient(self._pressures.at(t), self._temperatures.at(t))
         if leak is not stage.leak or closed is not stage.egr_closed:
             stage.set_faults(leak, closed)
         self._throttle_now(t, h)
@@ -431,6 +464,27 @@ class BatchSimulation:
         """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
         return np.column_stack([self._throttle, self._y[0], self._y[1], self._y[2]])
 
+    def true_ambient(self) -> np.ndarray:
+        """(N, 2) in Measurement.AMBIENT_COLUMNS' order: p_a [bar] and T_a [K] now."""
+        t = self.t_s
+        return np.column_stack([self._pressures.at(t), self._temperatures.at(t)])
+
+    def measure_ambient(self, out: np.ndarray | None = None, *, noise: bool = True) -> np.ndarray:
+        """(N, 2): the barometric pressure and ambient temperature sensors now, with one noise
+        draw per engine from its ambient generator (as EngineSimulation.measure), into
+        ``out`` if given; ``noise=False`` leaves it out (:meth:`ambient_noise_of`)."""
+        t = self.t_s
+        values = np.empty((self.size, 2)) if out is None else out
+        values[:, 0] = self._pressures.at(t)
+        values[:, 1] = self._temperatures.at(t)
+        if self._ambient_noise.noisy and noise:
+            values += self._ambient_noise.next()
+        return values
+
+    def ambient_noise_of(self, ticks: int) -> Iterator[tuple[int, np.ndarray]]:
+        """:meth:`noise_of` for the ambient sensors: (engine, (ticks, 2) scaled noise)."""
+        return self._ambient_noise.of(ticks)
+
     def measure(self, out: np.ndarray | None = None, *, noise: bool = True) -> np.ndarray:
         """(N, 4): sensor-fault factors active now, then one noise draw per engine (as
         EngineSimulation.measure, from each engine's own seeded generator), into ``out`` if
@@ -478,7 +532,7 @@ class _Stage:
         # T_i m_ap = k_ap max(eta_v p_i - offset, 0) n (model.port_flow_kg_s times T_i)
         self._charge_slope = sim._port_k * sim._slope
         self._charge_offset = sim._port_k * sim._offset
-        inv_inertia = 1.0 / sim._inertia
+        inv_inertia = self._inv_inertia = 1.0 / sim._inertia
         self._c1 = 0.272 * sim._friction_k * inv_inertia
         self._c2 = 0.0135 * sim._friction_k * inv_inertia
         self._c0 = (1.673 * sim._friction_k + sim._pumping_k * sim._pa) * inv_inertia
@@ -493,10 +547,25 @@ class _Stage:
         self.fuel_power = np.empty(n)
         self.fuel_coef = np.empty(n)
 
+    def set_ambient(self, pa: np.ndarray, ta: np.ndarray) -> None:
+        """The ambient of this step (p_a [bar], T_a [K]) into what it sets: the throttle's
+        c_t (p_a / sqrt(T_a)) and pressure ratio (1 / p_a) of eq. 1, the fresh air's enthalpy
+        (T_a) of eq. 1-2, eq. 3's pumping loss (p_a) in the cubic's constant term; the same
+        arithmetic as the constants a batch at a fixed ambient starts with."""
+        s = self.sim
+        s._pa = pa.copy()
+        s._inv_pa = 1.0 / pa
+        s._t_ambient = ta.copy()
+        s._throttle_k = s._throttle_flow_coefficient * pa / np.sqrt(ta)
+        self._throttle_k = s._throttle_k * _BETA2_SCALE
+        self._c0 = (1.673 * s._friction_k + s._pumping_k * s._pa) * self._inv_inertia
+        if self.egr_closed is not None:
+            self.enthalpy_coef = s._t_ambient + self._egr_now * s._t_egr
+
     def set_faults(self, leak: np.ndarray, egr_closed: np.ndarray) -> None:
         s = self.sim
         self.leak, self.egr_closed = leak, egr_closed
-        ratio = s._egr_ratio * (1.0 - egr_closed)
+        ratio = self._egr_now = s._egr_ratio * (1.0 - egr_closed)
         inflow_coef = 1.0 + ratio
         self.enthalpy_coef = s._t_ambient + ratio * s._t_egr
         self.leak_coef = leak * inflow_coef

@@ -82,8 +82,11 @@ SIGNAL_SOURCES: Mapping[str, SignalSource] = {
     "ThrottleAngle": SignalSource("throttle_deg", "deg"),
     "ManifoldPressure": SignalSource("manifold_pressure_bar", "bar"),
     "ManifoldTemperature": SignalSource("manifold_temperature_k", "K"),
+    "BaroPressure": SignalSource("barometric_pressure_bar", "bar"),
+    "AmbientTemperature": SignalSource("ambient_temperature_k", "K"),
 }
-"""The DBC's sensor signals and the :class:`Measurement` fields that feed them."""
+"""The DBC's sensor signals and the :class:`Measurement` fields that feed them (the four
+air-path signals of the classifier, then the two ambient sensors of frame 0x122)."""
 
 
 def sensor_signals(measurement: Measurement) -> dict[str, float]:
@@ -136,7 +139,9 @@ def cyclic_frames(
 
 
 def frame_cycles_ms(database: cantools.database.can.Database | None = None) -> dict[str, int]:
-    """Per measurement column, the cycle time [ms] of the DBC frame that carries it."""
+    """Per measurement column, the cycle time [ms] of the DBC frame that carries it: the four
+    of :attr:`Measurement.COLUMNS` (an error if one is missing), then the ambient ones the
+    database carries."""
     database = database or load_engine_database()
     cycles: dict[str, int] = {}
     for frame in cyclic_frames(database):

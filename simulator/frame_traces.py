@@ -2,10 +2,11 @@
 
 :func:`simulate_frames` is the batch API the benchmarks use: per-engine arrays of the sensor
 signals at the broadcaster's frame times (``dbc/engine.dbc``: 0x120 throttle and speed every
-10 ms, 0x121 pressure and temperature every 20 ms), with one noise draw per 10 ms tick as the
-broadcaster measures, and the true fault magnitudes at every tick (:class:`FrameTraces`). The
-engines are integrated by :class:`~simulator.batch.BatchSimulation` in chunks, in this process
-or in worker processes (:mod:`simulator.processes`) that write their rows into shared memory.
+10 ms, 0x121 pressure and temperature every 20 ms, 0x122 barometric pressure and ambient
+temperature every 100 ms), with one noise draw per 10 ms tick as the broadcaster measures, and
+the true fault magnitudes at every tick (:class:`FrameTraces`). The engines are integrated by
+:class:`~simulator.batch.BatchSimulation` in chunks, in this process or in worker processes
+(:mod:`simulator.processes`) that write their rows into shared memory.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from simulator.simulation import DEFAULT_STEP_S, Measurement
 
 __all__ = ["FrameTraces", "simulate_frames"]
 
-# Float values a chunk of simulate_frames may hold while it runs (8 per engine and tick).
+# Float values a chunk of simulate_frames may hold while it runs (10 per engine and tick).
 _CHUNK_VALUES = 2**24
 
 
@@ -35,10 +36,12 @@ class FrameTraces:
 
     ``values[column]`` is (N, len(times_s[column])) for each column of
     :attr:`Measurement.COLUMNS` (throttle_deg, manifold_pressure_bar, manifold_temperature_k,
-    engine_speed_krpm), at the ticks its frame is sent (``times_s[column]``, seconds from 0).
-    ``tick_times_s`` (every 10 ms tick) is the time base of ``fault_family`` (codes of
-    :data:`FAMILY_CODES`), ``fault_size_percent`` and, when asked for, ``magnitudes`` (per
-    family), all (N, ticks); ``true_values`` (N, ticks, 4) when asked for.
+    engine_speed_krpm), then of :attr:`Measurement.AMBIENT_COLUMNS` (barometric_pressure_bar,
+    ambient_temperature_k) when the frame cycles include them (the DBC's do), at the ticks its
+    frame is sent (``times_s[column]``, seconds from 0). ``tick_times_s`` (every 10 ms tick)
+    is the time base of ``fault_family`` (codes of :data:`FAMILY_CODES`),
+    ``fault_size_percent`` and, when asked for, ``magnitudes`` (per family), all (N, ticks);
+    ``true_values`` (N, ticks, 4) and ``true_ambient`` (N, ticks, 2: p_a, T_a) when asked for.
     """
 
     runs: tuple[EngineRun, ...]
@@ -50,6 +53,7 @@ class FrameTraces:
     magnitudes: dict[FaultFamily, np.ndarray]
     cycles_ms: dict[str, int]
     true_values: np.ndarray | None = None
+    true_ambient: np.ndarray | None = None
 
     def engine(self, k: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Engine k's signals: column -> (frame times, values)."""
@@ -73,16 +77,18 @@ def simulate_frames(
     measured once (sensor-fault factors, then noise from its own generator seeded by its
     run's ``seed``), as :class:`~simulator.broadcast.SensorBroadcaster` does; each signal is
     kept at the ticks its frame is due (``cycles_ms``: column -> cycle; by default the DBC's
-    ``GenMsgCycleTime``). The true fault family and size come at every tick; with
-    ``fault_magnitudes`` every family's magnitude too, with ``true_values`` the physics.
+    ``GenMsgCycleTime``; the ambient columns only when it names them). The ambient sensors
+    draw their noise from their own generator, once a tick as well. The true fault family and
+    size come at every tick; with ``fault_magnitudes`` every family's magnitude too, with
+    ``true_values`` the physics and the ambient.
 
     Runs are integrated ``chunk`` engines at a time (fewer for long runs, so that a chunk's
     working arrays stay near 128 MB), the chunks in this process or, with ``workers`` > 1,
     in that many worker processes that write their rows of the result into shared memory:
     engine k's trace is the same whatever the batch, the chunk or the number of workers. The
-    result takes about 33 bytes per engine and 10 ms tick (4 signals, family and size), 32
-    more with ``fault_magnitudes`` and 32 more with ``true_values``: a thousand engines for
-    60 s are some 200 MB; split longer grids into several calls (the traces do not depend on
+    result takes about 35 bytes per engine and 10 ms tick (6 signals, family and size), 32
+    more with ``fault_magnitudes`` and 48 more with ``true_values``: a thousand engines for
+    60 s are some 210 MB; split longer grids into several calls (the traces do not depend on
     it).
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
@@ -95,15 +101,19 @@ def simulate_frames(
         cycles_ms = frame_cycles_ms()
     tick_ms = math.gcd(*cycles_ms.values())
     ticks_ms = np.arange(0, int(math.floor(duration_s * 1000.0 + 1e-6)) + 1, tick_ms)
+    columns = (
+        *Measurement.COLUMNS,
+        *(c for c in Measurement.AMBIENT_COLUMNS if c in cycles_ms),
+    )
     layout = _TraceLayout(
         ticks_ms=ticks_ms,
-        due={c: ticks_ms % cycles_ms[c] == 0 for c in Measurement.COLUMNS},
+        due={c: ticks_ms % cycles_ms[c] == 0 for c in columns},
         fault_magnitudes=fault_magnitudes,
         true_values=true_values,
         step_s=step_s,
     )
     n = len(runs)
-    chunk = max(1, min(chunk, _CHUNK_VALUES // (ticks_ms.size * 8)))
+    chunk = max(1, min(chunk, _CHUNK_VALUES // (ticks_ms.size * 10)))
     # Engines of one kind of input side by side: their profiles and PIDs are array slices.
     order = order_by_inputs(runs)
     chunks = [np.array(order[first : first + chunk]) for first in range(0, n, chunk)]
@@ -113,7 +123,6 @@ def simulate_frames(
         arrays = layout.allocate(n)
         for members in chunks:
             _fill_chunk([runs[k] for k in members], members, layout, arrays)
-    columns = Measurement.COLUMNS
     return FrameTraces(
         runs=tuple(runs),
         tick_times_s=ticks_ms / 1000.0,
@@ -124,6 +133,7 @@ def simulate_frames(
         magnitudes={f: arrays[f"magnitude:{f.value}"] for f in FAMILIES if fault_magnitudes},
         cycles_ms=dict(cycles_ms),
         true_values=arrays.get("truth"),
+        true_ambient=arrays.get("truth:ambient"),
     )
 
 
@@ -150,7 +160,13 @@ class _TraceLayout:
                 shapes[f"magnitude:{f.value}"] = ((n, count), np.float64)
         if self.true_values:
             shapes["truth"] = ((n, count, 4), np.float64)
+            shapes["truth:ambient"] = ((n, count, 2), np.float64)
         return shapes
+
+    @property
+    def ambient(self) -> tuple[str, ...]:
+        """The ambient columns kept."""
+        return tuple(c for c in Measurement.AMBIENT_COLUMNS if c in self.due)
 
     def nbytes(self, n: int) -> int:
         return sum(_aligned(_nbytes(shape, dtype)) for shape, dtype in self.shapes(n).values())
@@ -185,14 +201,18 @@ def _fill_chunk(
     count = layout.ticks_ms.size
     # tick-major while running (each tick writes contiguous members), engine-major after
     measured = np.empty((count, sim.size, 4))
+    ambient = np.empty((count, sim.size, 2)) if layout.ambient else None
     codes = np.empty((count, sim.size), dtype=np.int8)
     sizes = np.empty((count, sim.size))
     by_family = {f: np.empty((count, sim.size)) for f in FAMILIES if layout.fault_magnitudes}
     physics = np.empty((count, sim.size, 4)) if layout.true_values else None
+    physics_ambient = np.empty((count, sim.size, 2)) if layout.true_values else None
     previous: list[np.ndarray] = []
     for i, t_ms in enumerate(layout.ticks_ms):
         sim.advance_to(t_ms / 1000.0)
         sim.measure(measured[i], noise=False)
+        if ambient is not None:
+            sim.measure_ambient(ambient[i], noise=False)
         now = sim.fault_rows()
         if i and all(a is b for a, b in zip(now, previous, strict=True)):
             # piecewise constant between onsets (ramps recompute): as the last tick
@@ -205,20 +225,28 @@ def _fill_chunk(
                 if f in by_family:
                     by_family[f][i] = m
         previous = now
-        if physics is not None:
+        if physics is not None and physics_ambient is not None:
             physics[i] = sim.true_values()
+            physics_ambient[i] = sim.true_ambient()
     # Each engine's noise in one draw afterwards: the stream and the arithmetic (values +
     # draw * std) of measuring with noise, without the tick-by-tick draws and their thread.
     for j, noise in sim.noise_of(count):
         measured[:, j, :] += noise
     for j, c in enumerate(Measurement.COLUMNS):
         out[f"values:{c}"][members] = measured[layout.due[c], :, j].T
+    if ambient is not None:
+        for j, noise in sim.ambient_noise_of(count):
+            ambient[:, j, :] += noise
+        for j, c in enumerate(Measurement.AMBIENT_COLUMNS):
+            if c in layout.due:
+                out[f"values:{c}"][members] = ambient[layout.due[c], :, j].T
     out["family"][members] = codes.T
     out["size"][members] = sizes.T
     for f in by_family:
         out[f"magnitude:{f.value}"][members] = by_family[f].T
-    if physics is not None:
+    if physics is not None and physics_ambient is not None:
         out["truth"][members] = physics.transpose(1, 0, 2)
+        out["truth:ambient"][members] = physics_ambient.transpose(1, 0, 2)
 
 
 def _fill_in_processes(

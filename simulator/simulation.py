@@ -6,6 +6,13 @@ well inside RK4's stability region and cheap enough for real-time broadcasting).
 (throttle, load, fault magnitudes, the delayed fuel flow of eq. 3) are held over a step, as a
 digital controller holds its output; steps are cut at fault onsets so a fault starts exactly
 at its time. Sensor faults and noise act on :meth:`EngineSimulation.measure` only.
+
+The ambient pressure and temperature follow the profiles of an :class:`~simulator.modes.Ambient`
+(by default the engine's constant ``ambient_pressure_bar`` / ``ambient_temperature_k``): held
+over a step like the other inputs, they set the throttle flow and the fresh air's enthalpy of
+eq. 1-2 and the pumping loss of eq. 3; two more sensors read them (barometric pressure and
+ambient air temperature), with noise from a generator of their own so that the air-path
+sensors' noise stream is the one it was before they existed.
 """
 
 from __future__ import annotations
@@ -20,7 +27,13 @@ import numpy as np
 
 from dbc.states import Fault, FaultFamily
 from simulator import model
-from simulator.modes import NOMINAL_THROTTLE_DEG, Constant, OperatingMode, SpeedController
+from simulator.modes import (
+    NOMINAL_THROTTLE_DEG,
+    Ambient,
+    Constant,
+    OperatingMode,
+    SpeedController,
+)
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 
 __all__ = [
@@ -28,6 +41,7 @@ __all__ = [
     "FaultMagnitudes",
     "EngineSimulation",
     "reference_measurement",
+    "ambient_noise_seed",
     "DEFAULT_STEP_S",
 ]
 
@@ -36,7 +50,9 @@ DEFAULT_STEP_S = 0.005
 
 @dataclass(frozen=True)
 class Measurement:
-    """The four signals the classifier sees, in the data sets' column order."""
+    """The four signals the classifier sees, in the data sets' column order (:attr:`COLUMNS`,
+    :meth:`as_array`), and the two ambient sensors (:attr:`AMBIENT_COLUMNS`: barometric
+    pressure and ambient air temperature; NaN when not measured)."""
 
     COLUMNS: ClassVar[tuple[str, ...]] = (
         "throttle_deg",
@@ -44,11 +60,17 @@ class Measurement:
         "manifold_temperature_k",
         "engine_speed_krpm",
     )
+    AMBIENT_COLUMNS: ClassVar[tuple[str, ...]] = (
+        "barometric_pressure_bar",
+        "ambient_temperature_k",
+    )
 
     throttle_deg: float
     manifold_pressure_bar: float
     manifold_temperature_k: float
     engine_speed_krpm: float
+    barometric_pressure_bar: float = math.nan
+    ambient_temperature_k: float = math.nan
 
     def as_array(self) -> np.ndarray:
         return np.array(
@@ -92,6 +114,12 @@ class FaultMagnitudes:
         )
 
 
+def ambient_noise_seed(seed: int | None) -> np.random.SeedSequence:
+    """The seed of the ambient sensors' noise: a stream of its own, derived from ``seed``
+    (the air-path sensors draw from ``default_rng(seed)`` as before the ambient sensors)."""
+    return np.random.SeedSequence(seed, spawn_key=(1,))
+
+
 def reference_measurement(params: EngineParameters | None = None) -> Measurement:
     """The normalisation reference of Sec. 5.1: the healthy steady state at 30 deg."""
     ss = model.steady_state(params or DEFAULT_PARAMETERS, NOMINAL_THROTTLE_DEG)
@@ -110,9 +138,13 @@ class EngineSimulation:
     the throttle that holds the starting speed reference) with the faults whose onset is 0
     already present, i.e. the engine has been running like that. Fault onsets are times on
     this simulation's clock. Measurement noise (Sec. 5.1) is zero-mean normal with a standard
-    deviation of ``noise_fraction`` times each sensor signal's value at the 30 deg reference;
+    deviation of ``noise_fraction`` times each sensor signal's value at the 30 deg reference
+    (for the ambient sensors: the engine's ``ambient_pressure_bar`` / ``ambient_temperature_k``);
     the throttle is the known input and carries none. The PID acts on the true speed, so the
     noise seed never changes the engine's trajectory.
+
+    ``ambient`` gives the ambient pressure and temperature profiles (default: the engine's
+    constants); the run starts at their values at time 0.
     """
 
     def __init__(
@@ -124,6 +156,7 @@ class EngineSimulation:
         noise_fraction: float = 0.0,
         seed: int | None = None,
         step_s: float = DEFAULT_STEP_S,
+        ambient: Ambient | None = None,
     ) -> None:
         if not (math.isfinite(noise_fraction) and noise_fraction >= 0.0):
             raise ValueError(f"noise fraction {noise_fraction!r} must be >= 0")
@@ -139,12 +172,24 @@ class EngineSimulation:
         reference = reference_measurement(self.params)
         self._noise_std = noise_fraction * np.abs(reference.as_array())
         self._noise_std[0] = 0.0
+        self.ambient = ambient or Ambient()
+        self._pressure = self.ambient.pressure_profile(self.params)
+        self._temperature = self.ambient.temperature_profile(self.params)
+        self._ambient_fixed = isinstance(self._pressure, Constant) and isinstance(
+            self._temperature, Constant
+        )
+        self._ambient_rng = np.random.default_rng(ambient_noise_seed(seed))
+        self._ambient_noise_std = noise_fraction * np.abs(
+            [self.params.ambient_pressure_bar, self.params.ambient_temperature_k]
+        )
 
         start = FaultMagnitudes.at(self._faults, 0.0)
         conditions = {
             "leak_fraction": start.leak_fraction,
             "egr_closed_fraction": start.egr_closed_fraction,
             "load_factor": self.mode.load.start_value,
+            "ambient_pressure_bar": self._pressure.start_value,
+            "ambient_temperature_k": self._temperature.start_value,
         }
         self._controller: SpeedController | None = None
         if self.mode.speed_reference is not None:
@@ -193,14 +238,23 @@ class EngineSimulation:
     def magnitudes(self) -> FaultMagnitudes:
         return FaultMagnitudes.at(self._faults, self._t)
 
+    def ambient_at(self, t_s: float) -> tuple[float, float]:
+        """(p_a [bar], T_a [K]) at ``t_s``: the ambient profiles' values."""
+        if self._ambient_fixed:
+            return self._pressure.start_value, self._temperature.start_value
+        return self._pressure(t_s), self._temperature(t_s)
+
     def flows(self) -> model.Flows:
         m = self.magnitudes()
+        pa, ta = self.ambient_at(self._t)
         return model.flows(
             self.params,
             self._state,
             self._throttle_deg,
             leak_fraction=m.leak_fraction,
             egr_closed_fraction=m.egr_closed_fraction,
+            ambient_pressure_bar=pa,
+            ambient_temperature_k=ta,
         )
 
     # --- integration -------------------------------------------------------------------------
@@ -238,6 +292,7 @@ class EngineSimulation:
         h = t_next - t
         m = FaultMagnitudes.at(self._faults, t)
         load = self.mode.load(t)
+        pa, ta = self.ambient_at(t)
         if self._controller is not None:
             assert self.mode.speed_reference is not None
             error = self.mode.speed_reference(t) - self._state.engine_speed_krpm
@@ -253,6 +308,8 @@ class EngineSimulation:
             throttle,
             leak_fraction=m.leak_fraction,
             egr_closed_fraction=m.egr_closed_fraction,
+            ambient_pressure_bar=pa,
+            ambient_temperature_k=ta,
         )
         self._fuel_history[-1] = (t, model.fuel_flow_kg_s(params, present))
         delay = model.torque_delay_s(params, state.engine_speed_krpm)
@@ -269,6 +326,8 @@ class EngineSimulation:
                 egr_closed_fraction=m.egr_closed_fraction,
                 load_factor=load,
                 delayed_fuel_kg_s=fuel,
+                ambient_pressure_bar=pa,
+                ambient_temperature_k=ta,
             )
 
         p0 = state.manifold_pressure_bar
@@ -329,10 +388,12 @@ class EngineSimulation:
             s.manifold_pressure_bar,
             s.manifold_temperature_k,
             s.engine_speed_krpm,
+            *self.ambient_at(self._t),
         )
 
     def measure(self) -> Measurement:
-        """What the sensors report now: sensor-fault factors active now, then seeded noise."""
+        """What the sensors report now: sensor-fault factors active now, then seeded noise
+        (the ambient sensors' from their own generator, :func:`ambient_noise_seed`)."""
         m = self.magnitudes()
         s = self._state
         values = np.array(
@@ -343,9 +404,11 @@ class EngineSimulation:
                 s.engine_speed_krpm,
             ]
         )
+        ambient = np.array(self.ambient_at(self._t))
         if self.noise_fraction > 0.0:
             values = values + self._rng.normal(0.0, 1.0, 4) * self._noise_std
-        return Measurement(*(float(v) for v in values))
+            ambient = ambient + self._ambient_rng.normal(0.0, 1.0, 2) * self._ambient_noise_std
+        return Measurement(*(float(v) for v in values), *(float(v) for v in ambient))
 
     def sample(self, times_s: Iterable[float]) -> np.ndarray:
         """Advance to each time in turn and measure: rows x 4 in Measurement's column order."""

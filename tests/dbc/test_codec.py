@@ -17,6 +17,7 @@ def test_crc8_check_value():
 def test_database_cycle_times(codec):
     assert codec.message("EngineSpeedThrottle").cycle_time == 10
     assert codec.message("IntakeManifold").cycle_time == 20
+    assert codec.message("Ambient").cycle_time == 100  # production ECUs: 100-1000 ms
     assert codec.message("FdiFaultStatus").cycle_time == 1000
 
 
@@ -28,6 +29,20 @@ def test_round_trip_within_resolution(codec):
     assert values["IM_AliveCounter"] == 7
     assert values["ManifoldPressure"] == pytest.approx(0.59873, abs=0.0001 / 2 + 1e-12)
     assert values["ManifoldTemperature"] == pytest.approx(331.712, abs=0.01 / 2 + 1e-9)
+
+
+def test_ambient_frame_round_trip_and_protection(codec):
+    message = codec.message("Ambient")
+    assert (message.frame_id, message.length, message.senders) == (0x122, 8, ["ENGINE"])
+    assert codec.counter_signal(0x122) == "AMB_AliveCounter"
+    payload = codec.encode("Ambient", {"BaroPressure": 0.79512, "AmbientTemperature": 253.147}, 11)
+    values = codec.decode(0x122, payload)
+    assert values["AMB_AliveCounter"] == 11
+    assert values["BaroPressure"] == pytest.approx(0.79512, abs=0.0001 / 2 + 1e-12)
+    assert values["AmbientTemperature"] == pytest.approx(253.147, abs=0.01 / 2 + 1e-9)
+    with pytest.raises(FrameChecksumError):
+        codec.decode(0x121, payload)  # the frame ID is in the CRC: not valid on another ID
+    assert payload[6:] == b"\x00\x00"  # bytes 6-7 unused
 
 
 def test_out_of_range_values_saturate(codec):

@@ -70,32 +70,40 @@ def _single(run: EngineRun) -> EngineSimulation:
         faults=run.faults,
         noise_fraction=run.noise_fraction,
         seed=run.seed,
+        ambient=run.ambient,
     )
 
 
-def test_batch_agrees_with_the_single_engine_simulation_on_every_state():
-    runs = _varied_runs()
+def worst_disagreement(runs: list[EngineRun], seconds: float = 10.0) -> dict[str, float]:
+    """The largest relative difference between a batch of ``runs`` and each run's
+    EngineSimulation over ``seconds`` of 10 ms ticks (as the broadcaster measures): in the
+    states, the throttle, the four sensor signals and the two ambient ones."""
     batch = BatchSimulation(runs)
     singles = [_single(r) for r in runs]
-    worst_state = worst_measure = 0.0
-    for t in np.arange(1, 1001) * 0.01:  # 10 s of 10 ms ticks, as the broadcaster measures
+    worst = dict.fromkeys(("state", "throttle", "measure", "ambient"), 0.0)
+
+    def note(name: str, got: np.ndarray, expected: np.ndarray) -> None:
+        worst[name] = max(worst[name], float(np.max(np.abs(got / expected - 1.0))))
+
+    for t in np.arange(1, round(seconds * 100) + 1) * 0.01:
         batch.advance_to(t)
-        measured = batch.measure()
-        states = batch.states()
+        measured, ambient, states = batch.measure(), batch.measure_ambient(), batch.states()
         for k, sim in enumerate(singles):
             sim.advance_to(t)
             s = sim.state
-            expected = np.array(
-                [s.manifold_pressure_bar, s.manifold_temperature_k, s.engine_speed_krpm]
-            )
-            worst_state = max(worst_state, float(np.max(np.abs(states[k] / expected - 1.0))))
-            single = sim.measure().as_array()
-            worst_measure = max(
-                worst_measure, float(np.max(np.abs(measured[k] - single) / np.abs(single)))
-            )
-            assert batch.throttle_deg[k] == pytest.approx(sim.throttle_deg, rel=1e-9)
-    assert worst_state < 1e-9
-    assert worst_measure < 1e-9
+            note("state", states[k], np.array([s.manifold_pressure_bar, s.manifold_temperature_k,
+                                               s.engine_speed_krpm]))  # fmt: skip
+            note("throttle", batch.throttle_deg[k], np.array(sim.throttle_deg))
+            single = sim.measure()
+            note("measure", measured[k], single.as_array())
+            note("ambient", ambient[k], np.array([single.barometric_pressure_bar,
+                                                  single.ambient_temperature_k]))  # fmt: skip
+    return worst
+
+
+def test_batch_agrees_with_the_single_engine_simulation_on_every_state():
+    worst = worst_disagreement(_varied_runs())
+    assert max(worst.values()) < 1e-9, worst
 
 
 def test_engine_trace_is_identical_alone_and_in_a_batch_of_100():
@@ -147,7 +155,7 @@ def test_frames_are_what_the_broadcaster_sends_on_a_virtual_bus():
     ):
         broadcaster = SensorBroadcaster(sender, _single(run), codec=codec, speed=float("inf"))
         broadcaster.run_until(2.0)
-        received: dict[str, list[tuple[float, float]]] = {c: [] for c in Measurement.COLUMNS}
+        received: dict[str, list[tuple[float, float]]] = {c: [] for c in traces.values}
         while (message := receiver.recv(timeout=0.5)) is not None:
             decoded = codec.decode(message.arbitration_id, bytes(message.data))
             for name, value in decoded.items():
@@ -160,13 +168,15 @@ def test_frames_are_what_the_broadcaster_sends_on_a_virtual_bus():
         for s in m.signals
         if s.name in SIGNAL_SOURCES
     }
-    for column in Measurement.COLUMNS:
+    assert list(traces.values) == [*Measurement.COLUMNS, *Measurement.AMBIENT_COLUMNS]
+    for column in traces.values:
         times = np.array([t for t, _ in received[column]])
         values = np.array([v for _, v in received[column]])
         assert times == pytest.approx(traces.times_s[column])
         assert values == pytest.approx(traces.values[column][0], abs=resolution[column] * 0.51)
     assert traces.times_s["manifold_pressure_bar"][1] == pytest.approx(0.02)
     assert traces.times_s["engine_speed_krpm"][1] == pytest.approx(0.01)
+    assert traces.times_s["barometric_pressure_bar"][1] == pytest.approx(0.1)
 
 
 def test_fault_truth_follows_onsets_and_ramps():

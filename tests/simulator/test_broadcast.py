@@ -19,7 +19,7 @@ from simulator.broadcast import (
     sensor_signals,
 )
 from simulator.cli import main as engine_sim
-from simulator.modes import parse_mode
+from simulator.modes import Ambient, parse_mode
 from simulator.simulation import EngineSimulation
 from tests.e2e.support import start_hub, wait_for
 
@@ -33,7 +33,7 @@ def test_sensor_frames_come_from_the_dbc(database):
         for m in sorted(database.messages, key=lambda m: m.frame_id)
         if "ENGINE" in m.senders
     ]
-    assert {f.name for f in frames} == {"EngineSpeedThrottle", "IntakeManifold"}
+    assert {f.name for f in frames} == {"EngineSpeedThrottle", "IntakeManifold", "Ambient"}
 
 
 def test_schedule_counts_match_cycle_times_over_simulated_time(database):
@@ -44,7 +44,7 @@ def test_schedule_counts_match_cycle_times_over_simulated_time(database):
         for frame in schedule.due_at(t_ms):
             counts[frame.name] = counts.get(frame.name, 0) + 1
     # [0, 10 s] inclusive of both ends: 10 s / cycle + 1
-    assert counts == {"EngineSpeedThrottle": 1001, "IntakeManifold": 501}
+    assert counts == {"EngineSpeedThrottle": 1001, "IntakeManifold": 501, "Ambient": 101}
 
 
 def test_schedule_between_and_off_ticks():
@@ -70,12 +70,14 @@ def test_cyclic_frames_of_a_sender_without_any(database):
 
 def test_encoder_counters_step_per_frame_and_checksums_hold(database, codec):
     encoder = SensorFrameEncoder(codec)
-    (speed_frame, manifold_frame) = cyclic_frames(database)
+    (speed_frame, manifold_frame, ambient_frame) = cyclic_frames(database)
     signals = {
         "EngineSpeed": 3012.3,
         "ThrottleAngle": 30.0,
         "ManifoldPressure": 0.61,
         "ManifoldTemperature": 331.0,
+        "BaroPressure": 0.8123,
+        "AmbientTemperature": 268.15,
     }
     counters = []
     for _ in range(20):
@@ -89,6 +91,10 @@ def test_encoder_counters_step_per_frame_and_checksums_hold(database, codec):
     assert database.decode_message(manifold_frame.frame_id, payload)[
         "ManifoldPressure"
     ] == pytest.approx(0.61, abs=0.00005)
+    decoded = codec.decode(ambient_frame.frame_id, encoder.encode(ambient_frame, signals))
+    assert decoded["AMB_AliveCounter"] == 0
+    assert decoded["BaroPressure"] == pytest.approx(0.8123, abs=0.00005)
+    assert decoded["AmbientTemperature"] == pytest.approx(268.15, abs=0.005)
 
 
 # -- frames on a python-can virtual bus, through the real simulation -------------------------
@@ -98,6 +104,8 @@ RESOLUTION = {  # half a DBC step: the most rounding may move a value
     "ThrottleAngle": 0.01 / 2,
     "ManifoldPressure": 0.0001 / 2,
     "ManifoldTemperature": 0.01 / 2,
+    "BaroPressure": 0.0001 / 2,
+    "AmbientTemperature": 0.01 / 2,
 }
 
 
@@ -132,8 +140,11 @@ def decoded_by_name(database, messages):
 
 def test_frames_match_the_model_state_within_the_dbc_resolution(virtual_bus, database):
     sender, receiver = virtual_bus
-    # A throttle step, so that every signal moves while the frames are sent.
-    simulation = EngineSimulation(mode=parse_mode("step:22:38@0.5"))
+    # A throttle step and a climb, so that every signal moves while the frames are sent.
+    simulation = EngineSimulation(
+        mode=parse_mode("step:22:38@0.5"),
+        ambient=Ambient(pressure="ramp:1.013:0.9:0:2", temperature="ramp:298:288:0.5:1"),
+    )
     broadcaster = SensorBroadcaster(sender, simulation)
     truth = {}
     while broadcaster.next_tick_s <= 2.0:
@@ -143,6 +154,7 @@ def test_frames_match_the_model_state_within_the_dbc_resolution(virtual_bus, dat
     assert {name: len(v) for name, v in frames.items()} == {
         "EngineSpeedThrottle": 201,
         "IntakeManifold": 101,
+        "Ambient": 21,
     }
     checked = 0
     for name, received in frames.items():
@@ -153,15 +165,18 @@ def test_frames_match_the_model_state_within_the_dbc_resolution(virtual_bus, dat
                         truth[round(t_s, 3)][signal], abs=RESOLUTION[signal] + 1e-9
                     ), (name, signal, t_s)
                     checked += 1
-    assert checked == 2 * (201 + 101)
+    assert checked == 2 * (201 + 101 + 21)
     speeds = [values["EngineSpeed"] for _, values in frames["EngineSpeedThrottle"]]
     assert speeds[-1] > speeds[0] + 100  # the step really moved the engine
+    baro = [values["BaroPressure"] for _, values in frames["Ambient"]]
+    assert baro[0] == pytest.approx(1.013) and baro[-1] == pytest.approx(0.9)
+    assert frames["Ambient"][-1][1]["AmbientTemperature"] == pytest.approx(288.0)
 
 
 def test_frames_arrive_at_the_dbc_cycle_times_over_simulated_time(virtual_bus, database):
     sender, receiver = virtual_bus
     broadcaster = SensorBroadcaster(sender, EngineSimulation(noise_fraction=0.02, seed=3))
-    assert broadcaster.run_until(10.0) == 1001 + 501
+    assert broadcaster.run_until(10.0) == 1001 + 501 + 101
     received = drain(receiver)
     for message in database.messages:
         if "ENGINE" not in message.senders:
@@ -183,7 +198,7 @@ def test_counters_step_and_checksums_hold_on_the_bus(virtual_bus, codec):
         counter = values[codec.counter_signal(msg.arbitration_id)]
         counters.setdefault(msg.arbitration_id, []).append(counter)
         assert checks.setdefault(msg.arbitration_id, AliveCounterCheck()).accept(counter)
-    assert set(counters) == {0x120, 0x121}
+    assert set(counters) == {0x120, 0x121, 0x122}
     for frame_id, sequence in counters.items():
         assert sequence == [k % 16 for k in range(len(sequence))]
         assert checks[frame_id].jumps == 0 and checks[frame_id].repeats == 0
@@ -248,7 +263,7 @@ def test_a_bus_that_refuses_frames_is_counted_not_raised(virtual_bus, caplog):
     broadcaster = SensorBroadcaster(sender, EngineSimulation())
     sender.shutdown()  # a closed bus raises CanOperationError on send
     assert broadcaster.run_until(0.1) == 0
-    assert broadcaster.send_errors == 11 + 6
+    assert broadcaster.send_errors == 11 + 6 + 2
     assert broadcaster.t_s == pytest.approx(0.1)  # the engine ran on
     assert "0x120 not sent (1 send errors so far)" in caplog.text
     assert len(caplog.records) == 1  # one warning, not one per frame
@@ -330,7 +345,8 @@ def test_cli_run_on_a_virtual_bus_ends_by_duration(tmp_path, database, caplog, n
     assert temperature[0.7] == pytest.approx(0.9 * temperature[0.68], abs=0.02)
     assert "t=0.500 s: fault active: pressure-sensor 1.2" in caplog.text
     assert "t=0.700 s: fault active: temp-sensor 0.9" in caplog.text
-    assert "stopped at t=1.000 s: 152 frames sent, 0 send errors" in caplog.text
+    assert len(frames["Ambient"]) == 11
+    assert "stopped at t=1.000 s: 163 frames sent, 0 send errors" in caplog.text
 
 
 def test_engine_sim_run_process_on_a_remote_hub(processes, database):
@@ -343,21 +359,21 @@ def test_engine_sim_run_process_on_a_remote_hub(processes, database):
             + ["--duration", "2", "--speed", "20", "--fault", "leak-20@1s"],
         )
         assert sim.popen.wait(timeout=60) == 0
-        counts = {0x120: 0, 0x121: 0}
+        counts = {0x120: 0, 0x121: 0, 0x122: 0}
 
         def all_frames():
             while (msg := receiver.recv(timeout=0.05)) is not None:
                 database.decode_message(msg.arbitration_id, msg.data)
                 counts[msg.arbitration_id] += 1
-            return True if sum(counts.values()) >= 302 else None
+            return True if sum(counts.values()) >= 323 else None
 
-        wait_for("the 302 frames of 2 simulated seconds", all_frames, timeout_s=20, every_s=0)
+        wait_for("the 323 frames of 2 simulated seconds", all_frames, timeout_s=20, every_s=0)
     finally:
         receiver.shutdown()
-    assert counts == {0x120: 201, 0x121: 101}
+    assert counts == {0x120: 201, 0x121: 101, 0x122: 21}
     log_text = sim.log()
     assert "t=1.000 s: fault active: leak 0.2" in log_text
-    assert "stopped at t=2.000 s: 302 frames sent" in log_text
+    assert "stopped at t=2.000 s: 323 frames sent" in log_text
 
 
 def test_engine_sim_run_process_stops_cleanly_on_sigterm(processes):
