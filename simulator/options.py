@@ -12,9 +12,20 @@ from collections.abc import Callable
 from typing import TypeVar
 
 from simulator.faults import parse_fault
-from simulator.modes import parse_mode
+from simulator.modes import parse_ambient_pressure, parse_ambient_temperature, parse_mode
 
-__all__ = ["aged", "argument_type", "duration", "fault", "mode", "noise", "number", "speed"]
+__all__ = [
+    "aged",
+    "ambient_pressure",
+    "ambient_temperature",
+    "argument_type",
+    "duration",
+    "fault",
+    "mode",
+    "noise",
+    "number",
+    "speed",
+]
 
 T = TypeVar("T")
 
@@ -81,3 +92,7 @@ def aged(text: str) -> float:
 
 mode = argument_type(parse_mode)
 fault = argument_type(parse_fault)
+ambient_pressure = argument_type(parse_ambient_pressure)
+"""An ambient pressure profile in bar, within 0.5-1.1 (``0.8``, ``ramp:1.013:0.75:0:1200``)."""
+ambient_temperature = argument_type(parse_ambient_temperature)
+"""An ambient temperature profile in K, within 230-330 (``268``, ``sine:288:298:600``)."""

@@ -25,7 +25,8 @@ from simulator.broadcast import SensorBroadcaster, describe_fault
 from simulator.datasets import DEFAULT_NOISE
 from simulator.engines import deviations, load_engine_file
 from simulator.modes import (
-    Profile,
+    Ambient,
+    AnyProfile,
     Scenario,
     load_scenario,
     parse_load,
@@ -58,8 +59,8 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     scenario.add_argument(
         "--scenario",
         metavar="FILE",
-        help="a JSON scenario (mode, faults, noise_fraction, engine, aged, seed; see "
-        "simulator/modes.py)",
+        help="a JSON scenario (mode, ambient_pressure, ambient_temperature, faults, "
+        "noise_fraction, engine, aged, seed; see simulator/modes.py)",
     )
     scenario.add_argument(
         "--mode",
@@ -76,6 +77,23 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
         type=options.argument_type(parse_load),
         metavar="PROFILE",
         help="load-power factor profile on k_b n^3 (1.0, sine:0.8:1.2:30, saw:0.8:1.2:30)",
+    )
+    scenario.add_argument(
+        "--ambient-pressure",
+        type=options.ambient_pressure,
+        metavar="PROFILE",
+        help="ambient (barometric) pressure profile in bar, within 0.5-1.1: 0.80 (about "
+        "2,000 m), ramp:1.013:0.75:0:1200 (a climb of 20 min from t = 0), "
+        "roundtrip:1.013:0.75:60:1200:300 (up, 5 min at the top, down); default: the "
+        "engine's ambient_pressure_bar (1.013)",
+    )
+    scenario.add_argument(
+        "--ambient-temperature",
+        type=options.ambient_temperature,
+        metavar="PROFILE",
+        help="ambient air temperature profile in K, within 230-330: 268 (-5 degC), "
+        "ramp:298:283:0:1200, sine:288:298:3600; default: the engine's "
+        "ambient_temperature_k (298)",
     )
     scenario.add_argument(
         "--engine",
@@ -208,7 +226,13 @@ def simulation_from_args(
     ageing = scenario.aged_fraction if args.aged is None else args.aged
     params = engine.aged(ageing) if ageing else engine
     faults = [*scenario.fault_list(), *args.fault]
-    simulation = EngineSimulation(params, mode=mode, faults=faults, noise_fraction=noise, seed=seed)
+    ambient = Ambient(
+        pressure=_option_or(args.ambient_pressure, scenario.ambient_pressure),
+        temperature=_option_or(args.ambient_temperature, scenario.ambient_temperature),
+    )
+    simulation = EngineSimulation(
+        params, mode=mode, faults=faults, noise_fraction=noise, seed=seed, ambient=ambient
+    )
     log.info(
         "mode: %s; load: %s; noise %g; seed %s%s",
         _describe(mode.speed_reference, "speed reference [krpm]")
@@ -219,6 +243,12 @@ def simulation_from_args(
         seed,
         f"; aged engine (V_d {ageing:+.1%})" if ageing else "",
     )
+    if ambient.given:
+        log.info(
+            "ambient: pressure %s; temperature %s",
+            _describe(ambient.pressure_profile(params), "bar"),
+            _describe(ambient.temperature_profile(params), "K"),
+        )
     changed = deviations(params)
     if changed:
         log.info(
@@ -230,7 +260,12 @@ def simulation_from_args(
     return simulation
 
 
-def _describe(profile: Profile | None, unit: str) -> str:
+def _option_or(option: AnyProfile | None, scenario: AnyProfile | None) -> AnyProfile | None:
+    """The option's profile when given, else the scenario's."""
+    return scenario if option is None else option
+
+
+def _describe(profile: AnyProfile | None, unit: str) -> str:
     if profile is None:
         return "-"
     fields = ", ".join(f"{k}={v}" for k, v in profile.model_dump().items() if k != "kind")

@@ -293,6 +293,15 @@ def no_bus_config(monkeypatch, tmp_path):
         (["--fault", "leak:0.1@soon"], "argument --fault: bad fault onset time 'soon'"),
         (["--mode", "step:22"], "argument --mode: bad profile 'step:22'"),
         (["--load", "sine:1"], "argument --load: bad profile 'sine:1'"),
+        (
+            ["--ambient-pressure", "101.3"],
+            "argument --ambient-pressure: ambient pressure 101.3 bar",
+        ),
+        (["--ambient-pressure", "ramp:1:0.8"], "argument --ambient-pressure: bad profile"),
+        (
+            ["--ambient-temperature", "20"],
+            "argument --ambient-temperature: ambient temperature 20 K",
+        ),
         (["--noise", "0.9"], "argument --noise: '0.9'"),
         (["--seed", "x"], "argument --seed: invalid int value: 'x'"),
         (["--interface", "nonsense"], "argument -i/--interface: invalid choice: 'nonsense'"),
@@ -347,6 +356,41 @@ def test_cli_run_on_a_virtual_bus_ends_by_duration(tmp_path, database, caplog, n
     assert "t=0.700 s: fault active: temp-sensor 0.9" in caplog.text
     assert len(frames["Ambient"]) == 11
     assert "stopped at t=1.000 s: 163 frames sent, 0 send errors" in caplog.text
+
+
+def test_cli_run_with_ambient_profiles_from_the_scenario_and_the_options(
+    tmp_path, database, caplog, no_bus_config
+):
+    """A climb from the scenario file, a temperature from the command line over the file's:
+    the Ambient frame carries them, and the thinner air lowers the manifold pressure."""
+    scenario = tmp_path / "climb.json"
+    scenario.write_text(
+        '{"mode": {"throttle": {"kind": "constant", "value": 30}},'
+        ' "ambient_pressure": "ramp:1.013:0.80:0.5:1", "ambient_temperature": 300}'
+    )
+    channel = "test-broadcast-cli-ambient"
+    receiver = can.Bus(interface="virtual", channel=channel)
+    try:
+        code = engine_sim(
+            ["run", "-i", "virtual", "-c", channel, "--bus-kwargs", "preserve_timestamps=True"]
+            + ["--scenario", str(scenario), "--ambient-temperature", "ramp:268:258:0:2"]
+            + ["--duration", "2", "--speed", "max"]
+        )
+        messages = drain(receiver)
+    finally:
+        receiver.shutdown()
+    assert code == 0
+    frames = decoded_by_name(database, messages)
+    ambient = {round(t, 3): v for t, v in frames["Ambient"]}
+    assert len(ambient) == 21
+    assert ambient[0.0]["BaroPressure"] == pytest.approx(1.013)
+    assert ambient[1.0]["BaroPressure"] == pytest.approx(0.9065)
+    assert ambient[2.0]["BaroPressure"] == pytest.approx(0.80)
+    assert ambient[0.0]["AmbientTemperature"] == pytest.approx(268.0)
+    assert ambient[1.0]["AmbientTemperature"] == pytest.approx(263.0)
+    pressure = {round(t, 3): v["ManifoldPressure"] for t, v in frames["IntakeManifold"]}
+    assert pressure[2.0] < pressure[0.0] - 0.05
+    assert "ambient: pressure ramp bar (start=1.013, end=0.8" in caplog.text
 
 
 def test_engine_sim_run_process_on_a_remote_hub(processes, database):
