@@ -326,25 +326,32 @@ def test_cli_bad_scenario_file_is_named(tmp_path, capsys, no_bus_config):
     assert "x" in err
 
 
+def _cli_run(database, channel: str, options: list[str]) -> dict[str, list[tuple[float, dict]]]:
+    """``engine-sim run`` unpaced on a virtual ``channel``: the frames it sent, decoded."""
+    receiver = can.Bus(interface="virtual", channel=channel)
+    try:
+        code = engine_sim(
+            ["run", "-i", "virtual", "-c", channel, "--bus-kwargs", "preserve_timestamps=True"]
+            + [*options, "--speed", "max"]
+        )
+        messages = drain(receiver)
+    finally:
+        receiver.shutdown()
+    assert code == 0
+    return decoded_by_name(database, messages)
+
+
 def test_cli_run_on_a_virtual_bus_ends_by_duration(tmp_path, database, caplog, no_bus_config):
     scenario = tmp_path / "scenario.json"
     scenario.write_text(
         '{"mode": {"throttle": {"kind": "constant", "value": 25}},'
         ' "faults": ["pressure-over-20@0.5"]}'
     )
-    channel = "test-broadcast-cli"
-    receiver = can.Bus(interface="virtual", channel=channel)
-    try:
-        code = engine_sim(
-            ["run", "-i", "virtual", "-c", channel, "--bus-kwargs", "preserve_timestamps=True"]
-            + ["--scenario", str(scenario), "--fault", "temp-sensor:0.9@0.7s"]
-            + ["--duration", "1", "--speed", "max"]
-        )
-        messages = drain(receiver)
-    finally:
-        receiver.shutdown()
-    assert code == 0
-    frames = decoded_by_name(database, messages)
+    frames = _cli_run(
+        database,
+        "test-broadcast-cli",
+        ["--scenario", str(scenario), "--fault", "temp-sensor:0.9@0.7s", "--duration", "1"],
+    )
     assert len(frames["EngineSpeedThrottle"]) == 101
     assert len(frames["IntakeManifold"]) == 51
     assert all(v["ThrottleAngle"] == pytest.approx(25) for _, v in frames["EngineSpeedThrottle"])
@@ -368,19 +375,12 @@ def test_cli_run_with_ambient_profiles_from_the_scenario_and_the_options(
         '{"mode": {"throttle": {"kind": "constant", "value": 30}},'
         ' "ambient_pressure": "ramp:1.013:0.80:0.5:1", "ambient_temperature": 300}'
     )
-    channel = "test-broadcast-cli-ambient"
-    receiver = can.Bus(interface="virtual", channel=channel)
-    try:
-        code = engine_sim(
-            ["run", "-i", "virtual", "-c", channel, "--bus-kwargs", "preserve_timestamps=True"]
-            + ["--scenario", str(scenario), "--ambient-temperature", "ramp:268:258:0:2"]
-            + ["--duration", "2", "--speed", "max"]
-        )
-        messages = drain(receiver)
-    finally:
-        receiver.shutdown()
-    assert code == 0
-    frames = decoded_by_name(database, messages)
+    frames = _cli_run(
+        database,
+        "test-broadcast-cli-ambient",
+        ["--scenario", str(scenario), "--ambient-temperature", "ramp:268:258:0:2"]
+        + ["--duration", "2"],
+    )
     ambient = {round(t, 3): v for t, v in frames["Ambient"]}
     assert len(ambient) == 21
     assert ambient[0.0]["BaroPressure"] == pytest.approx(1.013)
