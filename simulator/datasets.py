@@ -32,7 +32,7 @@ import io
 import json
 import zlib
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -657,7 +657,8 @@ def _assemble(
             labels.append(np.full(count, state.index))
             set_col.append(np.full(count, set_spec.set_id))
             times.append(np.array(set_spec.sample_times_s))
-    reference = reference_measurement(nominal)
+    # the classifier's four columns (the ambient sensors are not in the data sets)
+    reference = {c: getattr(reference_measurement(nominal), c) for c in Measurement.COLUMNS}
     meta: dict[str, Any] = {
         "format_version": FORMAT_VERSION,
         "name": spec.name,
@@ -668,11 +669,11 @@ def _assemble(
         "noise_fraction": noise,
         "noise_std": {
             column: 0.0 if column == "throttle_deg" else noise * abs(value)
-            for column, value in asdict(reference).items()
+            for column, value in reference.items()
         },
         "period_mean_s": period_mean_s,
         "frame_cycles_ms": dict(zip(Measurement.COLUMNS, cycles, strict=True)) if cycles else None,
-        "reference": asdict(reference),
+        "reference": reference,
         "reference_is": "healthy steady state of the nominal engine at 30 deg (Sec. 5.1)",
         "parameters": nominal.model_dump(),
         "aged_displacement_l": nominal.aged().displacement_l,

@@ -6,14 +6,17 @@ run that gives no ambient profile (or a constant one equal to the engine's
 before. The digests are sha256 of the float64 bytes, recorded with the code of main (4e9f0dc,
 before ambient profiles) on this machine's x86-64 numpy by the recipe of :func:`_digests`:
 the batch simulator's frame traces, the single-engine simulation's measurements and states,
-the steady states, and the payloads of the two sensor frames the broadcaster sent (0x120,
-0x121; the new ambient frame is not part of main's bus).
+the steady states, the payloads of the two sensor frames the broadcaster sent (0x120, 0x121;
+the new ambient frame is not part of main's bus), and three data sets (X, labels, times and
+the meta JSON; recorded with a ``git archive`` of 4e9f0dc on the path).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import uuid
+from typing import Any
 
 import can
 import numpy as np
@@ -22,6 +25,7 @@ import pytest
 from simulator import model
 from simulator.batch import EngineRun
 from simulator.broadcast import SensorBroadcaster
+from simulator.datasets import build_dataset
 from simulator.faults import parse_fault
 from simulator.frame_traces import simulate_frames
 from simulator.modes import parse_mode
@@ -37,6 +41,7 @@ MAIN_DIGESTS = {
     "single": "5695e72ad348ef4f8dce465cf3f23a1a1e1e8914f4d3fc6c0076548ae048e4a2",
     "steady": "0c88f57ee1779e3ca34d4506605647fbc1eeadfed17209784770707f2d24b462",
     "payloads": "acae5c546a199ae7e3c561495566230c26007d8a40d1eec078c2879344775190",
+    "datasets": "4fde4716dcf447ac9b65c2e8c294d6f3282536ddb89eced85ecd1d6d5973e14d",
 }
 
 
@@ -141,21 +146,35 @@ def _payloads() -> str:
     return _digest([stamps, ids, data.astype(np.float64)])
 
 
-def _digests() -> dict[str, str]:
-    return {
-        "frames": _frames(),
-        "single": _single(),
-        "steady": _steady(),
-        "payloads": _payloads(),
-    }
+def _datasets() -> str:
+    h = hashlib.sha256()
+    builds: list[tuple[str, dict[str, Any]]] = [
+        ("sec5", {"seed": 3, "set_ids": [7], "states": [0, 4, 16]}),
+        ("ref-sine", {"seed": 2, "states": [0, 6, 13]}),
+        ("aged", {"seed": 1, "noise": 0.0, "states": [2]}),
+    ]
+    for name, options in builds:
+        d = build_dataset(name, **options)
+        for a in (d.X, d.state, d.set_id, d.t_s):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        h.update(json.dumps(d.meta, sort_keys=True).encode())
+    return h.hexdigest()
+
+
+RECIPES = {
+    "frames": _frames,
+    "single": _single,
+    "steady": _steady,
+    "payloads": _payloads,
+    "datasets": _datasets,
+}
 
 
 @pytest.mark.parametrize("part", sorted(MAIN_DIGESTS))
 def test_outputs_at_the_engines_own_ambient_are_bit_for_bit_mains(part: str) -> None:
-    recipe = {"frames": _frames, "single": _single, "steady": _steady, "payloads": _payloads}
-    assert recipe[part]() == MAIN_DIGESTS[part]
+    assert RECIPES[part]() == MAIN_DIGESTS[part]
 
 
 if __name__ == "__main__":  # print the digests (how MAIN_DIGESTS was recorded)
-    for name, value in _digests().items():
-        print(f'    "{name}": "{value}",')
+    for name, recipe in RECIPES.items():
+        print(f'    "{name}": "{recipe()}",')
