@@ -90,5 +90,5 @@ def test_installed_wheel_finds_its_data_outside_the_checkout(wheel: Path, tmp_pa
     )
     assert result.returncode == 0, result.stderr
     count, model_path = result.stdout.split()
-    assert int(count) == 3
+    assert int(count) == 4  # the DBC's messages: 0x120, 0x121, 0x122 and 0x3D0
     assert model_path.startswith(str(site))

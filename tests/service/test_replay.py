@@ -98,10 +98,11 @@ def test_replay_gives_the_live_dtcs_at_the_same_engine_time(drive: Drive, suffix
     assert confirmed is not None and confirmed.size_percent == pytest.approx(20.0, abs=5.0)
     assert report.dtcs["confirmed"] == ["P0106"]
     counters = report.counters
-    assert counters["records"] == counters["frames"] > 0
-    assert (
-        counters["bad_frames"] == counters["ignored_frames"] == counters["unreadable_records"] == 0
-    )
+    assert counters["records"] == counters["frames"] + counters["ignored_frames"] > 0
+    assert counters["bad_frames"] == counters["unreadable_records"] == 0
+    # the simulator's ambient frame (0x122) is ignored by a service that does not map it
+    ambient = sum(1 for m in can.LogReader(drive.logs[suffix]) if m.arbitration_id == 0x122)
+    assert counters["ignored_frames"] in (0, ambient)
     assert counters["samples"] == pytest.approx(DURATION_S / drive.period_s, abs=1)
 
 
@@ -113,6 +114,8 @@ def _dirty_copy(source: Path, target: Path) -> dict[str, int]:
     for index, msg in enumerate(can.LogReader(source)):
         if 20.0 <= msg.timestamp < 23.0:
             continue  # the gap
+        if msg.arbitration_id == 0x122:
+            continue  # the ambient frame: only the air-path frames here
         if index % 50 == 0:
             foreign_id = 0x7E8 if index % 100 == 0 else 0x3A0
             messages.append(
@@ -236,9 +239,10 @@ def test_engine_sim_run_records_a_log(tmp_path: Path) -> None:
     assert sim_main(argv) == 0
     for log in logs:
         frames = list(can.LogReader(log))
-        # 0x120 every 10 ms and 0x121 every 20 ms over 2 s, stamped with engine time
-        assert {f.arbitration_id for f in frames} == {0x120, 0x121}
-        assert len(frames) == pytest.approx(300, abs=3)
+        # 0x120 every 10 ms, 0x121 every 20 ms and 0x122 every 100 ms over 2 s, stamped
+        # with engine time
+        assert {f.arbitration_id for f in frames} == {0x120, 0x121, 0x122}
+        assert len(frames) == pytest.approx(321, abs=3)
         assert frames[-1].timestamp == pytest.approx(2.0, abs=0.02)
 
 
