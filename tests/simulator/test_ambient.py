@@ -89,9 +89,13 @@ def test_a_constant_ambient_at_the_engines_values_is_bit_for_bit_no_ambient():
     assert np.array_equal(one.sample(times), other.sample(times))
 
 
-def test_engine_trace_is_the_same_alone_and_in_a_batch_with_ambient():
+def test_engine_trace_is_the_same_alone_in_a_batch_and_in_processes_with_ambient():
     runs = _ambient_runs()
     together = simulate_frames(runs, 2.0, chunk=3, true_values=True)
+    in_processes = simulate_frames(runs, 2.0, chunk=2, workers=2, true_values=True)
+    for column in together.values:
+        assert np.array_equal(in_processes.values[column], together.values[column]), column
+    assert np.array_equal(in_processes.true_ambient, together.true_ambient)
     for k in (1, 4, len(runs) - 1):
         alone = simulate_frames([runs[k]], 2.0, true_values=True)
         for column in together.values:
