@@ -462,9 +462,10 @@ def steady_throttle_for_speed(
 
     low, high = throttle_range_deg
     if speed_error(low) > 0.0 or speed_error(high) < 0.0:
+        pa, ta = ambient_or_engine(params, ambient_pressure_bar, ambient_temperature_k)
         raise ValueError(
             f"engine speed {engine_speed_krpm} krpm is not reachable with the throttle "
-            f"in {low}-{high} deg"
+            f"in {low}-{high} deg (load factor {load_factor}, ambient {pa:g} bar, {ta:g} K)"
         )
     throttle = float(brentq(speed_error, low, high, xtol=1e-10))
     return steady_state(

@@ -156,6 +156,9 @@ def test_a_run_starts_at_the_steady_state_of_its_starting_ambient():
     assert sim.state == start.state
     sim.advance_to(5.0)
     assert sim.state.engine_speed_krpm == pytest.approx(3.0, abs=1e-6)
+    # the load does not change with ambient: high speeds run out of throttle up there
+    with pytest.raises(ValueError, match=r"3.5 krpm is not reachable .* ambient 0.6 bar, 298 K"):
+        EngineSimulation(mode=parse_mode("pid:3.5"), ambient=Ambient(pressure=0.6))
 
 
 # --- the ambient sensors -------------------------------------------------------------------
