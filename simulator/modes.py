@@ -380,7 +380,7 @@ def parse_load(text: str) -> AnyProfile:
 # --- ambient ------------------------------------------------------------------------------------
 
 AMBIENT_PRESSURE_RANGE_BAR = (0.5, 1.1)
-"""Ambient pressures a profile may take [bar]: about 5,500 m up to a deep low at sea level."""
+"""Ambient pressures a profile may take [bar]: about 5,500 m up to a strong high below sea level."""
 AMBIENT_TEMPERATURE_RANGE_K = (230.0, 330.0)
 """Ambient temperatures a profile may take [K]: -43 to +57 degC."""
 
