@@ -208,3 +208,36 @@ def run_drive(
         for recorder in recorders:
             recorder.stop()
     return drive
+
+
+def run_simulator(
+    settings: ServiceSettings, simulation: EngineSimulation, duration_s: float
+) -> Drive:
+    """The simulator's own frames (``SensorBroadcaster``: 0x120, 0x121 and, where engine.dbc
+    has it, the Ambient frame 0x122 from the simulation's ambient sensors) to the real
+    service on a virtual bus, as fast as it goes."""
+    from simulator.broadcast import SensorBroadcaster
+
+    channel = f"ambient-sim-{uuid.uuid4().hex[:8]}"
+    engine_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    service_bus = can.Bus(interface="virtual", channel=channel)
+    service = Service(service_bus, settings)
+    drive = Drive([], service)
+
+    def observe(report: SampleReport) -> None:
+        drive.reports.append(report)
+        drive.events.extend(
+            (report.end_s, e.kind.value, e.dtc.code) for e in report.events if e.dtc
+        )
+
+    service.add_observer(observe)
+    broadcaster = SensorBroadcaster(engine_bus, simulation, speed=math.inf)
+    service.start()
+    try:
+        broadcaster.run_until(duration_s)
+        assert service.wait_for_sample(math.floor(duration_s / 0.5) * 0.5, timeout_s=60.0)
+    finally:
+        service.stop()
+        engine_bus.shutdown()
+        service_bus.shutdown()
+    return drive

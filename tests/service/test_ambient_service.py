@@ -25,8 +25,16 @@ import pytest
 from service.diagnostics.fault_frame import FaultType
 from service.replay.run import replay_log
 from simulator.faults import parse_fault
+from simulator.modes import Ambient
 from simulator.params import EngineParameters
-from tests.service.ambient_drive import ambient_database, run_drive, settings_for
+from simulator.simulation import EngineSimulation
+from tests.service.ambient_drive import (
+    ambient_database,
+    engine_has_ambient_frame,
+    run_drive,
+    run_simulator,
+    settings_for,
+)
 
 ALTITUDE = EngineParameters(ambient_pressure_bar=0.80)
 AIR_PATH = {"P2279", "P0401", "P0106", "P0111", "P1110"}
@@ -204,3 +212,42 @@ def test_a_shorted_ambient_temperature_sensor_sets_p0072_and_no_air_path_dtc(
     )
     assert "P0072" in drive.codes("confirmed")
     assert _air_path_codes(drive) == set()
+
+
+# --- the simulator's own Ambient frame (0x122, engine.dbc) ------------------------------------
+
+needs_frame = pytest.mark.skipif(
+    not engine_has_ambient_frame(), reason="engine.dbc has no Ambient frame yet"
+)
+
+
+@needs_frame
+def test_the_simulators_frames_at_2000_m_healthy_and_with_a_leak(tmp_path: Path) -> None:
+    settings = settings_for(tmp_path / "healthy", None, with_ambient_frame=True)
+    healthy = EngineSimulation(ALTITUDE, noise_fraction=0.02, seed=11)
+    drive = run_simulator(settings, healthy, 60.0)
+    assert drive.events == []
+    assert drive.service.counters.unknown_inputs == 20  # the trims' phase only
+    assert drive.service.live_values().barometric_pressure_bar == pytest.approx(0.80, abs=0.05)
+    leak = parse_fault(f"leak:0.1@{LEAK_ONSET_S}")
+    leaky = EngineSimulation(ALTITUDE, faults=[leak], noise_fraction=0.02, seed=12)
+    drive = run_simulator(
+        settings_for(tmp_path / "leak", None, with_ambient_frame=True), leaky, 40.0
+    )
+    confirmed = drive.first("confirmed", "P2279")
+    assert confirmed is not None and confirmed - LEAK_ONSET_S <= 10.0
+    assert _air_path_codes(drive) == {"P2279"}
+
+
+@needs_frame
+def test_the_simulators_frames_on_a_climb_and_a_hot_day(tmp_path: Path) -> None:
+    # 1.013 -> 0.80 bar in 5 min (3x the issue's steepest climb), at +40 degC.
+    ambient = Ambient(pressure="ramp:1.013:0.80:30:300", temperature=313.15)
+    simulation = EngineSimulation(ambient=ambient, noise_fraction=0.02, seed=13)
+    settings = settings_for(tmp_path, None, with_ambient_frame=True)
+    drive = run_simulator(settings, simulation, 360.0)
+    assert drive.events == []
+    assert drive.service.counters.unknown_inputs <= 22
+    live = drive.service.live_values()
+    assert live.barometric_pressure_bar == pytest.approx(0.80, abs=0.05)
+    assert live.ambient_temperature_k == pytest.approx(313.15, abs=15.0)
