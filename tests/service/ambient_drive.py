@@ -26,6 +26,7 @@ from dbc.codec import COUNTER_MODULO, FrameCodec
 from service.runtime import SampleReport, Service
 from service.settings import ServiceSettings, load_settings
 from simulator.faults import Fault
+from simulator.modes import Ambient
 from simulator.params import EngineParameters
 from simulator.simulation import EngineSimulation
 
@@ -104,6 +105,24 @@ class Drive:
         return next((t for t, k, c in self.events if k == kind and c == code), None)
 
 
+def _service_on_a_channel(settings: ServiceSettings) -> tuple[can.BusABC, can.BusABC, Drive]:
+    """An engine-side bus (stamps preserved) and the real service on a fresh virtual channel,
+    with an observer collecting the DTC events."""
+    channel = f"ambient-{uuid.uuid4().hex[:8]}"
+    engine_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    service_bus = can.Bus(interface="virtual", channel=channel)
+    drive = Drive([], Service(service_bus, settings))
+
+    def observe(report: SampleReport) -> None:
+        drive.reports.append(report)
+        drive.events.extend(
+            (report.end_s, e.kind.value, e.dtc.code) for e in report.events if e.dtc
+        )
+
+    drive.service.add_observer(observe)
+    return engine_bus, service_bus, drive
+
+
 def run_drive(
     settings: ServiceSettings,
     database: cantools.database.can.Database,
@@ -117,6 +136,7 @@ def run_drive(
     noise_fraction: float = 0.02,
     seed: int = 7,
     recorders: tuple[can.Listener, ...] = (),
+    ambient: Ambient | None = None,
 ) -> Drive:
     """Run the real service on a virtual bus over ``key_on_s`` of engine stopped and then
     ``duration_s`` of the simulation (the faults' onsets on the simulation's clock); the
@@ -124,21 +144,10 @@ def run_drive(
     none when both are None; ``recorders`` (python-can's ``can.Logger``) get every frame.
     The service is stopped at the end (state saved)."""
     codec = FrameCodec(database)
-    channel = f"ambient-{uuid.uuid4().hex[:8]}"
-    ecu_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    service_bus = can.Bus(interface="virtual", channel=channel)
-    service = Service(service_bus, settings)
-    drive = Drive([], service)
-
-    def observe(report: SampleReport) -> None:
-        drive.reports.append(report)
-        drive.events.extend(
-            (report.end_s, e.kind.value, e.dtc.code) for e in report.events if e.dtc
-        )
-
-    service.add_observer(observe)
+    ecu_bus, service_bus, drive = _service_on_a_channel(settings)
+    service = drive.service
     simulation = EngineSimulation(
-        params, faults=list(faults), noise_fraction=noise_fraction, seed=seed
+        params, faults=list(faults), noise_fraction=noise_fraction, seed=seed, ambient=ambient
     )
     counters: dict[str, int] = {}
 
@@ -218,19 +227,8 @@ def run_simulator(
     service on a virtual bus, as fast as it goes."""
     from simulator.broadcast import SensorBroadcaster
 
-    channel = f"ambient-sim-{uuid.uuid4().hex[:8]}"
-    engine_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    service_bus = can.Bus(interface="virtual", channel=channel)
-    service = Service(service_bus, settings)
-    drive = Drive([], service)
-
-    def observe(report: SampleReport) -> None:
-        drive.reports.append(report)
-        drive.events.extend(
-            (report.end_s, e.kind.value, e.dtc.code) for e in report.events if e.dtc
-        )
-
-    service.add_observer(observe)
+    engine_bus, service_bus, drive = _service_on_a_channel(settings)
+    service = drive.service
     broadcaster = SensorBroadcaster(engine_bus, simulation, speed=math.inf)
     service.start()
     try:
