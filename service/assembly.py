@@ -394,6 +394,7 @@ def ambient_monitor(
     engine: NominalEngine,
     store: StateStore | None = None,
     now_unix_s: float | None = None,
+    learnt_max_age_s: float | None = 150.0,
 ) -> AmbientMonitor:
     """The ambient of the residuals for the mapped signals and ``baro_source``; with a
     ``store``, starting from the baro kept at the last key-off (a corrupt file is set aside)
@@ -413,6 +414,7 @@ def ambient_monitor(
         has_temperature_sensor="ambient_temperature_k" in mapped,
         stored_bar=stored_bar,
         engine_off_s=engine_off_s,
+        learnt_max_age_s=learnt_max_age_s,
     )
 
 
@@ -490,7 +492,9 @@ def assemble(
         period_s=settings.sample_period_s,
         counters=counters,
         latest=pipeline.latest,
-        ambient=ambient_monitor(config, config.nominal_engine, store, now_unix_s),
+        ambient=ambient_monitor(
+            config, config.nominal_engine, store, now_unix_s, settings.learnt_baro_max_age_s
+        ),
         on_baro=pipeline.latest.set_learnt_baro,
     )
     return Assembly(settings, config, codec, sensor_codec, classifier, origin, pipeline, recorder)

@@ -249,6 +249,13 @@ class ServiceSettings(BaseSettings):
         "learnt) or 'auto' (the sensor if mapped, else the learnt value, else the stored one, "
         "else the nominal engine's; docs/diagnosis.md)",
     )
+    learnt_baro_max_age_s: float | None = Field(
+        150.0,
+        gt=0,
+        description="baro_source 'learnt' (and a 'sensor' falling back on the learnt baro): "
+        "the monitors wait once the learnt baro has not been updated this long (a road "
+        "climbs about 2 % of p_a in 150 s); none: never",
+    )
     ambient_timeout_s: float = Field(
         3.0,
         gt=0,

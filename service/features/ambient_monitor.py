@@ -37,7 +37,11 @@ Where p_a comes from (:class:`BaroSourceSetting`, the ``baro_source`` setting):
 - ``sensor``: the baro signal (it must be mapped); implausible, the learnt value once ready,
   else not ready;
 - ``learnt``: the value learnt from MAP in this drive cycle; not ready until then (a stored
-  value of the last cycle is the starting point, not trusted: the car may have been carried);
+  value of the last cycle is the starting point, not trusted: the car may have been carried),
+  nor once it has not been updated for ``learnt_max_age_s`` (150 s: a road climbs at most
+  1.3e-4 bar/s, 0.02 bar, 2 % of p_a, in that time; at part throttle the learner has nothing
+  to update from, and the trims would otherwise absorb the climb). The same holds for the
+  learnt value a ``sensor`` falls back on;
 - ``auto`` (the default): the baro signal where one is mapped (as ``sensor``); else the value
   learnt in this cycle once there is one, else the stored value of the last cycle, else the
   nominal engine's p_a, as before ambient was an input. Without a learning condition in a
@@ -150,6 +154,7 @@ class AmbientMonitor:
     learner_config: BaroLearnerConfig = field(default_factory=BaroLearnerConfig)
     filter_samples: int = 10
     check_samples: int = 2
+    learnt_max_age_s: float | None = 150.0
     learner: BaroLearner = field(init=False)
     baro_plausibility: BaroPlausibility = field(init=False, default_factory=BaroPlausibility)
     temperature_plausibility: AmbientTemperaturePlausibility = field(
@@ -179,6 +184,12 @@ class AmbientMonitor:
     def uses_sensor(self) -> bool:
         """p_a comes from the baro signal (else from the learner or the fallback)."""
         return self._baro_present() and self.baro_source is not BaroSourceSetting.LEARNT
+
+    def _aged(self, status: BaroStatus, time_s: float) -> bool:
+        """The learnt baro has not been updated for ``learnt_max_age_s``."""
+        age = self.learnt_max_age_s
+        updated = status.updated_s
+        return age is not None and updated is not None and time_s - updated > age
 
     def _baro_present(self) -> bool:
         # 'sensor' expects the signal from the start; otherwise a mapped signal counts once
@@ -246,9 +257,12 @@ class AmbientMonitor:
             if baro_dtc_stored:
                 baro_check = replace(baro_check, usable=False)
         learnt = status
-        if self.baro_source is BaroSourceSetting.AUTO and not self.uses_sensor and not status.ready:
+        auto = self.baro_source is BaroSourceSetting.AUTO
+        if auto and not self.uses_sensor and not status.ready:
             # The documented fallback: the stored value, else the nominal engine's p_a.
             learnt = BaroStatus(status.pressure_bar, status.source, status.updated_s, True)
+        elif not auto and status.ready and self._aged(status, time_s):
+            learnt = replace(status, learnt=False)  # not confirmed lately: wait
         filtered_baro = _filtered(self._baro_readings, baro, baro_check)
         sensor_baro = baro if filtered_baro is None else filtered_baro  # unusable: raw
         inputs = select_ambient(

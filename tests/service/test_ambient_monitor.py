@@ -359,3 +359,18 @@ def test_a_mapped_signal_never_received_is_no_sensor_but_for_baro_source_sensor(
     strict = AmbientMonitor(baro_source="sensor", has_baro_sensor=True)
     step = _run(strict, x, 2, ambient_pressure_bar=math.nan)[-1]
     assert (Dtc.parse("P2226"), True) in step.results and not step.inputs.ready
+
+
+def test_learnt_baro_not_updated_for_a_while_is_not_ready_in_learnt_mode():
+    stopped, running = (0.0, 0.80, 298.0, 0.0), _steady_x(0.80)
+    learnt = AmbientMonitor(baro_source="learnt", learnt_max_age_s=150.0)
+    _run(learnt, stopped, 8)
+    steps = _run(learnt, running, 320, t0=4.0)
+    ready = [s.inputs.ready for s in steps]
+    # Learnt at 4.0 s: ready up to 154 s, then waiting (no WOT at 30 deg to update from).
+    assert all(ready[:299]) and not any(ready[301:])
+    assert steps[-1].inputs.reason == "baro not learnt"
+    # 'auto' keeps using it (the documented risk); so does 'learnt' without an age limit.
+    for monitor in (AmbientMonitor(), AmbientMonitor(baro_source="learnt", learnt_max_age_s=None)):
+        _run(monitor, stopped, 8)
+        assert all(s.inputs.ready for s in _run(monitor, running, 320, t0=4.0))
