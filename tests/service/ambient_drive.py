@@ -2,11 +2,13 @@
 an ``Ambient`` frame (barometric pressure, ambient temperature; 0x122 every 100 ms) on a
 python-can ``virtual`` bus, to the real service.
 
-The frame is engine.dbc's once the simulator side has it (branch ``ambient-sim``); until then
-the test writes a copy of engine.dbc with the same frame added and maps it through the
-``sensor_dbc`` / ``sensor_signals`` settings, as a foreign ECU would be. The simulator has no
-engine-off state, so a key-on phase (engine stopped, manifold at ambient) is written by the
-test before the simulation's frames: what a real ECU sends between key-on and cranking.
+:func:`run_drive` writes the frames itself (with engine.dbc's codec), so that a test can give
+the Ambient frame any reading (a jump, a stuck sensor) and put a key-on phase (engine
+stopped, manifold at ambient: what a real ECU sends between key-on and cranking) before the
+simulation's frames: the simulator has no engine-off state. :func:`run_simulator` sends the
+simulator's own frames (``SensorBroadcaster``, the Ambient frame from its ambient sensors).
+Before engine.dbc had the Ambient frame, :func:`ambient_database` wrote a copy with it, mapped
+through ``sensor_dbc`` / ``sensor_signals`` as a foreign ECU's; it still does where it lacks it.
 """
 
 from __future__ import annotations
