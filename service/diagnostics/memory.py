@@ -232,6 +232,13 @@ class DtcRecord:
     """Orders DTCs by their most recent detection (0 = never)."""
     test_value_percent: float = 0.0
     has_result: bool = False
+    test_failed: bool = False
+    """The monitor's latest completed result is a failure: set when a failure is detected
+    (``pending_after_samples``), reset by a passing run (UDS status bit 0)."""
+    failed_since_clear: bool = False
+    """A failure was detected since the last clear (UDS status bit 5)."""
+    occurrences: int = 0
+    """Failures detected since the last clear (UDS extended data: occurrence counter)."""
 
     _FLAGS = (
         "pending",
@@ -245,6 +252,10 @@ class DtcRecord:
         "has_result",
     )
     _COUNTS = ("fail_streak", "pass_streak", "passes", "last_failure_sequence")
+    # Added for UDS after STATE_VERSION 1 files existed: optional when reading, derived from
+    # the older flags where a file lacks them (so an update keeps the stored DTCs).
+    _UDS_FLAGS = ("test_failed", "failed_since_clear")
+    _UDS_COUNTS = ("occurrences",)
 
     @property
     def stored(self) -> bool:
@@ -253,7 +264,8 @@ class DtcRecord:
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"dtc": self.dtc.code}
-        out.update({name: getattr(self, name) for name in self._FLAGS + self._COUNTS})
+        names = self._FLAGS + self._COUNTS + self._UDS_FLAGS + self._UDS_COUNTS
+        out.update({name: getattr(self, name) for name in names})
         out["test_value_percent"] = self.test_value_percent
         return out
 
@@ -265,6 +277,21 @@ class DtcRecord:
         for name in cls._COUNTS:
             value = _require(data, name, int)
             if value < 0:
+                raise ValueError(f"DTC record {name!r} must be >= 0, got {value}")
+            setattr(record, name, value)
+        detected = record.stored or record.failed_this_cycle
+        fallback = {
+            "test_failed": record.failed_this_cycle and not record.passed_this_cycle,
+            "failed_since_clear": detected,
+            "occurrences": 1 if detected else 0,
+        }
+        for name in cls._UDS_FLAGS + cls._UDS_COUNTS:
+            if name not in data:
+                setattr(record, name, fallback[name])
+                continue
+            kind = bool if name in cls._UDS_FLAGS else int
+            value = _require(data, name, kind)
+            if kind is int and value < 0:
                 raise ValueError(f"DTC record {name!r} must be >= 0, got {value}")
             setattr(record, name, value)
         value = data.get("test_value_percent")
@@ -431,6 +458,8 @@ class DtcMemory:
         if record.fail_streak == config.pending_after_samples:
             record.failed_this_cycle = True
             record.completed_since_clear = True
+            record.test_failed = record.failed_since_clear = True
+            record.occurrences += 1
             record.passes = 0
             self._sequence += 1
             record.last_failure_sequence = self._sequence
@@ -455,6 +484,7 @@ class DtcMemory:
     def _passing_run(self, record: DtcRecord, events: list[DtcEvent]) -> None:
         record.passes += 1
         record.completed_since_clear = True
+        record.test_failed = False
         if record.pending:
             record.pending = False
             events.append(DtcEvent(DtcEventKind.PENDING_CLEARED, record.dtc))
