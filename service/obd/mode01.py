@@ -8,6 +8,7 @@ PID   meaning                                data (J1979 scaling)
 ====  =====================================  ====================================================
 0x00  supported PIDs 0x01-0x20               4-byte bitmap (also 0x20, 0x40)
 0x01  monitor status since DTCs cleared      A: MIL bit 7, confirmed DTC count; B-D: monitors
+0x02  DTC that stored the freeze frame       A B: the J2012 code, ``00 00`` when none is stored
 0x0B  intake manifold absolute pressure      A kPa
 0x0C  engine speed                           (256 A + B) / 4 rpm
 0x0F  intake air temperature                 A - 40 degC (manifold temperature; -40..215 degC)
@@ -56,6 +57,7 @@ SID = 0x01
 MAX_PIDS_PER_REQUEST = 6
 
 PID_MONITOR_STATUS = 0x01
+PID_FREEZE_FRAME_DTC = 0x02
 PID_MANIFOLD_PRESSURE = 0x0B
 PID_ENGINE_SPEED = 0x0C
 PID_INTAKE_AIR_TEMPERATURE = 0x0F
@@ -115,6 +117,7 @@ LIVE_PIDS: dict[int, Callable[[LiveValues], bytes | None]] = {
 SUPPORTED_PIDS = frozenset(
     {
         PID_MONITOR_STATUS,
+        PID_FREEZE_FRAME_DTC,
         PID_OBD_STANDARD,
         PID_MONITOR_STATUS_THIS_CYCLE,
         PID_TIME_WITH_MIL_ON,
@@ -176,6 +179,10 @@ def _answer(pid: int, ecu: EcuView) -> bytes | None:
         return encode_live_pid(pid, ecu.live)
     if pid == PID_MONITOR_STATUS:
         return monitor_status(ecu.memory)
+    if pid == PID_FREEZE_FRAME_DTC:
+        # J1979: the DTC that caused the freeze frame to be stored; 0000 with no frame.
+        frame = ecu.memory.freeze_frame
+        return b"\0\0" if frame is None else frame.dtc.to_bytes()
     if pid == PID_MONITOR_STATUS_THIS_CYCLE:
         return monitor_status_this_cycle(ecu.memory)
     if pid == PID_OBD_STANDARD:

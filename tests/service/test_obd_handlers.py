@@ -103,7 +103,7 @@ def decode_freeze_frame(pid, payload):
 
 def test_supported_pid_bitmaps():
     ecu = view()
-    assert hexes(ask("0100", ecu)) == "41 00 80 32 80 11"
+    assert hexes(ask("0100", ecu)) == "41 00 C0 32 80 11"
     assert hexes(ask("0120", ecu)) == "41 20 00 00 00 01"
     assert hexes(ask("0140", ecu)) == "41 40 80 0C 00 00"
     listed = set()
@@ -115,6 +115,22 @@ def test_supported_pid_bitmaps():
     assert all(mode01.is_supported(pid) for pid in listed)
     assert hexes(ask("0160", ecu)) == "7F 01 12"
     assert ask("0160", ecu, functional=True) is None
+
+
+def test_pid_02_is_the_dtc_that_stored_the_freeze_frame():
+    memory = DtcMemory(CONFIG)
+    assert hexes(ask("0102", view(memory))) == "41 02 00 00"
+    # python-OBD's parse_dtc compares its bytearray with a tuple, so 00 00 comes out "P0000"
+    assert decode(obd.commands.FREEZE_DTC, ask("0102", view(memory))) in (None, ("P0000", ""))
+    fault(memory, FaultFamily.EGR, 40.0, 4)  # P0401 stores the frame
+    fault(memory, FaultFamily.LEAK, 10.0, 4)  # a second DTC does not replace it
+    assert hexes(ask("0102", view(memory))) == "41 02 04 01"
+    code, _text = decode(obd.commands.FREEZE_DTC, ask("0102", view(memory)))
+    assert code == "P0401"
+    # the same code as mode 02 PID 02 of frame 0
+    assert ask("020200", view(memory))[3:] == ask("0102", view(memory))[2:]
+    memory.clear()
+    assert hexes(ask("0102", view(memory))) == "41 02 00 00"
 
 
 def test_live_pids_byte_for_byte_and_decoded():
