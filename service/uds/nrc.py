@@ -1,0 +1,47 @@
+"""Negative response codes of ISO 14229-1 (Annex A.1) that this server sends, and the one
+way a handler refuses a request (shared with the OBD handlers)."""
+
+from __future__ import annotations
+
+from service.obd.responses import RequestRejected, negative_response
+
+__all__ = [
+    "GENERAL_REJECT",
+    "SERVICE_NOT_SUPPORTED",
+    "SUBFUNCTION_NOT_SUPPORTED",
+    "INCORRECT_LENGTH_OR_FORMAT",
+    "RESPONSE_TOO_LONG",
+    "CONDITIONS_NOT_CORRECT",
+    "REQUEST_SEQUENCE_ERROR",
+    "REQUEST_OUT_OF_RANGE",
+    "SECURITY_ACCESS_DENIED",
+    "INVALID_KEY",
+    "EXCEEDED_NUMBER_OF_ATTEMPTS",
+    "REQUIRED_TIME_DELAY_NOT_EXPIRED",
+    "RESPONSE_PENDING",
+    "SUBFUNCTION_NOT_SUPPORTED_IN_ACTIVE_SESSION",
+    "SERVICE_NOT_SUPPORTED_IN_ACTIVE_SESSION",
+    "Rejected",
+    "negative",
+]
+
+GENERAL_REJECT = 0x10
+SERVICE_NOT_SUPPORTED = 0x11
+SUBFUNCTION_NOT_SUPPORTED = 0x12
+INCORRECT_LENGTH_OR_FORMAT = 0x13
+RESPONSE_TOO_LONG = 0x14
+CONDITIONS_NOT_CORRECT = 0x22
+REQUEST_SEQUENCE_ERROR = 0x24
+REQUEST_OUT_OF_RANGE = 0x31
+SECURITY_ACCESS_DENIED = 0x33
+INVALID_KEY = 0x35
+EXCEEDED_NUMBER_OF_ATTEMPTS = 0x36
+REQUIRED_TIME_DELAY_NOT_EXPIRED = 0x37
+RESPONSE_PENDING = 0x78
+SUBFUNCTION_NOT_SUPPORTED_IN_ACTIVE_SESSION = 0x7E
+SERVICE_NOT_SUPPORTED_IN_ACTIVE_SESSION = 0x7F
+
+
+Rejected = RequestRejected
+"""A request answered ``7F SID NRC`` (the OBD handlers' exception: one way to refuse)."""
+negative = negative_response
