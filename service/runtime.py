@@ -43,6 +43,7 @@ from infra.reopening_bus import BusLostError
 from service.bus.frame_time import stamp_text
 from service.bus.frames_rx import RateLimitedLog
 from service.bus.obd_server import ObdServer
+from service.bus.pending import DeferredAnswer
 from service.bus.sampling import Sample, StaleSignals, WallClockWatchdog
 from service.classifier.model_io import ModelFileError, default_model_path, load_model, save_model
 from service.classifier.online import Diagnosis, OnlineClassifier
@@ -57,6 +58,8 @@ from service.obd.ecu_view import EcuView
 from service.pipeline import DiagnosisPipeline, Outcome, Period, sensor_codec_for
 from service.settings import ServiceSettings, SettingsError
 from service.state_store import DTC_MEMORY_FILE, StateStore
+from service.uds import UdsActions, UdsView, is_uds_request
+from service.uds.endpoint import build_server, snapshot_view
 
 __all__ = [
     "ADAPTED_MODEL_FILE",
@@ -280,6 +283,7 @@ class Service:
         self._fault_frame_counter = 0
         self.notifier: can.Notifier | None = None
         self.obd: ObdServer | None = None
+        self.uds = build_server(settings, self.store, self._uds_view, self._uds_actions())
 
     # --- life cycle ----------------------------------------------------------------------
 
@@ -536,7 +540,9 @@ class Service:
         """The latest received values; a frame is valid while fresh (stamps and wall clock)."""
         return self.pipeline.latest.live_values(silent=self._silent())
 
-    def _answer_obd(self, request: bytes, functional: bool) -> bytes | None:
+    def _answer_obd(self, request: bytes, functional: bool) -> bytes | DeferredAnswer | None:
+        if not functional and is_uds_request(request):  # UDS: physical addressing only
+            return self.uds.handle(request)
         live = self.live_values()
         with self._lock:
             view = EcuView(live, self.memory, self.identity, self._clear_diagnostics)
@@ -554,6 +560,56 @@ class Service:
         self._save_dtc_snapshot(snapshot)
         if send_frame:
             self._send_fault_frame(status)
+
+    # --- UDS (service/uds/): the view a request reads, the actions it may take --------------
+
+    def _uds_view(self) -> UdsView:
+        live = self.live_values()
+        step, trims = self.pipeline.last_step, self.diagnosis.trims
+        with self._lock:
+            memory = self.memory.copy()
+            lost = self.communication_lost
+            diagnosis = None if lost else self.last_diagnosis
+            fault_type = int(self._fault_status().fault_type)
+        return snapshot_view(
+            live=live,
+            memory=memory,
+            identity=self.identity,
+            provenance=self.classifier.provenance,
+            diagnosis=diagnosis,
+            fault_type=fault_type,
+            size_percent=None if step is None else step.size_percent,
+            residuals=None if lost or step is None else step.residuals,
+            trims=None if trims is None else trims.trims.tolist(),
+            trims_learning=None if trims is None else bool(trims.learning),
+        )
+
+    def _uds_actions(self) -> UdsActions:
+        def relearn_and_save() -> None:
+            self.relearn()
+            self.save_state()
+
+        def end_operation_cycle() -> None:
+            with self._lock:
+                events = self.memory.end_operation_cycle()
+                snapshot = self.memory.to_dict()
+            self.counters.dtc_events += len(events)
+            self._save_dtc_snapshot(snapshot)
+
+        def restart() -> None:
+            # ECUReset softReset, after its answer (the state was saved before it): the
+            # diagnosis starts again as after a gap in the samples.
+            with self.pipeline.model_lock:
+                self.diagnosis.reset()
+            log.info("UDS ECU reset: diagnosis restarted from the saved state")
+
+        return UdsActions(
+            clear_diagnostics=self._clear_diagnostics,
+            save_state=self.save_state,
+            restart=restart,
+            relearn_trims=relearn_and_save if self.diagnosis.trims is not None else None,
+            end_operation_cycle=end_operation_cycle,
+        )
 
     # --- housekeeping (wall clock) -------------------------------------------------------
 

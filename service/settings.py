@@ -17,7 +17,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import cantools
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -224,6 +232,16 @@ class ServiceSettings(BaseSettings):
     throttle_full_travel_deg: float | None = Field(
         None, gt=0, le=180, description="throttle full travel, for a throttle in percent"
     )
+    # UDS security access (service/uds/security.py, docs/uds.md); no secret ships: without
+    # one, 0x27 is not supported and no protected routine runs.
+    uds_security_secret: SecretStr | None = Field(
+        None, min_length=8, description="UDS security access secret (none: access disabled)"
+    )
+    uds_security_algorithm: Literal["hmac-sha256"] = Field(
+        "hmac-sha256", description="UDS key algorithm: key = algorithm(secret, seed)"
+    )
+    uds_security_max_attempts: int = Field(3, ge=1, le=255, description="UDS invalid keys: 0x36")
+    uds_security_delay_s: float = Field(10.0, ge=0, description="UDS delay after 0x36 (0x37)")
 
     @field_validator("obd_request_id", "obd_response_id", mode="before")
     @classmethod

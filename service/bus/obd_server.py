@@ -35,6 +35,7 @@ import can
 import isotp
 
 from service.bus.frames_rx import RateLimitedLog
+from service.bus.pending import DeferredAnswer, run_deferred
 
 __all__ = [
     "OBD_FUNCTIONAL_ID",
@@ -54,8 +55,9 @@ OBD_PHYSICAL_ID = 0x7E0
 OBD_RESPONSE_ID = 0x7E8
 GENERAL_REJECT = 0x10
 
-ObdHandler = Callable[[bytes, bool], bytes | None]
-"""``handler(request, functional)``: the response payload, or None for no answer."""
+ObdHandler = Callable[[bytes, bool], bytes | DeferredAnswer | None]
+"""``handler(request, functional)``: the response payload, or None for no answer; or a
+:class:`~service.bus.pending.DeferredAnswer` (UDS, NRC 0x78 while its work is slow)."""
 
 _ISOTP_LOGGER = f"{__name__}.isotp"
 # can-isotp logs every protocol error as a warning itself; the server reports them instead,
@@ -261,12 +263,37 @@ class ObdServer:
             request = stack.recv()
             while request is not None:
                 response = self.answer(bytes(request), functional)
+                if isinstance(response, DeferredAnswer):
+                    response = self._run_deferred(stack, response)
                 if response is not None:
                     stack.send(response)
                     stack.process(do_rx=False)  # the single or first frame goes out now
                 request = stack.recv()
 
-    def answer(self, request: bytes, functional: bool) -> bytes | None:
+    def _run_deferred(
+        self, stack: isotp.TransportLayerLogic, deferred: DeferredAnswer
+    ) -> bytes | None:
+        """Send a deferred answer's NRC 0x78 while its work runs, then its answer; its
+        ``after`` runs in a thread of its own once the answer has gone out."""
+
+        def send_now(payload: bytes) -> None:
+            stack.send(payload)
+            stack.process(do_rx=False)
+
+        def failed(exc: BaseException) -> bytes:
+            log.error("deferred answer to service 0x%02X failed: %s", deferred.sid, exc)
+            with self._lock:
+                self.counters.handler_errors += 1
+            return bytes([0x7F, deferred.sid, GENERAL_REJECT])
+
+        final = run_deferred(deferred, send_now, on_error=failed)
+        if final is not None:
+            send_now(final)
+        if deferred.after is not None:
+            threading.Thread(target=deferred.after, name="uds-after", daemon=True).start()
+        return None
+
+    def answer(self, request: bytes, functional: bool) -> bytes | DeferredAnswer | None:
         """The handler's answer, counted; a crash of the handler is a general reject."""
         with self._lock:
             self.counters.requests += 1
@@ -284,7 +311,7 @@ class ObdServer:
                 self.counters.unanswered += 1
             else:
                 self.counters.answers += 1
-                if response[:1] == b"\x7f":
+                if isinstance(response, bytes) and response[:1] == b"\x7f":
                     self.counters.negative_answers += 1
         return response
 

@@ -398,9 +398,9 @@ def test_obd_transport_over_can_isotp(rigs, tmp_path):
             request(fc_id, b"\x30\x00\x00")  # flow control on either request ID
             body = first[5:] + (answer() or b"")[1:] + (answer() or b"")[1:]
             assert body[:17] == vin
-        request(0x7E0, b"\x01\x22")  # unsupported service 0x22: negative on physical
-        assert answer() == b"\x03\x7f\x22\x11".ljust(8, b"\xaa")
-        request(0x7DF, b"\x01\x22")  # ... and silence on functional
+        request(0x7E0, b"\x01\x23")  # unsupported service 0x23: negative on physical
+        assert answer() == b"\x03\x7f\x23\x11".ljust(8, b"\xaa")
+        request(0x7DF, b"\x01\x22")  # ... and UDS on functional: silence (OBD-only)
         assert answer(0.2) is None
         request(0x7DF, b"\x02\x01\x0c")
         rpm = answer()
