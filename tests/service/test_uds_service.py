@@ -288,6 +288,65 @@ def test_invalid_keys_lock_out_and_persist(system: System, client: Client) -> No
     client.change_session(0x01)
 
 
+# --- the second, independent decoder: scapy's UDS layer on the same answers ---------------
+
+
+def _scapy(client: Client, hex_request: str):  # noqa: ANN202 (a scapy packet)
+    from scapy.contrib.automotive.uds import UDS
+
+    return UDS(_raw(client, hex_request))
+
+
+def _code(record) -> tuple[str, int, int]:  # noqa: ANN001
+    """(J2012 code, failure-type byte, status) of scapy's DTC and status record."""
+    dtc = record.dtc
+    code = f"{'PCBU'[dtc.system]}{dtc.type}{dtc.numeric_value_code:03X}"
+    return code, dtc.additional_information_code, int(record.status)
+
+
+def test_scapy_decodes_session_and_identification(system: System, client: Client) -> None:
+    from scapy.contrib.automotive.uds import UDS_DSCPR, UDS_RDBIPR, UDS_TPPR
+
+    answer = _scapy(client, "10 03")
+    assert answer[UDS_DSCPR].diagnosticSessionType == 0x03
+    assert answer[UDS_DSCPR].sessionParameterRecord == bytes.fromhex("0032 01F4")
+    assert _scapy(client, "3E 00")[UDS_TPPR].zeroSubFunction == 0
+    answer = _scapy(client, "22 F1 90")
+    assert answer[UDS_RDBIPR].dataIdentifier == 0xF190
+    assert bytes(answer[UDS_RDBIPR].payload) == system.service.identity.vin.encode()
+    _scapy(client, "10 01")
+
+
+def test_scapy_decodes_dtc_information(system: System, client: Client) -> None:
+    from scapy.contrib.automotive.uds import UDS_NR, UDS_RDTCIPR
+
+    answer = _scapy(client, "19 01 08")[UDS_RDTCIPR]
+    assert (answer.DTCFormatIdentifier, answer.DTCCount) == (4, 1)
+    assert int(answer.DTCStatusAvailabilityMask) == 0xFF
+    (record,) = _scapy(client, "19 02 08")[UDS_RDTCIPR].DTCAndStatusRecord
+    assert _code(record) == ("P0106", 0x64, 0xAF)
+    records = _scapy(client, "19 0A")[UDS_RDTCIPR].DTCAndStatusRecord
+    codes = {_code(r)[0]: _code(r)[1:] for r in records}
+    assert codes == {
+        "P2279": (0x7A, 0x00),  # ran and passed
+        "P0401": (0x92, 0x00),
+        "P0106": (0x64, 0xAF),
+        "P0111": (0x64, 0x00),
+        "U0100": (0x87, 0x00),  # the frames came on every sample: passed
+        "P1110": (0x00, codes["P1110"][1]),
+    }
+    snapshot = _scapy(client, "19 04 01 06 64 FF")[UDS_RDTCIPR].snapshotRecord[0]
+    assert _code(snapshot.dtcAndStatus) == ("P0106", 0x64, 0xAF)
+    (frame,) = snapshot.snapshots
+    assert (frame.record_number, frame.record_number_of_identifiers) == (1, 5)
+    data = b"".join(bytes(part) for part in frame.snapshotData)
+    assert [data[i : i + 2].hex() for i in range(0, 20, 4)] == [
+        "0100", "0101", "0102", "0103", "0132"
+    ]  # fmt: skip
+    refused = _scapy(client, "19 04 12 34 56 01")[UDS_NR]
+    assert (refused.requestServiceId, refused.negativeResponseCode) == (0x19, 0x31)
+
+
 def test_clear_is_mode_04(system: System, client: Client) -> None:
     with pytest.raises(NegativeResponseException) as refused:
         client.clear_dtc(0x123456)
