@@ -11,7 +11,10 @@ decoded as None. docs/uds.md gives the reasons for each choice.
 from __future__ import annotations
 
 import enum
+import hashlib
+import hmac
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 __all__ = [
@@ -39,6 +42,8 @@ __all__ = [
     "SECURITY_LEVEL",
     "dtc24",
     "split_dtc24",
+    "KEY_ALGORITHMS",
+    "hmac_sha256_key",
 ]
 
 SESSION_DEFAULT = 0x01
@@ -53,6 +58,18 @@ S3_SERVER_MS = 5000
 
 SECURITY_LEVEL = 0x01
 """The one security level: requestSeed 0x01, sendKey 0x02."""
+
+KeyAlgorithm = Callable[[bytes, bytes, int], bytes]
+"""``algorithm(secret, seed, key_length) -> key`` of SecurityAccess (tester and ECU)."""
+
+
+def hmac_sha256_key(secret: bytes, seed: bytes, key_length: int) -> bytes:
+    """HMAC-SHA256 of the seed under the secret, truncated to ``key_length`` bytes."""
+    return hmac.new(secret, seed, hashlib.sha256).digest()[:key_length]
+
+
+KEY_ALGORITHMS: dict[str, KeyAlgorithm] = {"hmac-sha256": hmac_sha256_key}
+"""SecurityAccess key algorithms by the name the settings (and ``obd-scan uds``) use."""
 
 DTC_FORMAT_J2012_DA_04 = 0x04
 """DTCFormatIdentifier of 0x19 0x01: SAE_J2012-DA_DTCFormat_04, the J2012 two-byte code and a

@@ -39,6 +39,7 @@ EXTRAS: dict[str, str] = {
     "can_remote": "remote",
     "dask": "dask",
     "distributed": "dask",
+    "udsoncan": "uds",
 }
 """Optional packages (their import names) -> the extra of pyproject.toml that installs them."""
 

@@ -45,6 +45,10 @@ COMMANDS: dict[str, Subcommand] = {
         "scantool.commands.sniff:add_parser",
         "show the bus traffic decoded with the DBC (sensor and fault frames)",
     ),
+    "uds": Subcommand(
+        "scantool.commands.uds:add_parser",
+        "UDS (ISO 14229) on one ECU through udsoncan: read-dtc, read-did, routine",
+    ),
     "elm327": Subcommand(
         "scantool.commands.elm327:add_parser",
         "a virtual ELM327 adapter (serial pseudo-terminal and TCP) for OBD apps",

@@ -18,7 +18,6 @@ project ships no secret for deployment, and without one security access is disab
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import math
 import secrets
@@ -26,6 +25,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from dbc.uds import KEY_ALGORITHMS, hmac_sha256_key
 from service.uds import nrc
 from service.uds.nrc import Rejected
 
@@ -36,19 +36,6 @@ __all__ = [
     "SecurityAccess",
     "hmac_sha256_key",
 ]
-
-KeyAlgorithm = Callable[[bytes, bytes, int], bytes]
-"""``algorithm(secret, seed, key_length) -> key``."""
-
-
-def hmac_sha256_key(secret: bytes, seed: bytes, key_length: int) -> bytes:
-    """HMAC-SHA256 of the seed under the secret, truncated to ``key_length`` bytes."""
-    return hmac.new(secret, seed, hashlib.sha256).digest()[:key_length]
-
-
-KEY_ALGORITHMS: dict[str, KeyAlgorithm] = {"hmac-sha256": hmac_sha256_key}
-"""Key algorithms by the name the settings use."""
-
 
 @dataclass(frozen=True)
 class SecurityConfig:

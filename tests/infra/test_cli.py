@@ -90,7 +90,7 @@ def test_a_missing_optional_package_is_named_with_its_extra() -> None:
     assert isinstance(missing, MissingExtra) and missing.extra == "plot"
     assert "pip install 'airpath-fdi[plot]'" in str(missing)
     assert missing_extra(ModuleNotFoundError("x", name="numpy")) is None
-    assert set(EXTRAS.values()) == {"plot", "mf4", "remote", "dask"}
+    assert set(EXTRAS.values()) == {"plot", "mf4", "remote", "dask", "uds"}
 
 
 def test_a_module_that_is_not_optional_still_fails_loudly(tmp_path: Path) -> None:
