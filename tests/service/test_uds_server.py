@@ -354,3 +354,107 @@ def test_security_config_is_validated():
         SecurityConfig(algorithm="rot13")
     with pytest.raises(ValueError):
         SecurityState.from_dict({"version": 1, "failed_attempts": -1, "delay_until_s": 0})
+
+
+def test_the_lockout_survives_a_restart_through_the_state_directory(tmp_path):
+    from types import SimpleNamespace
+
+    from pydantic import SecretStr
+
+    from service.state_store import StateStore
+    from service.uds.endpoint import SECURITY_STATE_FILE, build_server
+
+    settings = SimpleNamespace(
+        uds_security_secret=SecretStr(SECRET.decode()),
+        uds_security_algorithm="hmac-sha256",
+        uds_security_max_attempts=2,
+        uds_security_delay_s=60.0,
+    )
+    ecu = Ecu()
+    actions = ecu.server.actions
+
+    def server():
+        return build_server(settings, StateStore(tmp_path), ecu.view, actions)
+
+    first = server()
+    first.handle(bytes.fromhex("1003"))
+    for expected in (0x35, 0x36):
+        first.handle(bytes.fromhex("2701"))
+        answer = run_deferred(first.handle(bytes.fromhex("2702") + bytes(8)), lambda _p: None)
+        assert answer == bytes((0x7F, 0x27, expected))
+    assert (tmp_path / SECURITY_STATE_FILE).is_file()
+    second = server()  # a restart: a new server on the same state directory
+    second.handle(bytes.fromhex("1003"))
+    assert second.handle(bytes.fromhex("2701")) == bytes.fromhex("7F2737")
+    # a corrupt state file is set aside, and the server starts clean (logged by name)
+    (tmp_path / SECURITY_STATE_FILE).write_text("{not json")
+    third = server()
+    third.handle(bytes.fromhex("1003"))
+    assert third.handle(bytes.fromhex("2701"))[:2] == b"\x67\x01"
+
+
+ALLOWED_NRCS = {0x10, 0x11, 0x12, 0x13, 0x22, 0x24, 0x31, 0x33, 0x35, 0x36, 0x37, 0x7E, 0x7F}
+
+
+def test_random_and_malformed_requests_never_run_a_routine_without_access():
+    """20,000 requests: valid SIDs with random lengths and bytes, out-of-order sequences,
+    brute-forced keys, now and then the real tester's unlock. Every answer is well formed,
+    no protected routine runs without access, and the invalid keys lock access out."""
+    import random
+
+    rng = random.Random(22)
+    ecu = Ecu()
+    server = ecu.server
+    ran_without_access: list[str] = []
+
+    def guarded(name):
+        def action():
+            if not server.security.unlocked or server.session.current != 0x03:
+                ran_without_access.append(name)
+            ecu.calls.append(name)
+
+        return action
+
+    server.actions = UdsActions(
+        clear_diagnostics=ecu.memory.clear,
+        save_state=lambda: None,
+        restart=lambda: None,
+        relearn_trims=guarded("relearn"),
+        end_operation_cycle=guarded("end-cycle"),
+        persist_security=ecu.saved_security.append,
+    )
+    sids = [0x10, 0x11, 0x14, 0x19, 0x22, 0x27, 0x31, 0x3E, 0x23, 0x2E, 0x85, 0x7F, 0xFF]
+    lockouts = 0
+    for _ in range(20_000):
+        ecu.clock.t += rng.choice((0.0, 0.01, 1.0, 6.0))
+        ecu.wall.t += rng.choice((0.0, 0.1, 5.0))
+        sid = rng.choice(sids)
+        if rng.random() < 0.02:  # the real tester: unlocks, then starts a routine
+            server.handle(b"\x10\x03")
+            seed = server.handle(b"\x27\x01")
+            if isinstance(seed, bytes) and seed[:2] == b"\x67\x01":
+                key = hmac.new(SECRET, seed[2:], hashlib.sha256).digest()[:8]
+                server.handle(b"\x27\x02" + key)
+            sid, request = 0x31, bytes((0x31, 0x01, 0x02, rng.choice((0x00, 0x01))))
+        elif rng.random() < 0.1:  # a brute-force attempt in order: session, seed, key
+            server.handle(b"\x10\x03")
+            server.handle(b"\x27\x01")
+            sid, request = 0x27, b"\x27\x02" + rng.randbytes(8)
+        elif rng.random() < 0.3:
+            request = bytes((sid, rng.choice((0x01, 0x02, 0x03, 0x81, 0x00))))
+            request += rng.choice((b"", b"\x02\x00", b"\x02\x01", bytes(8), b"\xff\xff\xff"))
+        else:
+            request = bytes((sid,)) + rng.randbytes(rng.randrange(0, 12))
+        answer = server.handle(request)
+        if isinstance(answer, DeferredAnswer):
+            answer = run_deferred(answer, lambda _p: None, pending_after_s=5.0)
+        if answer is None:
+            continue
+        if answer[0] == 0x7F:
+            assert len(answer) == 3 and answer[1] == sid and answer[2] in ALLOWED_NRCS, answer
+            lockouts += answer[2] == 0x36
+        else:
+            assert answer[0] == sid + 0x40, (request, answer)
+    assert ran_without_access == []
+    assert lockouts > 0  # brute-forced keys met the attempt limit
+    assert {"relearn", "end-cycle"} <= set(ecu.calls)  # run, by the tester with the key
