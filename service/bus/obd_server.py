@@ -274,7 +274,7 @@ class ObdServer:
         self, stack: isotp.TransportLayerLogic, deferred: DeferredAnswer
     ) -> bytes | None:
         """Send a deferred answer's NRC 0x78 while its work runs, then its answer; its
-        ``after`` runs in a thread of its own once the answer has gone out."""
+        ``after`` runs once the answer has gone out, before the next request."""
 
         def send_now(payload: bytes) -> None:
             stack.send(payload)
@@ -290,7 +290,10 @@ class ObdServer:
         if final is not None:
             send_now(final)
         if deferred.after is not None:
-            threading.Thread(target=deferred.after, name="uds-after", daemon=True).start()
+            try:
+                deferred.after()  # before the next request of this layer is read
+            except Exception:
+                log.exception("after the answer to service 0x%02X", deferred.sid)
         return None
 
     def answer(self, request: bytes, functional: bool) -> bytes | DeferredAnswer | None:

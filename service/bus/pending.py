@@ -8,7 +8,7 @@ sends ``7F SID 78`` and repeats it every ``repeat_s`` (inside P2*server = 5 s) u
 is done, then the final answer. With ``suppress_positive`` (the request's
 suppressPosRspMsgIndicationBit) a positive answer is not sent, unless NRC 0x78 was: then the
 tester waits for it, and ISO 14229-1 has the server send it. ``after`` runs once the answer
-has been handed to the transport (the ECU reset's restart).
+has been handed to the transport, before the next request (the ECU reset's restart).
 """
 
 from __future__ import annotations

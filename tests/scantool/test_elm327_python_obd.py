@@ -115,9 +115,13 @@ def test_get_dtc_is_the_service_fault(connection: obd.OBD) -> None:
 
 
 def test_freeze_frame_dtc(connection: obd.OBD) -> None:
-    assert not connection.supports(obd.commands.FREEZE_DTC)  # mode 01 PID 02: not served
     code, description = connection.query(FREEZE_FRAME_0_DTC, force=True).value
     assert code == "P0106" and "Manifold Absolute Pressure" in description
+    # mode 01 PID 02, the same DTC: listed in the PID 00 bitmap, python-OBD's FREEZE_DTC
+    # (which it decodes as the raw string of the message)
+    assert connection.supports(obd.commands.FREEZE_DTC)
+    response = connection.query(obd.commands.FREEZE_DTC)
+    assert bytes(response.messages[0].data) == b"\x41\x02\x01\x06", response.value
 
 
 def _vin_of(response: obd.OBDResponse) -> bytes:
