@@ -333,6 +333,16 @@ def test_read_dtc_information():
     assert ecu.ask("19") == "7F 19 13"
 
 
+def test_fault_detection_counter_of_prefailed_dtcs():
+    ecu = Ecu()
+    assert ecu.ask("19 14") == "59 14"
+    fail(ecu.memory, FaultFamily.EGR, 1)  # one of the two failing samples of the threshold
+    assert ecu.ask("19 14") == "59 14 04 01 92 40"  # +64: pre-failed
+    fail(ecu.memory, FaultFamily.EGR, 1)  # detected: +127, no longer pre-failed
+    assert ecu.ask("19 14") == "59 14"
+    assert ecu.ask("19 14 00") == "7F 19 13"
+
+
 def test_clear_diagnostic_information_is_mode_04():
     ecu = Ecu()
     fail(ecu.memory, FaultFamily.EGR, 4)

@@ -223,6 +223,7 @@ def test_read_dtc_information(system: System, client: Client) -> None:
     assert not status.test_not_completed_this_operation_cycle
     supported = client.get_supported_dtc().service_data.dtcs
     assert len(supported) == 6 and P0106 in {d.id for d in supported}
+    assert client.get_dtc_fault_counter().service_data.dtcs == []  # P0106 detected: +127
     (ident,) = client.get_dtc_snapshot_identification().service_data.dtcs
     assert ident.id == P0106 and ident.snapshots == [0x01]
 

@@ -1,4 +1,4 @@
-"""0x19 ReadDTCInformation (sub-functions 0x01 0x02 0x03 0x04 0x06 0x0A) and 0x14
+"""0x19 ReadDTCInformation (sub-functions 0x01 0x02 0x03 0x04 0x06 0x0A 0x14) and 0x14
 ClearDiagnosticInformation.
 
 =====  ===================================  ====================================================
@@ -13,7 +13,13 @@ sub    request                              positive response (after ``59 sub``)
 0x06   ``19 06 DTC(3) record``              ``DTC(3) status``, then ``record data(2)`` per
                                             extended data record (0x01-0x03, 0xFF all)
 0x0A   ``19 0A``                            availability mask, ``DTC(3) status`` of every DTC
+0x14   ``19 14``                            ``DTC(3) FDC`` per DTC whose fault detection counter
+                                            is pre-failed (1-126: failing, not yet detected)
 =====  ===================================  ====================================================
+
+The fault detection counter (a signed byte) follows the debouncing: +127 when
+``pending_after_samples`` consecutive samples have failed (a failure is detected), that
+fraction of it while fewer have, -128 when ``passed_after_samples`` have passed, 0 otherwise.
 
 0x14 ``14 FF FF FF`` clears every group as mode 04 does (pending and confirmed DTCs, freeze
 frame, monitor results; a permanent DTC stays until its monitor passes); other groups are
@@ -33,6 +39,7 @@ from dbc.uds import (
 )
 from service.bus.pending import DeferredAnswer
 from service.diagnostics.dtc_table import family_for_dtc
+from service.diagnostics.memory import MONITORED_DTCS, DebounceConfig, DtcRecord
 from service.uds import nrc
 from service.uds.dtc_status import dtc_number, dtc_of_number, dtc_records, status_byte
 from service.uds.nrc import Rejected
@@ -45,8 +52,8 @@ __all__ = ["SUBFUNCTIONS", "read_dtc_information", "clear_diagnostic_information
 ALL_RECORDS = 0xFF
 ALL_GROUPS = 0xFFFFFF
 
-SUBFUNCTIONS = (0x01, 0x02, 0x03, 0x04, 0x06, 0x0A)
-_LENGTH = {0x01: 3, 0x02: 3, 0x03: 2, 0x04: 6, 0x06: 6, 0x0A: 2}
+SUBFUNCTIONS = (0x01, 0x02, 0x03, 0x04, 0x06, 0x0A, 0x14)
+_LENGTH = {0x01: 3, 0x02: 3, 0x03: 2, 0x04: 6, 0x06: 6, 0x0A: 2, 0x14: 2}
 
 
 def _dtc_and_status(number: int, status: int) -> bytes:
@@ -122,7 +129,28 @@ def read_dtc_information(request: bytes, server: ServerContext) -> bytes:
         return head + dtc_number(frame.dtc).to_bytes(3, "big") + bytes((SNAPSHOT_RECORD,))
     if sub == 0x04:
         return head + _snapshot(request, view)
+    if sub == 0x14:
+        return head + _prefailed(view)
     return head + _extended_data(request, view)
+
+
+def fault_detection_counter(record: DtcRecord, config: DebounceConfig) -> int:
+    """ISO 14229-1's DTCFaultDetectionCounter, -128 ... +127, from the debouncing."""
+    if record.fail_streak:
+        return min(127, round(127 * record.fail_streak / config.pending_after_samples))
+    if record.pass_streak:
+        return -min(128, round(128 * record.pass_streak / config.passed_after_samples))
+    return 0
+
+
+def _prefailed(view: UdsView) -> bytes:
+    out = bytearray()
+    memory = view.memory
+    for dtc in MONITORED_DTCS:
+        counter = fault_detection_counter(memory.record_of(dtc), memory.config)
+        if 0 < counter < 127:
+            out += dtc_number(dtc).to_bytes(3, "big") + bytes((counter,))
+    return bytes(out)
 
 
 def _records(records: list[tuple[int, int]]) -> bytes:
