@@ -186,7 +186,7 @@ def test_live_data_in_one_request(system: System, client: Client) -> None:
     assert values[0x0101] == pytest.approx(live.manifold_temperature_k, abs=0.01)
     assert values[0x0102] == pytest.approx(live.engine_speed_krpm * 1000, abs=0.25)
     assert values[0x0103] == pytest.approx(live.throttle_deg, abs=0.01)
-    step = system.service.pipeline.last_step
+    step = system.service.recorder.last_step
     for i in range(4):
         assert values[0x0110 + i] == pytest.approx(100 * step.residuals[i], abs=0.01)
         assert values[0x0120 + i] == pytest.approx(
