@@ -59,17 +59,27 @@ class Tally:
     requests: int = 0
     positive: int = 0
     unanswered: int = 0
+    unexpected_silence: list[str] = field(default_factory=list)
+    """Unanswered requests that did not ask for suppression (bit 7 of a sub-function)."""
     malformed: list[str] = field(default_factory=list)
     nrcs: Counter[int] = field(default_factory=Counter)
     pending: int = 0
     late: int = 0
     """Answers (or NRC 0x78) that came after P2 = 50 ms."""
     send_timeouts: int = 0
+    stray_answers: int = 0
+    """Answers to an earlier request that arrived after the tester had given up on them."""
     routines_with_access: int = 0
     routines_without_access: list[str] = field(default_factory=list)
     obd_probes: int = 0
     obd_failures: int = 0
     latencies_s: list[float] = field(default_factory=list)
+
+
+def _answers(request: bytes, answer: bytes) -> bool:
+    """``answer`` is a positive or negative answer to ``request``'s service."""
+    sid = request[0]
+    return answer[0] == (sid + 0x40) & 0xFF or answer[:2] == bytes((0x7F, sid))
 
 
 class Tester:
@@ -113,6 +123,10 @@ class Tester:
             if received is None:
                 return None
             answer = bytes(received)
+            if not _answers(request, answer):
+                if tally is not None:  # the late answer to an earlier request
+                    tally.stray_answers += 1
+                continue
             if first and tally is not None and time.perf_counter() - start > P2_S:
                 tally.late += 1
             first = False
@@ -173,6 +187,9 @@ def _check(request: bytes, answer: bytes | None, tally: Tally) -> None:
     tally.requests += 1
     if answer is None:
         tally.unanswered += 1
+        suppressible = request[0] in (0x10, 0x11, 0x27, 0x31, 0x3E)
+        if not (suppressible and len(request) > 1 and request[1] & 0x80):
+            tally.unexpected_silence.append(request.hex())
         return
     sid = request[0]
     if answer[0] == 0x7F:
@@ -268,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     lat = tally.latencies_s
     checks = {
         "answers well formed": not tally.malformed,
+        "no silence but for suppressed positive answers": not tally.unexpected_silence,
         "no protected routine without access": not tally.routines_without_access,
         "lockouts reached (NRC 0x36) and delays kept (0x37)": tally.nrcs[0x36] > 0
         and tally.nrcs[0x37] > 0,
@@ -279,8 +297,10 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         f"{tally.requests} UDS requests in {elapsed:.1f} s: {tally.positive} positive, "
         f"{sum(tally.nrcs.values())} negative ({nrcs}), {tally.unanswered} unanswered "
-        f"(suppressed positive answers), {tally.pending} NRC 0x78, {tally.late} first answers "
-        f"after P2 = 50 ms, {tally.send_timeouts} requests without flow control in 1 s",
+        f"({len(tally.unexpected_silence)} without the suppress bit), {tally.pending} NRC 0x78",
+        f"first answers after P2 = 50 ms: {tally.late}; answers after the tester's "
+        f"{1000 * ANSWER_WAIT_S:.0f} ms: {tally.stray_answers}; requests without flow "
+        f"control in 1 s: {tally.send_timeouts}",
         f"routines run with access: {tally.routines_with_access}; without: "
         f"{len(tally.routines_without_access)}",
         f"OBD probes: {tally.obd_probes}, unanswered or wrong: {tally.obd_failures}",
@@ -292,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(lines))
     for bad in tally.malformed[:10]:
         print("malformed:", bad, file=sys.stderr)
+    for silent in tally.unexpected_silence[:10]:
+        print("unanswered:", silent, file=sys.stderr)
     if not args.no_write:
         OUT.write_text(
             "# UDS fuzz: random, malformed and brute-force requests against the service\n\n"

@@ -486,10 +486,14 @@ class Service:
 
         def restart() -> None:
             # ECUReset softReset, after its answer (the state was saved before it): the
-            # diagnosis starts again as after a gap in the samples.
-            with self.recorder.model_lock:
-                self.diagnosis.reset()
-            log.info("UDS ECU reset: diagnosis restarted from the saved state")
+            # diagnosis starts again as after a gap in the samples. In a thread of its own:
+            # the model lock may be held by a save, and the answer path must not wait for it.
+            def reset_diagnosis() -> None:
+                with self.recorder.model_lock:
+                    self.diagnosis.reset()
+                log.info("UDS ECU reset: diagnosis restarted from the saved state")
+
+            threading.Thread(target=reset_diagnosis, name="uds-reset", daemon=True).start()
 
         return UdsActions(
             clear_diagnostics=self._clear_diagnostics,

@@ -9,7 +9,7 @@ from bench import uds_fuzz_bench
 def test_a_short_fuzz_run_keeps_every_invariant() -> None:
     tally, elapsed, samples = uds_fuzz_bench.run(3000, seed=7)
     assert tally.requests >= 3000 and elapsed > 0
-    assert tally.malformed == []
+    assert tally.malformed == [] and tally.unexpected_silence == []
     assert tally.routines_without_access == []
     assert tally.nrcs[0x36] > 0 and tally.nrcs[0x37] > 0  # brute force locked out
     assert tally.obd_failures == 0 and tally.obd_probes > 0
