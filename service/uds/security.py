@@ -37,6 +37,7 @@ __all__ = [
     "hmac_sha256_key",
 ]
 
+
 @dataclass(frozen=True)
 class SecurityConfig:
     """Validated; ``secret`` None disables security access."""
