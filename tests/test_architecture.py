@@ -31,11 +31,18 @@ SERVICE_LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "service.features",
             "service.obd",
             "service.settings",
+            "service.uds",
         ),
     ),
     (
         "parts",
-        ("service.engine_monitor", "service.pipeline", "service.recorder", "service.state_store"),
+        (
+            "service.engine_monitor",
+            "service.pipeline",
+            "service.recorder",
+            "service.state_store",
+            "service.uds.endpoint",  # the UDS server bound to the state directory
+        ),
     ),
     ("assembly", ("service.assembly",)),
     ("programs", ("service.runtime", "service.replay")),
