@@ -262,7 +262,7 @@ class ServiceSettings(BaseSettings):
         gt=0,
         description="baro_source 'learnt' (and a 'sensor' falling back on the learnt baro): "
         "the monitors wait once the learnt baro has not been updated this long (a road "
-        "climbs about 2 % of p_a in 150 s); none: never",
+        "climbs about 2 percent of p_a in 150 s); none: never",
     )
     ambient_timeout_s: float = Field(
         3.0,
