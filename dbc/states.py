@@ -18,6 +18,21 @@ Table 1 of the paper names the pressure-sensor rows "10 % over, 20 % over, 20 % 
 under" while listing their multiplying factors as 1.2, 1.1, 0.9, 0.8, as for the temperature
 rows. The factors are what the simulation uses, so this table keeps the paper's row order and
 factors and names each row by its factor (docs/engine-model.md records the discrepancy).
+
+Faults *outside* Table 1 (issue 21: untrained, never a classifier state) are
+:class:`UntrainedFamily` / :class:`UntrainedFault`, a separate enumeration so that
+:class:`FaultFamily` (the DBC's ``FaultType`` values, the DTC table, the 17 states) is unchanged:
+
+- ``egr-open``: EGR valve stuck open, the EGR flow as a factor >= 1 of its nominal, 1.0 ... 3.0;
+- ``tps`` / ``tps-gain``: throttle position sensor offset [deg] and gain on the reading only;
+- ``speed-sensor``: engine speed sensor gain on the reading only;
+- ``air-filter``: a clogged air filter, the fractional drop d of the throttle's upstream
+  pressure (p_a (1 - d)), 0 ... 0.5.
+
+:func:`AnyFault` names either kind. Truth codes of the untrained families
+(:attr:`UntrainedFamily.truth_code`, 32-36) lie outside both the DBC's 4-bit ``FaultType``
+(0-15) and the 17 state indices (0-16), so that no mapping of truth to Table 1 can take one for
+a trained state.
 """
 
 from __future__ import annotations
@@ -29,6 +44,10 @@ from dataclasses import dataclass
 __all__ = [
     "FaultFamily",
     "Fault",
+    "UntrainedFamily",
+    "UntrainedFault",
+    "AnyFault",
+    "THROTTLE_TRAVEL_DEG",
     "EngineState",
     "STATES",
     "NO_FAULT",
@@ -87,10 +106,7 @@ class Fault:
             raise ValueError(
                 f"{self.family.value} fault magnitude {self.magnitude!r} outside [{lo}, {hi}]"
             )
-        if not (math.isfinite(self.onset_s) and self.onset_s >= 0.0):
-            raise ValueError(f"fault onset {self.onset_s!r} s must be a finite time >= 0")
-        if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0.0):
-            raise ValueError(f"fault ramp {self.ramp_s!r} s must be a finite time >= 0")
+        _check_times(self.onset_s, self.ramp_s)
 
     @property
     def size_percent(self) -> float:
@@ -108,11 +124,125 @@ class Fault:
 
     def magnitude_at(self, t_s: float) -> float:
         """The magnitude at ``t_s`` once active: ``magnitude``, or on its ramp towards it."""
-        if self.ramp_s <= 0.0 or t_s >= self.onset_s + self.ramp_s:
-            return self.magnitude
-        healthy = self.family.healthy_magnitude
-        progress = max(t_s - self.onset_s, 0.0) / self.ramp_s
-        return healthy + (self.magnitude - healthy) * progress
+        return _ramped(
+            self.family.healthy_magnitude, self.magnitude, self.onset_s, self.ramp_s, t_s
+        )
+
+
+def _check_times(onset_s: float, ramp_s: float) -> None:
+    if not (math.isfinite(onset_s) and onset_s >= 0.0):
+        raise ValueError(f"fault onset {onset_s!r} s must be a finite time >= 0")
+    if not (math.isfinite(ramp_s) and ramp_s >= 0.0):
+        raise ValueError(f"fault ramp {ramp_s!r} s must be a finite time >= 0")
+
+
+def _ramped(healthy: float, magnitude: float, onset_s: float, ramp_s: float, t_s: float) -> float:
+    """``magnitude``, or on the linear ramp from ``healthy`` at the onset towards it."""
+    if ramp_s <= 0.0 or t_s >= onset_s + ramp_s:
+        return magnitude
+    progress = max(t_s - onset_s, 0.0) / ramp_s
+    return healthy + (magnitude - healthy) * progress
+
+
+THROTTLE_TRAVEL_DEG = 90.0
+"""The throttle's travel, closed to wide open: a TPS offset's size in percent is of this."""
+
+
+class UntrainedFamily(enum.StrEnum):
+    """Faults outside Table 1 (issue 21), with the names the command line uses.
+
+    The classifier was never trained on them; the simulator simulates them so that the
+    service's unknown-input handling can be tested. They are not :class:`FaultFamily` members:
+    the DBC's ``FaultType``, the DTC table and the 17 states stay as they are.
+    """
+
+    EGR_OPEN = "egr-open"
+    TPS_OFFSET = "tps"
+    TPS_GAIN = "tps-gain"
+    SPEED_SENSOR = "speed-sensor"
+    AIR_FILTER = "air-filter"
+
+    @property
+    def is_sensor(self) -> bool:
+        """Acts on a measurement only (the engine's physics is untouched)."""
+        return self.value in ("tps", "tps-gain", "speed-sensor")
+
+    @property
+    def is_gain(self) -> bool:
+        """A multiplying factor (healthy 1.0); the others are 0.0 when healthy."""
+        return self.value in ("egr-open", "tps-gain", "speed-sensor")
+
+    @property
+    def healthy_magnitude(self) -> float:
+        return 1.0 if self.is_gain else 0.0
+
+    @property
+    def valid_range(self) -> tuple[float, float]:
+        """Physically meaningful magnitudes (inclusive)."""
+        return _UNTRAINED_RANGES[self]
+
+    @property
+    def truth_code(self) -> int:
+        """Its code in ``FrameTraces.fault_family`` / ``BatchSimulation.fault_truth``: 32-36,
+        outside the DBC's ``FaultType`` (0-15) and the state indices (0-16)."""
+        return 32 + list(UntrainedFamily).index(self)
+
+
+_UNTRAINED_RANGES: dict[UntrainedFamily, tuple[float, float]] = {
+    UntrainedFamily.EGR_OPEN: (1.0, 3.0),
+    UntrainedFamily.TPS_OFFSET: (-20.0, 20.0),
+    UntrainedFamily.TPS_GAIN: (0.1, 3.0),
+    UntrainedFamily.SPEED_SENSOR: (0.1, 3.0),
+    UntrainedFamily.AIR_FILTER: (0.0, 0.5),
+}
+
+
+@dataclass(frozen=True)
+class UntrainedFault:
+    """A fault outside Table 1, like :class:`Fault`: a magnitude of its family from
+    ``onset_s`` on, reached over ``ramp_s`` (from the healthy magnitude) when that is > 0.
+
+    Magnitudes: ``egr-open`` the EGR flow's factor on its nominal (>= 1); ``tps`` the offset
+    [deg] added to the throttle reading; ``tps-gain`` / ``speed-sensor`` the factor on the
+    throttle / speed reading; ``air-filter`` the fractional drop d of the throttle's upstream
+    pressure.
+    """
+
+    family: UntrainedFamily
+    magnitude: float
+    onset_s: float = 0.0
+    ramp_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        lo, hi = self.family.valid_range
+        if not (math.isfinite(self.magnitude) and lo <= self.magnitude <= hi):
+            raise ValueError(
+                f"{self.family.value} fault magnitude {self.magnitude!r} outside [{lo}, {hi}]"
+            )
+        _check_times(self.onset_s, self.ramp_s)
+
+    @property
+    def size_percent(self) -> float:
+        """The size as one signed percentage: factors ``(factor - 1) * 100``, the air filter
+        ``d * 100``, the TPS offset in percent of the throttle's 90 deg travel."""
+        if self.family.is_gain:
+            return (self.magnitude - 1.0) * 100.0
+        if self.family is UntrainedFamily.TPS_OFFSET:
+            return self.magnitude / THROTTLE_TRAVEL_DEG * 100.0
+        return self.magnitude * 100.0
+
+    def active(self, t_s: float) -> bool:
+        return t_s >= self.onset_s
+
+    def magnitude_at(self, t_s: float) -> float:
+        """The magnitude at ``t_s`` once active: ``magnitude``, or on its ramp towards it."""
+        return _ramped(
+            self.family.healthy_magnitude, self.magnitude, self.onset_s, self.ramp_s, t_s
+        )
+
+
+AnyFault = Fault | UntrainedFault
+"""A fault of Table 1's families or one outside Table 1."""
 
 
 @dataclass(frozen=True)

@@ -30,10 +30,11 @@ from functools import lru_cache
 import numpy as np
 
 from dbc import throttle
-from dbc.states import Fault, FaultFamily
+from dbc.states import THROTTLE_TRAVEL_DEG, AnyFault, FaultFamily, UntrainedFamily
 from simulator import model
 from simulator.batch_noise import BatchNoise
 from simulator.fault_arrays import FaultArray
+from simulator.faults import check_faults
 from simulator.modes import NOMINAL_THROTTLE_DEG, Ambient, Constant, OperatingMode, PidGains
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.profile_arrays import ProfileArray, rows
@@ -44,6 +45,8 @@ __all__ = [
     "BatchSimulation",
     "FAMILY_CODES",
     "FAMILIES",
+    "UNTRAINED_FAMILIES",
+    "ALL_FAMILIES",
     "order_by_inputs",
 ]
 
@@ -53,7 +56,11 @@ _FUEL_HISTORY_S = 1.0
 _COMPONENT = (FaultFamily.LEAK, FaultFamily.EGR)
 _SENSOR = (FaultFamily.TEMP_SENSOR, FaultFamily.PRESSURE_SENSOR)
 FAMILIES = (*_COMPONENT, *_SENSOR)
-"""The fault families a batch simulates, in the order of :meth:`BatchSimulation.fault_rows`."""
+"""The fault families of Table 1, in the order of :meth:`BatchSimulation.fault_rows`."""
+UNTRAINED_FAMILIES = tuple(UntrainedFamily)
+"""The families outside Table 1 (issue 21), simulated as well; codes ``truth_code`` (32-36)."""
+ALL_FAMILIES: tuple[FaultFamily | UntrainedFamily, ...] = (*FAMILIES, *UNTRAINED_FAMILIES)
+"""Every family a batch simulates, in the order of :meth:`BatchSimulation.all_fault_rows`."""
 
 FAMILY_CODES: dict[FaultFamily, int] = {
     FaultFamily.NONE: 0,
@@ -74,7 +81,7 @@ class EngineRun:
     mode: OperatingMode = field(
         default_factory=lambda: OperatingMode(throttle=Constant(value=NOMINAL_THROTTLE_DEG))
     )
-    faults: tuple[Fault, ...] = ()
+    faults: tuple[AnyFault, ...] = ()
     noise_fraction: float = 0.0
     seed: int | None = None
     ambient: Ambient = field(default_factory=Ambient)
@@ -83,6 +90,7 @@ class EngineRun:
         if not (math.isfinite(self.noise_fraction) and 0.0 <= self.noise_fraction <= 0.5):
             raise ValueError(f"noise fraction {self.noise_fraction!r} must be in [0, 0.5]")
         object.__setattr__(self, "faults", tuple(self.faults))
+        check_faults(self.faults)
 
 
 # --- initial conditions (scalar model, cached: a batch often repeats them) ----------------------
@@ -98,11 +106,15 @@ def _start(
     load_factor: float,
     ambient_pressure_bar: float,
     ambient_temperature_k: float,
+    egr_open_factor: float = 1.0,
+    air_filter_drop: float = 0.0,
 ) -> tuple[float, float, float, float, float]:
     """(p, T, n, throttle, fuel) of the starting steady state, as EngineSimulation starts."""
     conditions = {
         "leak_fraction": leak_fraction,
         "egr_closed_fraction": egr_closed_fraction,
+        "egr_open_factor": egr_open_factor,
+        "air_filter_drop": air_filter_drop,
         "load_factor": load_factor,
         "ambient_pressure_bar": ambient_pressure_bar,
         "ambient_temperature_k": ambient_temperature_k,
@@ -157,14 +169,20 @@ class BatchSimulation:
             self._temperatures.start_values().copy(),
         )
         self._constants([r.params for r in self.runs], *self._ambient_start)
-        by_family: dict[FaultFamily, list[list[Fault]]] = {
-            family: [[] for _ in range(n)] for family in FAMILIES
+        by_family: dict[FaultFamily | UntrainedFamily, list[list[AnyFault]]] = {
+            family: [[] for _ in range(n)] for family in ALL_FAMILIES
         }
         for j, run in enumerate(self.runs):
             for fault in run.faults:
                 if fault.family in by_family:
                     by_family[fault.family][j].append(fault)
         self._families = {family: FaultArray(family, f) for family, f in by_family.items()}
+        self._filter = self._families[UntrainedFamily.AIR_FILTER]
+        self._tps = (
+            self._families[UntrainedFamily.TPS_GAIN],
+            self._families[UntrainedFamily.TPS_OFFSET],
+        )
+        self._speed_sensor = self._families[UntrainedFamily.SPEED_SENSOR]
         modes = [r.mode for r in self.runs]
         self._loads = ProfileArray([m.load for m in modes])
         closed = [k for k, m in enumerate(modes) if m.closed_loop]
@@ -278,6 +296,8 @@ class BatchSimulation:
     def _start_values(self, modes: Sequence[OperatingMode]) -> np.ndarray:
         leak0, _ = self._families[FaultFamily.LEAK].at(0.0)
         egr0, _ = self._families[FaultFamily.EGR].at(0.0)
+        open0, _ = self._families[UntrainedFamily.EGR_OPEN].at(0.0)
+        filter0, _ = self._filter.at(0.0)
         loads0 = self._loads.start_values()
         rows = []
         for k, (run, mode) in enumerate(zip(self.runs, modes, strict=True)):
@@ -293,6 +313,8 @@ class BatchSimulation:
                     float(loads0[k]),
                     float(self._ambient_start[0][k]),
                     float(self._ambient_start[1][k]),
+                    float(open0[k]),
+                    float(filter0[k]),
                 )
             )
         return np.array(rows)
@@ -352,10 +374,15 @@ class BatchSimulation:
         stage = self._stage
         leak, _ = self._families[FaultFamily.LEAK].at(t)
         closed, _ = self._families[FaultFamily.EGR].at(t)
+        opened, _ = self._families[UntrainedFamily.EGR_OPEN].at(t)
         if self._ambient_varies:
             stage.set_ambient(self._pressures.at(t), self._temperatures.at(t))
-        if leak is not stage.leak or closed is not stage.egr_closed:
-            stage.set_faults(leak, closed)
+        if leak is not stage.leak or closed is not stage.egr_closed or opened is not stage.egr_open:
+            stage.set_faults(leak, closed, opened)
+        if self._filter.present:
+            drop, _ = self._filter.at(t)
+            if self._ambient_varies or drop is not stage.filter_drop:
+                stage.set_upstream(drop)
         self._throttle_now(t, h)
         stage.set_throttle(self._throttle)
         stage.set_load(self._loads.at(t))
@@ -432,33 +459,66 @@ class BatchSimulation:
         return fuel
 
     # --- sensors -----------------------------------------------------------------------------
-    def magnitudes(self) -> dict[FaultFamily, np.ndarray]:
+    def magnitudes(self) -> dict[FaultFamily | UntrainedFamily, np.ndarray]:
         """Every family's magnitude for every engine now (healthy where no fault)."""
         t = self.t_s
         return {family: self._families[family].at(t)[0].copy() for family in self._families}
 
     def fault_rows(self) -> list[np.ndarray]:
-        """Every family's magnitude for every engine now, in :data:`FAMILIES`' order: shared
-        arrays, not to be written to, and the same objects while no fault changes (an
+        """Every Table 1 family's magnitude for every engine now, in :data:`FAMILIES`' order:
+        shared arrays, not to be written to, and the same objects while no fault changes (an
         onset or a ramp under way gives new ones)."""
         t = self.t_s
         return [self._families[family].at(t)[0] for family in FAMILIES]
 
+    def all_fault_rows(self) -> list[np.ndarray]:
+        """:meth:`fault_rows` of every family, in :data:`ALL_FAMILIES`' order."""
+        t = self.t_s
+        return [self._families[family].at(t)[0] for family in ALL_FAMILIES]
+
     def fault_truth(self) -> tuple[np.ndarray, np.ndarray]:
         """(family code, size in percent) of every engine now: the latest-onset active fault
-        that is not healthy at this instant (code 0 and size 0 when none)."""
+        that is not healthy at this instant (code 0 and size 0 when none; among equal onsets
+        the later family of :data:`ALL_FAMILIES`). Table 1's families have the DBC's
+        ``FaultType`` codes (:data:`FAMILY_CODES`), those outside it their ``truth_code``
+        (32-36) and ``UntrainedFault.size_percent``. Every fault present, when several are:
+        :meth:`fault_mask`."""
         t = self.t_s
         code = np.zeros(self.size, dtype=np.int8)
         size = np.zeros(self.size)
         latest = np.full(self.size, -np.inf)
         for family, array in self._families.items():
+            if not array.present:
+                continue
             magnitude, onset = array.at(t)
             faulty = (magnitude != array.healthy) & (onset >= latest)
-            code = np.where(faulty, FAMILY_CODES[family], code)
-            percent = (magnitude - 1.0) * 100.0 if family.is_sensor else magnitude * 100.0
+            if isinstance(family, UntrainedFamily):
+                number = family.truth_code
+                if family.is_gain:
+                    percent = (magnitude - 1.0) * 100.0
+                elif family is UntrainedFamily.TPS_OFFSET:
+                    percent = magnitude / THROTTLE_TRAVEL_DEG * 100.0
+                else:
+                    percent = magnitude * 100.0
+            else:
+                number = FAMILY_CODES[family]
+                percent = (magnitude - 1.0) * 100.0 if family.is_sensor else magnitude * 100.0
+            code = np.where(faulty, number, code)
             size = np.where(faulty, percent, size)
             latest = np.where(faulty, onset, latest)
         return code, size
+
+    def fault_mask(self) -> np.ndarray:
+        """(N,) int16: bit i set when family ``ALL_FAMILIES[i]`` is active and not healthy now,
+        every fault of a combination (:meth:`fault_truth` names one)."""
+        t = self.t_s
+        mask = np.zeros(self.size, dtype=np.int16)
+        for bit, family in enumerate(ALL_FAMILIES):
+            array = self._families[family]
+            if array.present:
+                magnitude, _ = array.at(t)
+                mask |= np.where(magnitude != array.healthy, 1 << bit, 0).astype(np.int16)
+        return mask
 
     def true_values(self) -> np.ndarray:
         """(N, 4) in Measurement's column order: the physics now, no sensor fault, no noise."""
@@ -494,10 +554,19 @@ class BatchSimulation:
         pressure, _ = self._families[FaultFamily.PRESSURE_SENSOR].at(t)
         temperature, _ = self._families[FaultFamily.TEMP_SENSOR].at(t)
         values = np.empty((self.size, 4)) if out is None else out
-        values[:, 0] = self._throttle
+        gain, offset = self._tps
+        if gain.present or offset.present:
+            # the TPS reads g theta + o (EngineSimulation.measure)
+            np.multiply(self._throttle, gain.at(t)[0], out=values[:, 0])
+            values[:, 0] += offset.at(t)[0]
+        else:
+            values[:, 0] = self._throttle
         np.multiply(self._y[0], pressure, out=values[:, 1])
         np.multiply(self._y[1], temperature, out=values[:, 2])
-        values[:, 3] = self._y[2]
+        if self._speed_sensor.present:
+            np.multiply(self._y[2], self._speed_sensor.at(t)[0], out=values[:, 3])
+        else:
+            values[:, 3] = self._y[2]
         if self._noise.noisy and noise:
             values += self._noise.next()
         return values
@@ -542,6 +611,8 @@ class _Stage:
         # per step
         self.leak: np.ndarray | None = None
         self.egr_closed: np.ndarray | None = None
+        self.egr_open: np.ndarray | None = None
+        self.filter_drop: np.ndarray | None = None
         self.throttle_coef = np.empty(n)
         self.cubic = np.empty(n)
         self.fuel_power = np.empty(n)
@@ -562,10 +633,21 @@ class _Stage:
         if self.egr_closed is not None:
             self.enthalpy_coef = s._t_ambient + self._egr_now * s._t_egr
 
-    def set_faults(self, leak: np.ndarray, egr_closed: np.ndarray) -> None:
+    def set_upstream(self, drop: np.ndarray) -> None:
+        """A clogged air filter: the throttle's upstream pressure p_a (1 - d) into its c_t and
+        pressure ratio (model.throttle_upstream_bar); eq. 3's pumping loss keeps p_a."""
         s = self.sim
-        self.leak, self.egr_closed = leak, egr_closed
-        ratio = self._egr_now = s._egr_ratio * (1.0 - egr_closed)
+        self.filter_drop = drop
+        upstream = s._pa * (1.0 - drop)
+        s._inv_pa = 1.0 / upstream
+        s._throttle_k = s._throttle_flow_coefficient * upstream / np.sqrt(s._t_ambient)
+        self._throttle_k = s._throttle_k * _BETA2_SCALE
+
+    def set_faults(self, leak: np.ndarray, egr_closed: np.ndarray, egr_open: np.ndarray) -> None:
+        s = self.sim
+        self.leak, self.egr_closed, self.egr_open = leak, egr_closed, egr_open
+        # (1 - closed) times the stuck-open factor (1.0 unless the valve is stuck open)
+        ratio = self._egr_now = s._egr_ratio * (1.0 - egr_closed) * egr_open
         inflow_coef = 1.0 + ratio
         self.enthalpy_coef = s._t_ambient + ratio * s._t_egr
         self.leak_coef = leak * inflow_coef

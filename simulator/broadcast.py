@@ -26,18 +26,20 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import can
 import cantools
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
-from dbc.states import Fault
+from dbc.states import AnyFault, Fault, UntrainedFault
 from infra.reopening_bus import BusLostError
 
 if TYPE_CHECKING:
     from simulator.simulation import EngineSimulation, Measurement
+
+_F = TypeVar("_F", Fault, UntrainedFault)
 
 __all__ = [
     "ENGINE_NODE",
@@ -59,7 +61,7 @@ ENGINE_NODE = "ENGINE"
 """The DBC node whose frames the simulator sends."""
 
 
-def describe_fault(fault: Fault) -> str:
+def describe_fault(fault: AnyFault) -> str:
     """``leak 0.1 (+10.0 %) from t=20.000 s`` (``, reached over 600 s`` if it grows)."""
     text = (
         f"{fault.family.value} {fault.magnitude:g} ({fault.size_percent:+.1f} %) "
@@ -257,7 +259,7 @@ class SensorBroadcaster:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._next_tick_ms = self.schedule.first_tick_at_or_after(simulation.t_s * 1000.0)
-        self._announced: set[Fault] = set()
+        self._announced: set[AnyFault] = set()
         self.frames_sent = 0
         self.send_errors = 0
         self.max_lag_s = 0.0
@@ -370,7 +372,7 @@ class SensorBroadcaster:
 
     # -- faults -----------------------------------------------------------------------------
 
-    def inject_fault(self, fault: Fault) -> Fault:
+    def inject_fault(self, fault: _F) -> _F:
         """Add ``fault`` to the running simulation; an onset already past means now.
 
         "Now" is the next tick, the first whose frames are not sent yet, so that the first

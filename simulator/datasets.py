@@ -492,8 +492,11 @@ def size_class(state: EngineState) -> tuple[float, float]:
     0.85-0.93)."""
     healthy = state.family.healthy_magnitude
     family = sorted(
-        (s.magnitude for s in STATES if s.family is state.family
-         and (s.magnitude > healthy) == (state.magnitude > healthy)),
+        (
+            s.magnitude
+            for s in STATES
+            if s.family is state.family and (s.magnitude > healthy) == (state.magnitude > healthy)
+        ),
         key=lambda m: abs(m - healthy),
     )
     k = family.index(state.magnitude)

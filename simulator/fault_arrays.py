@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from dbc.states import Fault, FaultFamily
+from dbc.states import AnyFault, FaultFamily, UntrainedFamily
 
 __all__ = ["FaultArray"]
 
@@ -20,7 +20,9 @@ __all__ = ["FaultArray"]
 class FaultArray:
     """The faults of one family for N engines: (N, K) onsets, sizes and ramps, by onset."""
 
-    def __init__(self, family: FaultFamily, per_engine: Sequence[Sequence[Fault]]) -> None:
+    def __init__(
+        self, family: FaultFamily | UntrainedFamily, per_engine: Sequence[Sequence[AnyFault]]
+    ) -> None:
         self.family = family
         self.healthy = family.healthy_magnitude
         count = max((len(f) for f in per_engine), default=0)

@@ -14,14 +14,21 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import shared_memory
 
 import numpy as np
 
-from dbc.states import FaultFamily
+from dbc.states import FaultFamily, UntrainedFamily, UntrainedFault
 from simulator import processes
-from simulator.batch import FAMILIES, BatchSimulation, EngineRun, order_by_inputs
+from simulator.batch import (
+    ALL_FAMILIES,
+    FAMILIES,
+    UNTRAINED_FAMILIES,
+    BatchSimulation,
+    EngineRun,
+    order_by_inputs,
+)
 from simulator.simulation import DEFAULT_STEP_S, Measurement
 
 __all__ = ["FrameTraces", "simulate_frames"]
@@ -42,6 +49,12 @@ class FrameTraces:
     is the time base of ``fault_family`` (codes of :data:`FAMILY_CODES`),
     ``fault_size_percent`` and, when asked for, ``magnitudes`` (per family), all (N, ticks);
     ``true_values`` (N, ticks, 4) and ``true_ambient`` (N, ticks, 2: p_a, T_a) when asked for.
+
+    Faults outside Table 1 (issue 21) are truthful too: ``fault_family`` carries their
+    ``UntrainedFamily.truth_code`` (32-36, never a ``FaultType`` nor a state index) when one is
+    the latest-onset fault, ``fault_mask`` (N, ticks; bit i: ``ALL_FAMILIES[i]`` present) has
+    every fault of a combination, and ``untrained_magnitudes`` their magnitudes (with
+    ``fault_magnitudes``, when a run has one).
     """
 
     runs: tuple[EngineRun, ...]
@@ -54,6 +67,8 @@ class FrameTraces:
     cycles_ms: dict[str, int]
     true_values: np.ndarray | None = None
     true_ambient: np.ndarray | None = None
+    fault_mask: np.ndarray | None = None
+    untrained_magnitudes: dict[UntrainedFamily, np.ndarray] = field(default_factory=dict)
 
     def engine(self, k: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Engine k's signals: column -> (frame times, values)."""
@@ -105,10 +120,12 @@ def simulate_frames(
         *Measurement.COLUMNS,
         *(c for c in Measurement.AMBIENT_COLUMNS if c in cycles_ms),
     )
+    untrained = any(isinstance(f, UntrainedFault) for run in runs for f in run.faults)
     layout = _TraceLayout(
         ticks_ms=ticks_ms,
         due={c: ticks_ms % cycles_ms[c] == 0 for c in columns},
         fault_magnitudes=fault_magnitudes,
+        untrained=untrained,
         true_values=true_values,
         step_s=step_s,
     )
@@ -134,6 +151,12 @@ def simulate_frames(
         cycles_ms=dict(cycles_ms),
         true_values=arrays.get("truth"),
         true_ambient=arrays.get("truth:ambient"),
+        fault_mask=arrays["mask"],
+        untrained_magnitudes={
+            f: arrays[f"magnitude:{f.value}"]
+            for f in UNTRAINED_FAMILIES
+            if fault_magnitudes and untrained
+        },
     )
 
 
@@ -147,6 +170,7 @@ class _TraceLayout:
     fault_magnitudes: bool
     true_values: bool
     step_s: float
+    untrained: bool = False
 
     def shapes(self, n: int) -> dict[str, tuple[tuple[int, ...], type]]:
         count = self.ticks_ms.size
@@ -155,13 +179,20 @@ class _TraceLayout:
         }
         shapes["family"] = ((n, count), np.int8)
         shapes["size"] = ((n, count), np.float64)
+        shapes["mask"] = ((n, count), np.int16)
         if self.fault_magnitudes:
-            for f in FAMILIES:
+            for f in self.families:
                 shapes[f"magnitude:{f.value}"] = ((n, count), np.float64)
         if self.true_values:
             shapes["truth"] = ((n, count, 4), np.float64)
             shapes["truth:ambient"] = ((n, count, 2), np.float64)
         return shapes
+
+    @property
+    def families(self) -> tuple[FaultFamily | UntrainedFamily, ...]:
+        """The families whose magnitudes are kept: Table 1's, and the others when a run has
+        one."""
+        return ALL_FAMILIES if self.untrained else FAMILIES
 
     @property
     def ambient(self) -> tuple[str, ...]:
@@ -204,7 +235,8 @@ def _fill_chunk(
     ambient = np.empty((count, sim.size, 2)) if layout.ambient else None
     codes = np.empty((count, sim.size), dtype=np.int8)
     sizes = np.empty((count, sim.size))
-    by_family = {f: np.empty((count, sim.size)) for f in FAMILIES if layout.fault_magnitudes}
+    masks = np.empty((count, sim.size), dtype=np.int16)
+    by_family = {f: np.empty((count, sim.size)) for f in layout.families if layout.fault_magnitudes}
     physics = np.empty((count, sim.size, 4)) if layout.true_values else None
     physics_ambient = np.empty((count, sim.size, 2)) if layout.true_values else None
     previous: list[np.ndarray] = []
@@ -213,15 +245,16 @@ def _fill_chunk(
         sim.measure(measured[i], noise=False)
         if ambient is not None:
             sim.measure_ambient(ambient[i], noise=False)
-        now = sim.fault_rows()
+        now = sim.all_fault_rows()
         if i and all(a is b for a, b in zip(now, previous, strict=True)):
             # piecewise constant between onsets (ramps recompute): as the last tick
-            codes[i], sizes[i] = codes[i - 1], sizes[i - 1]
+            codes[i], sizes[i], masks[i] = codes[i - 1], sizes[i - 1], masks[i - 1]
             for f in by_family:
                 by_family[f][i] = by_family[f][i - 1]
         else:
             codes[i], sizes[i] = sim.fault_truth()
-            for f, m in zip(FAMILIES, now, strict=True):
+            masks[i] = sim.fault_mask()
+            for f, m in zip(ALL_FAMILIES, now, strict=True):
                 if f in by_family:
                     by_family[f][i] = m
         previous = now
@@ -242,6 +275,7 @@ def _fill_chunk(
                 out[f"values:{c}"][members] = ambient[layout.due[c], :, j].T
     out["family"][members] = codes.T
     out["size"][members] = sizes.T
+    out["mask"][members] = masks.T
     for f in by_family:
         out[f"magnitude:{f.value}"][members] = by_family[f].T
     if physics is not None and physics_ambient is not None:

@@ -15,6 +15,13 @@ profile). They enter the throttle flow of eq. 1 (p_a / sqrt(T_a) and the pressur
 p_i / p_a), the enthalpy the fresh air brings in eq. 1-2 (m_at T_a, hence the mixing
 temperature), the pumping loss of eq. 3 ((p_a - p_i) V_d) and the steady-state solver (p_i
 below p_a). Given as the engine's own values, every result is bit for bit what it is without.
+
+Two faults outside Table 1 act here too (issue 21; docs/engine-model.md has the table of which
+fault enters which equation): ``egr_open_factor`` (the EGR valve stuck open, its flow that
+factor >= 1 of the nominal: eq. 1-2, the mixing temperature and the fuel's fresh-air share) and
+``air_filter_drop`` (a clogged air filter: the throttle's upstream pressure is p_a (1 - d), in
+both the p_a / sqrt(T_a) density and the pressure ratio of the throttle flow; the pumping loss
+keeps the exhaust at p_a). At their healthy values (1.0, 0.0) the arithmetic is unchanged.
 """
 
 from __future__ import annotations
@@ -48,6 +55,7 @@ __all__ = [
     "torque_delay_s",
     "mixing_temperature_k",
     "ambient_or_engine",
+    "throttle_upstream_bar",
     "flows",
     "derivatives",
     "steady_state",
@@ -107,6 +115,18 @@ def ambient_or_engine(
     )
 
 
+def throttle_upstream_bar(ambient_pressure_bar: float, air_filter_drop: float) -> float:
+    """The pressure before the throttle plate: p_a, or p_a (1 - d) behind a clogged filter.
+
+    A fixed fractional drop d (the filter's loss at the operating point it is sized at); a
+    real filter's loss grows with the square of the flow, which this form leaves out
+    (docs/engine-model.md).
+    """
+    if air_filter_drop == 0.0:
+        return ambient_pressure_bar
+    return ambient_pressure_bar * (1.0 - air_filter_drop)
+
+
 def throttle_flow_kg_s(
     params: EngineParameters,
     throttle_deg: float,
@@ -158,10 +178,14 @@ def healthy_egr_ratio(params: EngineParameters) -> float:
 
 
 def egr_flow_kg_s(
-    params: EngineParameters, throttle_kg_s: float, egr_closed_fraction: float = 0.0
+    params: EngineParameters,
+    throttle_kg_s: float,
+    egr_closed_fraction: float = 0.0,
+    egr_open_factor: float = 1.0,
 ) -> float:
-    """EGR flow (Sec. 2.2.1/2.2.3): 1/6 of the inflow, times (1 - fraction closed) when stuck."""
-    return throttle_kg_s * healthy_egr_ratio(params) * (1.0 - egr_closed_fraction)
+    """EGR flow (Sec. 2.2.1/2.2.3): 1/6 of the inflow, times (1 - fraction closed) when stuck
+    closed, times the factor (>= 1) when stuck open (issue 21)."""
+    return throttle_kg_s * healthy_egr_ratio(params) * (1.0 - egr_closed_fraction) * egr_open_factor
 
 
 def leak_flow_kg_s(inflow_kg_s: float, leak_fraction: float = 0.0) -> float:
@@ -227,6 +251,7 @@ def mixing_temperature_k(
     egr_closed_fraction: float = 0.0,
     *,
     ambient_temperature_k: float | None = None,
+    egr_open_factor: float = 1.0,
 ) -> float:
     """Steady T_i: the inflows' mixing temperature (what eq. 1-2 give at equilibrium).
 
@@ -234,7 +259,7 @@ def mixing_temperature_k(
     at T_EGR: (T_a + e T_EGR) / (1 + e) with e the EGR per air.
     """
     ta = params.ambient_temperature_k if ambient_temperature_k is None else ambient_temperature_k
-    egr = healthy_egr_ratio(params) * (1.0 - egr_closed_fraction)
+    egr = healthy_egr_ratio(params) * (1.0 - egr_closed_fraction) * egr_open_factor
     return (ta + egr * params.egr_temperature_k) / (1.0 + egr)
 
 
@@ -247,20 +272,26 @@ def flows(
     egr_closed_fraction: float = 0.0,
     ambient_pressure_bar: float | None = None,
     ambient_temperature_k: float | None = None,
+    egr_open_factor: float = 1.0,
+    air_filter_drop: float = 0.0,
 ) -> Flows:
     """The manifold's mass flows at ``state`` (at the ambient given, else the engine's).
 
     The fresh-air fraction of the gas the ports take in is taken quasi-statically as that of
     the inflow (the manifold's mixing is much faster than the speed dynamics).
     """
+    upstream = ambient_pressure_bar
+    if air_filter_drop != 0.0:
+        pa, _ = ambient_or_engine(params, ambient_pressure_bar, None)
+        upstream = throttle_upstream_bar(pa, air_filter_drop)
     m_at = throttle_flow_kg_s(
         params,
         throttle_deg,
         state.manifold_pressure_bar,
-        ambient_pressure_bar=ambient_pressure_bar,
+        ambient_pressure_bar=upstream,
         ambient_temperature_k=ambient_temperature_k,
     )
-    m_egr = egr_flow_kg_s(params, m_at, egr_closed_fraction)
+    m_egr = egr_flow_kg_s(params, m_at, egr_closed_fraction, egr_open_factor)
     inflow = m_at + m_egr
     return Flows(
         throttle_kg_s=m_at,
@@ -287,6 +318,8 @@ def derivatives(
     delayed_fuel_kg_s: float | None = None,
     ambient_pressure_bar: float | None = None,
     ambient_temperature_k: float | None = None,
+    egr_open_factor: float = 1.0,
+    air_filter_drop: float = 0.0,
 ) -> Derivatives:
     """dp_i/dt (eq. 1, with the leak of eq. 4), dT_i/dt (eq. 2), dn/dt (eq. 3).
 
@@ -303,6 +336,8 @@ def derivatives(
         egr_closed_fraction=egr_closed_fraction,
         ambient_pressure_bar=pa,
         ambient_temperature_k=t_a,
+        egr_open_factor=egr_open_factor,
+        air_filter_drop=air_filter_drop,
     )
     p = state.manifold_pressure_bar
     temp = state.manifold_temperature_k
@@ -348,22 +383,25 @@ def _steady_pressure(
     egr_closed_fraction: float,
     ambient_pressure_bar: float,
     ambient_temperature_k: float,
+    egr_open_factor: float = 1.0,
+    air_filter_drop: float = 0.0,
 ) -> float:
     """p_i at which throttle + EGR in = port + leak out (mass balance), for given T_i and n
-    (the root lies below the ambient pressure)."""
-    inflow_per_air = 1.0 + healthy_egr_ratio(params) * (1.0 - egr_closed_fraction)
+    (the root lies below the throttle's upstream pressure)."""
+    inflow_per_air = 1.0 + healthy_egr_ratio(params) * (1.0 - egr_closed_fraction) * egr_open_factor
+    upstream = throttle_upstream_bar(ambient_pressure_bar, air_filter_drop)
 
     def imbalance(p: float) -> float:
         m_at = throttle_flow_kg_s(
             params,
             throttle_deg,
             p,
-            ambient_pressure_bar=ambient_pressure_bar,
+            ambient_pressure_bar=upstream,
             ambient_temperature_k=ambient_temperature_k,
         )
         return m_at * inflow_per_air * (1.0 - leak_fraction) - port_flow_kg_s(params, p, temp, n)
 
-    top = ambient_pressure_bar
+    top = upstream
     bottom = params.port_flow_offset_bar / params.port_flow_slope
     return float(brentq(imbalance, bottom, top, xtol=1e-12))
 
@@ -377,6 +415,8 @@ def steady_state(
     load_factor: float = 1.0,
     ambient_pressure_bar: float | None = None,
     ambient_temperature_k: float | None = None,
+    egr_open_factor: float = 1.0,
+    air_filter_drop: float = 0.0,
 ) -> SteadyState:
     """The equilibrium of eq. 1-3 at a throttle angle (the torque delay does not matter there),
     at the ambient given (else the engine's).
@@ -385,12 +425,28 @@ def steady_state(
     speed is the root of the power balance of eq. 3 (nested Brent searches).
     """
     pa, ta = ambient_or_engine(params, ambient_pressure_bar, ambient_temperature_k)
-    ambient = {"ambient_pressure_bar": pa, "ambient_temperature_k": ta}
-    temp = mixing_temperature_k(params, egr_closed_fraction, ambient_temperature_k=ta)
+    ambient = {
+        "ambient_pressure_bar": pa,
+        "ambient_temperature_k": ta,
+        "egr_open_factor": egr_open_factor,
+        "air_filter_drop": air_filter_drop,
+    }
+    temp = mixing_temperature_k(
+        params, egr_closed_fraction, ambient_temperature_k=ta, egr_open_factor=egr_open_factor
+    )
 
     def state_at(n: float) -> AirPathState:
         p = _steady_pressure(
-            params, throttle_deg, temp, n, leak_fraction, egr_closed_fraction, pa, ta
+            params,
+            throttle_deg,
+            temp,
+            n,
+            leak_fraction,
+            egr_closed_fraction,
+            pa,
+            ta,
+            egr_open_factor,
+            air_filter_drop,
         )
         return AirPathState(p, temp, n)
 
@@ -438,6 +494,8 @@ def steady_throttle_for_speed(
     throttle_range_deg: tuple[float, float] = (5.0, 85.0),
     ambient_pressure_bar: float | None = None,
     ambient_temperature_k: float | None = None,
+    egr_open_factor: float = 1.0,
+    air_filter_drop: float = 0.0,
 ) -> SteadyState:
     """The steady state whose speed is ``engine_speed_krpm`` (the PID's equilibrium), at the
     ambient given (else the engine's)."""
@@ -455,6 +513,8 @@ def steady_throttle_for_speed(
                 egr_closed_fraction=egr_closed_fraction,
                 load_factor=load_factor,
                 **ambient,
+                egr_open_factor=egr_open_factor,
+                air_filter_drop=air_filter_drop,
             )
         except ValueError:  # no equilibrium: the engine stalls at this throttle
             return -engine_speed_krpm
@@ -475,4 +535,6 @@ def steady_throttle_for_speed(
         egr_closed_fraction=egr_closed_fraction,
         load_factor=load_factor,
         **ambient,
+        egr_open_factor=egr_open_factor,
+        air_filter_drop=air_filter_drop,
     )

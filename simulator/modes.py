@@ -50,8 +50,8 @@ from pydantic import (
     model_validator,
 )
 
-from dbc.states import Fault
-from simulator.faults import parse_fault
+from dbc.states import AnyFault
+from simulator.faults import check_faults, parse_any_fault
 from simulator.params import AGED_DEFAULT, DEFAULT_PARAMETERS, EngineParameters
 
 __all__ = [
@@ -527,12 +527,11 @@ class Scenario(BaseModel):
     @field_validator("faults")
     @classmethod
     def _faults_parse(cls, value: tuple[str, ...]) -> tuple[str, ...]:
-        for text in value:
-            parse_fault(text)
+        check_faults([parse_any_fault(text) for text in value])
         return value
 
-    def fault_list(self) -> list[Fault]:
-        return [parse_fault(text) for text in self.faults]
+    def fault_list(self) -> list[AnyFault]:
+        return [parse_any_fault(text) for text in self.faults]
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -11,7 +11,7 @@ import math
 from collections.abc import Callable
 from typing import TypeVar
 
-from simulator.faults import parse_fault
+from simulator.faults import parse_any_fault
 from simulator.modes import parse_ambient_pressure, parse_ambient_temperature, parse_mode
 
 __all__ = [
@@ -91,7 +91,7 @@ def aged(text: str) -> float:
 
 
 mode = argument_type(parse_mode)
-fault = argument_type(parse_fault)
+fault = argument_type(parse_any_fault)
 ambient_pressure = argument_type(parse_ambient_pressure)
 """An ambient pressure profile in bar, within 0.5-1.1 (``0.8``, ``ramp:1.013:0.75:0:1200``)."""
 ambient_temperature = argument_type(parse_ambient_temperature)

@@ -13,6 +13,12 @@ over a step like the other inputs, they set the throttle flow and the fresh air'
 eq. 1-2 and the pumping loss of eq. 3; two more sensors read them (barometric pressure and
 ambient air temperature), with noise from a generator of their own so that the air-path
 sensors' noise stream is the one it was before they existed.
+
+Faults outside Table 1 (:class:`~dbc.states.UntrainedFault`, issue 21) run alongside: the EGR
+valve stuck open and the air filter restriction change the physics (simulator.model), the
+throttle position sensor (offset and gain: g theta + o) and the speed sensor (gain) act on
+:meth:`EngineSimulation.measure` only. Several faults at once compose (docs/engine-model.md);
+:func:`simulator.faults.check_faults` refuses the combinations that have no meaning.
 """
 
 from __future__ import annotations
@@ -25,8 +31,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from dbc.states import Fault, FaultFamily
+from dbc.states import AnyFault, FaultFamily, UntrainedFamily
 from simulator import model
+from simulator.faults import check_faults
 from simulator.modes import (
     NOMINAL_THROTTLE_DEG,
     Ambient,
@@ -85,24 +92,30 @@ class Measurement:
 
 @dataclass(frozen=True)
 class FaultMagnitudes:
-    """The effective magnitude of each fault family at one instant (healthy by default)."""
+    """The effective magnitude of each fault family at one instant (healthy by default),
+    those of Table 1 and those outside it."""
 
     leak_fraction: float = 0.0
     egr_closed_fraction: float = 0.0
     temperature_factor: float = 1.0
     pressure_factor: float = 1.0
+    egr_open_factor: float = 1.0
+    throttle_offset_deg: float = 0.0
+    throttle_gain: float = 1.0
+    speed_factor: float = 1.0
+    air_filter_drop: float = 0.0
 
     @classmethod
-    def at(cls, faults: Iterable[Fault], t_s: float) -> FaultMagnitudes:
+    def at(cls, faults: Iterable[AnyFault], t_s: float) -> FaultMagnitudes:
         """Magnitudes of the faults active at ``t_s``; per family the latest onset wins."""
-        latest: dict[FaultFamily, Fault] = {}
+        latest: dict[FaultFamily | UntrainedFamily, AnyFault] = {}
         for fault in faults:
             if fault.active(t_s):
                 known = latest.get(fault.family)
                 if known is None or fault.onset_s >= known.onset_s:
                     latest[fault.family] = fault
 
-        def size(family: FaultFamily) -> float:
+        def size(family: FaultFamily | UntrainedFamily) -> float:
             fault = latest.get(family)
             return fault.magnitude_at(t_s) if fault is not None else family.healthy_magnitude
 
@@ -111,7 +124,21 @@ class FaultMagnitudes:
             egr_closed_fraction=size(FaultFamily.EGR),
             temperature_factor=size(FaultFamily.TEMP_SENSOR),
             pressure_factor=size(FaultFamily.PRESSURE_SENSOR),
+            egr_open_factor=size(UntrainedFamily.EGR_OPEN),
+            throttle_offset_deg=size(UntrainedFamily.TPS_OFFSET),
+            throttle_gain=size(UntrainedFamily.TPS_GAIN),
+            speed_factor=size(UntrainedFamily.SPEED_SENSOR),
+            air_filter_drop=size(UntrainedFamily.AIR_FILTER),
         )
+
+    def physics(self) -> dict[str, float]:
+        """The keyword arguments of the faults that change the physics (simulator.model)."""
+        return {
+            "leak_fraction": self.leak_fraction,
+            "egr_closed_fraction": self.egr_closed_fraction,
+            "egr_open_factor": self.egr_open_factor,
+            "air_filter_drop": self.air_filter_drop,
+        }
 
 
 def ambient_noise_seed(seed: int | None) -> np.random.SeedSequence:
@@ -152,7 +179,7 @@ class EngineSimulation:
         params: EngineParameters | None = None,
         *,
         mode: OperatingMode | None = None,
-        faults: Sequence[Fault] = (),
+        faults: Sequence[AnyFault] = (),
         noise_fraction: float = 0.0,
         seed: int | None = None,
         step_s: float = DEFAULT_STEP_S,
@@ -166,7 +193,8 @@ class EngineSimulation:
         self.mode = mode or OperatingMode(throttle=Constant(value=NOMINAL_THROTTLE_DEG))
         self.noise_fraction = noise_fraction
         self.step_s = step_s
-        self._faults: list[Fault] = list(faults)
+        self._faults: list[AnyFault] = list(faults)
+        check_faults(self._faults)
         self._t = 0.0
         self._rng = np.random.default_rng(seed)
         reference = reference_measurement(self.params)
@@ -185,8 +213,7 @@ class EngineSimulation:
 
         start = FaultMagnitudes.at(self._faults, 0.0)
         conditions = {
-            "leak_fraction": start.leak_fraction,
-            "egr_closed_fraction": start.egr_closed_fraction,
+            **start.physics(),
             "load_factor": self.mode.load.start_value,
             "ambient_pressure_bar": self._pressure.start_value,
             "ambient_temperature_k": self._temperature.start_value,
@@ -225,14 +252,16 @@ class EngineSimulation:
         return self._throttle_deg
 
     @property
-    def faults(self) -> tuple[Fault, ...]:
+    def faults(self) -> tuple[AnyFault, ...]:
         return tuple(self._faults)
 
-    def add_fault(self, fault: Fault) -> None:
-        """Inject a fault; its ``onset_s`` is on this clock (active now if already past)."""
+    def add_fault(self, fault: AnyFault) -> None:
+        """Inject a fault; its ``onset_s`` is on this clock (active now if already past).
+        ``ValueError`` (and the fault left out) if it breaks :func:`check_faults`' rules."""
+        check_faults([*self._faults, fault])
         self._faults.append(fault)
 
-    def active_faults(self) -> tuple[Fault, ...]:
+    def active_faults(self) -> tuple[AnyFault, ...]:
         return tuple(f for f in self._faults if f.active(self._t))
 
     def magnitudes(self) -> FaultMagnitudes:
@@ -251,8 +280,7 @@ class EngineSimulation:
             self.params,
             self._state,
             self._throttle_deg,
-            leak_fraction=m.leak_fraction,
-            egr_closed_fraction=m.egr_closed_fraction,
+            **m.physics(),
             ambient_pressure_bar=pa,
             ambient_temperature_k=ta,
         )
@@ -291,6 +319,7 @@ class EngineSimulation:
         t = self._t
         h = t_next - t
         m = FaultMagnitudes.at(self._faults, t)
+        physics = m.physics()
         load = self.mode.load(t)
         pa, ta = self.ambient_at(t)
         if self._controller is not None:
@@ -306,8 +335,7 @@ class EngineSimulation:
             params,
             state,
             throttle,
-            leak_fraction=m.leak_fraction,
-            egr_closed_fraction=m.egr_closed_fraction,
+            **physics,
             ambient_pressure_bar=pa,
             ambient_temperature_k=ta,
         )
@@ -322,8 +350,7 @@ class EngineSimulation:
                 params,
                 model.AirPathState(p, temp, n),
                 throttle,
-                leak_fraction=m.leak_fraction,
-                egr_closed_fraction=m.egr_closed_fraction,
+                **physics,
                 load_factor=load,
                 delayed_fuel_kg_s=fuel,
                 ambient_pressure_bar=pa,
@@ -393,15 +420,22 @@ class EngineSimulation:
 
     def measure(self) -> Measurement:
         """What the sensors report now: sensor-fault factors active now, then seeded noise
-        (the ambient sensors' from their own generator, :func:`ambient_noise_seed`)."""
+        (the ambient sensors' from their own generator, :func:`ambient_noise_seed`). The TPS
+        reads g theta + o (gain, then offset), the speed sensor k n."""
         m = self.magnitudes()
         s = self._state
+        throttle = self._throttle_deg
+        if m.throttle_gain != 1.0 or m.throttle_offset_deg != 0.0:
+            throttle = throttle * m.throttle_gain + m.throttle_offset_deg
+        speed = s.engine_speed_krpm
+        if m.speed_factor != 1.0:
+            speed = speed * m.speed_factor
         values = np.array(
             [
-                self._throttle_deg,
+                throttle,
                 s.manifold_pressure_bar * m.pressure_factor,
                 s.manifold_temperature_k * m.temperature_factor,
-                s.engine_speed_krpm,
+                speed,
             ]
         )
         ambient = np.array(self.ambient_at(self._t))

@@ -24,6 +24,7 @@ from simulator import options
 from simulator.broadcast import SensorBroadcaster, describe_fault
 from simulator.datasets import DEFAULT_NOISE
 from simulator.engines import deviations, load_engine_file
+from simulator.faults import check_faults
 from simulator.modes import (
     Ambient,
     AnyProfile,
@@ -120,8 +121,13 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
         help=(
             "inject a fault at a simulated time, e.g. leak:0.10@20s, egr:0.5@20s, "
             "pressure-sensor:1.2@20s, or a Table 1 preset such as temp-over-10@5s; "
-            "@TIME/RAMP grows it from nothing to SIZE over RAMP s (leak:0.20@60s/600s) "
-            "(repeatable)"
+            "outside Table 1 (untrained): egr-open:1.5@30s (EGR flow x1.5, stuck open), "
+            "tps:+2.0 (throttle reading +2 deg), tps-gain:1.05, speed-sensor:0.95, "
+            "air-filter:0.05 (throttle upstream pressure p_a (1 - 0.05)); "
+            "@TIME/RAMP grows it from nothing to SIZE over RAMP s (leak:0.20@60s/600s). "
+            "Repeatable: faults of different families compose (docs/engine-model.md); a later "
+            "fault of a family replaces an earlier one; two of one family at one onset, or "
+            "egr with egr-open, are refused"
         ),
     )
     scenario.add_argument(
@@ -226,6 +232,10 @@ def simulation_from_args(
     ageing = scenario.aged_fraction if args.aged is None else args.aged
     params = engine.aged(ageing) if ageing else engine
     faults = [*scenario.fault_list(), *args.fault]
+    try:
+        check_faults(faults)
+    except ValueError as error:
+        args.run_parser.error(f"--fault: {error}")
     ambient = Ambient(
         pressure=_option_or(args.ambient_pressure, scenario.ambient_pressure),
         temperature=_option_or(args.ambient_temperature, scenario.ambient_temperature),
