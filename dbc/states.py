@@ -99,14 +99,11 @@ class Fault:
     ramp_s: float = 0.0
 
     def __post_init__(self) -> None:
-        lo, hi = self.family.valid_range
         if self.family is FaultFamily.NONE:
             return
-        if not (math.isfinite(self.magnitude) and lo <= self.magnitude <= hi):
-            raise ValueError(
-                f"{self.family.value} fault magnitude {self.magnitude!r} outside [{lo}, {hi}]"
-            )
-        _check_times(self.onset_s, self.ramp_s)
+        _check(
+            self.family.value, self.family.valid_range, self.magnitude, self.onset_s, self.ramp_s
+        )
 
     @property
     def size_percent(self) -> float:
@@ -129,7 +126,12 @@ class Fault:
         )
 
 
-def _check_times(onset_s: float, ramp_s: float) -> None:
+def _check(
+    name: str, valid: tuple[float, float], magnitude: float, onset_s: float, ramp_s: float
+) -> None:
+    lo, hi = valid
+    if not (math.isfinite(magnitude) and lo <= magnitude <= hi):
+        raise ValueError(f"{name} fault magnitude {magnitude!r} outside [{lo}, {hi}]")
     if not (math.isfinite(onset_s) and onset_s >= 0.0):
         raise ValueError(f"fault onset {onset_s!r} s must be a finite time >= 0")
     if not (math.isfinite(ramp_s) and ramp_s >= 0.0):
@@ -214,12 +216,9 @@ class UntrainedFault:
     ramp_s: float = 0.0
 
     def __post_init__(self) -> None:
-        lo, hi = self.family.valid_range
-        if not (math.isfinite(self.magnitude) and lo <= self.magnitude <= hi):
-            raise ValueError(
-                f"{self.family.value} fault magnitude {self.magnitude!r} outside [{lo}, {hi}]"
-            )
-        _check_times(self.onset_s, self.ramp_s)
+        _check(
+            self.family.value, self.family.valid_range, self.magnitude, self.onset_s, self.ramp_s
+        )
 
     @property
     def size_percent(self) -> float:
