@@ -18,6 +18,11 @@ starts at the next step (the single engine cuts that step at the onset).
 
 :func:`simulator.frame_traces.simulate_frames` is the batch API the benchmarks use: per-engine
 arrays of the sensor signals at the broadcaster's frame times.
+
+Faults outside Table 1 (:class:`~dbc.states.UntrainedFault`, issue 21) are arrays like the
+others: the EGR valve stuck open scales the EGR ratio e, the air filter's drop the throttle's
+upstream pressure (its c_t and pressure ratio), the TPS and speed sensor faults the readings of
+:meth:`BatchSimulation.measure`; an engine none of them touch runs the arithmetic it ran before.
 """
 
 from __future__ import annotations

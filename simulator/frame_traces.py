@@ -101,10 +101,10 @@ def simulate_frames(
     working arrays stay near 128 MB), the chunks in this process or, with ``workers`` > 1,
     in that many worker processes that write their rows of the result into shared memory:
     engine k's trace is the same whatever the batch, the chunk or the number of workers. The
-    result takes about 35 bytes per engine and 10 ms tick (6 signals, family and size), 32
-    more with ``fault_magnitudes`` and 48 more with ``true_values``: a thousand engines for
-    60 s are some 210 MB; split longer grids into several calls (the traces do not depend on
-    it).
+    result takes about 37 bytes per engine and 10 ms tick (6 signals, family, size and the
+    fault mask), 32 more with ``fault_magnitudes`` (72 when a run has an untrained fault)
+    and 48 more with ``true_values``: a thousand engines for 60 s are some 220 MB; split
+    longer grids into several calls (the traces do not depend on it).
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration {duration_s!r} s must be a finite time >= 0")
