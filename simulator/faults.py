@@ -66,7 +66,7 @@ def parse_any_fault(text: str) -> AnyFault:
         ramp = _parse_time_s(ramp_text, "ramp") if slash else 0.0
         return _parse_spec(spec, onset, ramp)
     except ValueError as error:
-        raise ValueError(f"fault {text!r}: {error}") from None
+        raise ValueError(f"{error} (in fault {text!r})") from None
 
 
 def _parse_spec(spec: str, onset: float, ramp: float) -> AnyFault:

@@ -78,11 +78,11 @@ def test_parse_fault_keeps_to_table1():
 @pytest.mark.parametrize(
     ("text", "says"),
     [
-        ("tps:two", "'tps:two'.*bad fault size 'two'"),
-        ("egr-open:0.5", "'egr-open:0.5'.*egr-open fault magnitude 0.5 outside"),
-        ("air-filter:0.7@1", "air-filter fault magnitude 0.7 outside"),
-        ("speed-sensr:0.9", "'speed-sensr:0.9'.*unknown fault family 'speed-sensr'"),
-        ("tps:+2@soon", "'tps:\\+2@soon'.*bad fault onset time 'soon'"),
+        ("tps:two", "bad fault size 'two'.*'tps:two'"),
+        ("egr-open:0.5", "egr-open fault magnitude 0.5 outside.*'egr-open:0.5'"),
+        ("air-filter:0.7@1", "air-filter fault magnitude 0.7 outside.*'air-filter:0.7@1'"),
+        ("speed-sensr:0.9", "unknown fault family 'speed-sensr'.*'speed-sensr:0.9'"),
+        ("tps:+2@soon", "bad fault onset time 'soon'.*'tps:\\+2@soon'"),
     ],
 )
 def test_bad_syntax_names_itself(text, says):
