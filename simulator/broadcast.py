@@ -33,7 +33,7 @@ import cantools
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
-from dbc.states import AnyFault, Fault, UntrainedFault
+from dbc.states import AnyFault, Fault, UntrainedFamily, UntrainedFault
 from infra.reopening_bus import BusLostError
 
 if TYPE_CHECKING:
@@ -62,11 +62,13 @@ ENGINE_NODE = "ENGINE"
 
 
 def describe_fault(fault: AnyFault) -> str:
-    """``leak 0.1 (+10.0 %) from t=20.000 s`` (``, reached over 600 s`` if it grows)."""
-    text = (
-        f"{fault.family.value} {fault.magnitude:g} ({fault.size_percent:+.1f} %) "
-        f"from t={fault.onset_s:.3f} s"
-    )
+    """``leak 0.1 (+10.0 %) from t=20.000 s`` (``, reached over 600 s`` if it grows); a TPS
+    offset in deg (``tps +2 deg (+2.2 % of the travel)``)."""
+    if isinstance(fault, UntrainedFault) and fault.family is UntrainedFamily.TPS_OFFSET:
+        size = f"{fault.magnitude:+g} deg ({fault.size_percent:+.1f} % of the travel)"
+    else:
+        size = f"{fault.magnitude:g} ({fault.size_percent:+.1f} %)"
+    text = f"{fault.family.value} {size} from t={fault.onset_s:.3f} s"
     return f"{text}, reached over {fault.ramp_s:g} s" if fault.ramp_s > 0.0 else text
 
 

@@ -342,3 +342,46 @@ def test_a_batch_without_new_faults_is_untouched_by_them():
         assert np.array_equal(alone.states()[0], mixed.states()[0])
         assert np.array_equal(alone.measure()[0], mixed.measure()[0])
     assert math.isfinite(float(mixed.states().sum()))
+
+
+# --- the command line ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("faults", "message"),
+    [
+        (
+            ["tps:two@1"],
+            "argument --fault: bad fault size 'two': expected a number (in fault 'tps:two@1')",
+        ),
+        (["egr-open:0.9"], "argument --fault: egr-open fault magnitude 0.9 outside [1.0, 3.0]"),
+        (["leak:0.1@30s", "leak:0.2@30s"], "--fault: two leak faults at 30 s (0.1 and 0.2)"),
+        (["egr:0.5@30s", "egr-open:1.5@60s"], "--fault: egr (stuck closed) and egr-open"),
+    ],
+)
+def test_cli_refuses_bad_faults_and_combinations(faults, message, capsys, monkeypatch, tmp_path):
+    from simulator.cli import main as engine_sim
+
+    monkeypatch.chdir(tmp_path)
+    options = [x for f in faults for x in ("--fault", f)]
+    with pytest.raises(SystemExit) as exit_info:
+        engine_sim(["run", "-i", "virtual", "--duration", "1", *options])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_help_names_the_new_faults(capsys):
+    from simulator.cli import main as engine_sim
+
+    with pytest.raises(SystemExit):
+        engine_sim(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for example in ("egr-open:1.5@30s", "tps:+2.0", "speed-sensor:0.95", "air-filter:0.05"):
+        assert example in text
+
+
+def test_describe_fault_gives_the_tps_offset_in_deg():
+    from simulator.broadcast import describe_fault
+
+    text = describe_fault(parse_any_fault("tps:+2@30/2"))
+    assert text == "tps +2 deg (+2.2 % of the travel) from t=30.000 s, reached over 2 s"
