@@ -472,7 +472,8 @@ class Ambient(BaseModel):
 
 
 class Scenario(BaseModel):
-    """What a run does: operating mode, ambient, faults (``parse_fault`` texts), noise, the
+    """What a run does: operating mode, ambient, faults (``parse_any_fault`` texts: Table 1's
+    and the untrained ones, by :func:`~simulator.faults.check_faults`' rules), noise, the
     engine.
 
     ``engine`` holds :class:`EngineParameters` fields that differ from the nominal engine;

@@ -277,12 +277,15 @@ _COMBINED = [
     ("tps:+2@1", "tps-gain:1.05@1.5", "speed-sensor:1.1@2"),
     ("egr-open:1.5@1", "air-filter:0.1@0/2", "temp-sensor:0.9@1"),
     ("leak:0.05@0", "leak:0.15@2", "air-filter:0.05@1"),
+    # present at the starting steady state (open loop, then under the PID)
+    ("egr-open:1.5@0", "tps-gain:0.95@0", "pressure-sensor:1.1@2"),
+    ("air-filter:0.05@0", "speed-sensor:1.05@0"),
 ]
 
 
 def _runs() -> list[EngineRun]:
     modes = ["step:25:35@2", "pid:sine:2.5:3.5:4", "random:20:40:1.5", "pid:3.0"]
-    runs = []
+    runs = []  # engine k: modes[k % 4]
     for k, faults in enumerate([(t,) for t in _NEW] + _COMBINED):
         runs.append(
             EngineRun(
