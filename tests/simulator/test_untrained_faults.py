@@ -388,3 +388,12 @@ def test_describe_fault_gives_the_tps_offset_in_deg():
 
     text = describe_fault(parse_any_fault("tps:+2@30/2"))
     assert text == "tps +2 deg (+2.2 % of the travel) from t=30.000 s, reached over 2 s"
+
+
+def test_a_scenario_takes_untrained_faults_by_the_same_rules():
+    from simulator.modes import Scenario
+
+    scenario = Scenario(faults=("leak:0.1@30", "tps:+2@30", "air-filter:0.05@30/10"))
+    assert scenario.fault_list()[1] == UntrainedFault(U.TPS_OFFSET, 2.0, 30.0)
+    with pytest.raises(ValueError, match="same valve"):
+        Scenario(faults=("egr:0.5@1", "egr-open:1.5@2"))
