@@ -229,6 +229,15 @@ def test_ambient_pids_byte_for_byte_and_decoded(live, request_hex, expected, com
     assert str(decoded.units) == unit
 
 
+def test_the_scan_tools_table_decodes_the_ambient_pids():
+    from scantool.pids import PIDS
+
+    for pid, value in ((0x33, 80), (0x46, -5)):
+        data = ask(f"01{pid:02X}", view(live=AMBIENT))[2:]
+        assert len(data) == PIDS[pid].length
+        assert PIDS[pid].decode(data) == pytest.approx(value)
+
+
 def test_ambient_pids_without_a_value_are_not_available():
     # No baro sensor and nothing learnt; no ambient temperature sensor: not made up.
     for pid in ("33", "46"):
