@@ -1,8 +1,11 @@
-"""A minimal OBD-II ECU that answers canned bytes: the transport's floor for bench.service_bench.
+"""A minimal OBD-II/UDS ECU that answers canned bytes: the transport's floor for
+bench.service_bench.
 
 ``python -m bench.echo_ecu -i remote -c ws://127.0.0.1:54701/ [--request-id 0x7E1]`` answers
-``01 0C``, ``03`` and ``09 02`` with fixed answers shaped as the service's (single frames,
-and the 20-byte VIN in a first and two consecutive frames) through can-isotp's own
+``01 0C``, ``03`` and ``09 02`` (OBD-II) and ``3E 00``, ``22 F1 90``, ``22 01 00 01 02 01 30``
+``19 02 FF`` and ``19 0A`` (UDS) with fixed answers of the length and shape of the service's
+on a healthy engine (single frames; the 20-byte VINs, the 12-byte live data and the 27-byte
+list of the six supported DTCs in a first frame and consecutive frames) through can-isotp's own
 ``CanStack`` on a python-can bus: the standard stack used the plainest way, with nothing
 else in the process. The bus is opened with acceptance filters for its request ID (on a
 python-can-remote hub they apply in the hub), as any ECU would.
@@ -24,6 +27,11 @@ ANSWERS = {
     b"\x01\x0c": bytes.fromhex("410c1a04"),
     b"\x03": bytes.fromhex("43010106"),
     b"\x09\x02": bytes.fromhex("490201") + b"WF0XXXGCDX1234567",
+    b"\x3e\x00": bytes.fromhex("7e00"),
+    b"\x22\xf1\x90": bytes.fromhex("62f190") + b"WF0XXXGCDX1234567",
+    b"\x22\x01\x00\x01\x02\x01\x30": bytes.fromhex("620100180601023390013000"),
+    b"\x19\x02\xff": bytes.fromhex("5902ff"),
+    b"\x19\x0a": bytes.fromhex("590aff22797a00040192000106640001116400c100870011100000"),
 }
 
 

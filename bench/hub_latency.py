@@ -8,9 +8,11 @@ frames/s of other traffic. This process is the tester: one can-isotp ``Transport
 ECU on one remote bus, the same code for both. A latency is the time from the tester handing
 the request's single frame to ``bus.send`` to its Notifier receiving the first frame of the
 answer (for ``09 02`` the first frame of the multi-frame VIN; the tester then sends the flow
-control and waits for the whole answer before the next request). Requests go to the two ECUs
-in turn (the order alternating), with a random pause of 0-10 ms between them so that they
-fall anywhere in the 10 ms sensor cycle.
+control and waits for the whole answer before the next request). Beside the OBD-II requests,
+UDS ones (``UDS_REQUESTS``): the echo ECU answers them with canned answers of the service's
+length, and each comparison keeps the answer lengths seen so that a different shape shows.
+Requests go to the two ECUs in turn (the order alternating), with a random pause of 0-10 ms
+between them so that they fall anywhere in the 10 ms sensor cycle.
 """
 
 from __future__ import annotations
@@ -35,7 +37,15 @@ import isotp
 
 from service.bus.obd_server import isotp_params
 
-REQUESTS = (b"\x01\x0c", b"\x03", b"\x09\x02")
+OBD_REQUESTS = (b"\x01\x0c", b"\x03", b"\x09\x02")
+UDS_REQUESTS = (
+    b"\x3e\x00",  # TesterPresent
+    b"\x22\xf1\x90",  # VIN: a 20-byte answer, first frame and consecutive frames
+    b"\x22\x01\x00\x01\x02\x01\x30",  # live data: pressure, speed, decided state (12 bytes)
+    b"\x19\x02\xff",  # DTCs by status mask: none on the healthy engine once its monitors ran
+    b"\x19\x0a",  # supported DTCs with their status: six (27 bytes)
+)
+REQUESTS = OBD_REQUESTS + UDS_REQUESTS
 LOAD_FPS = 4000.0
 SERVICE_IDS = (0x7E0, 0x7E8)
 ECHO_IDS = (0x7E1, 0x7E9)
@@ -58,6 +68,8 @@ class TesterChannel(can.Listener):
         self.inbox: queue.Queue[isotp.CanMessage] = queue.Queue()
         self.sent_at: float | None = None
         self.first_at: float | None = None
+        self.answer_lengths: set[int] = set()
+        self.last_answer = b""
         self.stack = isotp.TransportLayer(
             rxfn=self._rx,
             txfn=self._tx,
@@ -95,6 +107,8 @@ class TesterChannel(can.Listener):
         answer = self.stack.recv(block=True, timeout=timeout_s)
         if answer is None or self.sent_at is None or self.first_at is None:
             return math.inf
+        self.answer_lengths.add(len(answer))
+        self.last_answer = bytes(answer)
         return (self.first_at - self.sent_at) * 1e3
 
     def close(self) -> None:
@@ -126,6 +140,9 @@ class Comparison:
     request: bytes
     echo_ms: list[float]
     service_ms: list[float]
+    echo_lengths: tuple[int, ...] = ()
+    service_lengths: tuple[int, ...] = ()
+    """The answer lengths (bytes) each ECU gave: the same shape compared, or not."""
 
     def figures(self) -> tuple[float, float, float, float]:
         """(echo p50, echo p99, service p50, service p99) in ms."""
@@ -142,6 +159,8 @@ class HubRun:
     comparisons: list[Comparison]
     service_status: str
     load_report: str
+    load_average: tuple[float, float] = (math.nan, math.nan)
+    """The 1-minute load average at the start and at the end of the measurements."""
 
 
 class HubRig:
@@ -210,24 +229,54 @@ def _ready(channel: TesterChannel, what: str, timeout_s: float = 60.0) -> None:
             raise RuntimeError(f"{what} did not answer 01 0C within {timeout_s:g} s")
 
 
+def _settled(service: TesterChannel, timeout_s: float = 90.0) -> None:
+    """Wait until the service's monitors have run on the healthy engine: ``19 02 FF`` then
+    finds no DTC (before, every DTC reads testNotCompleted and is listed), so that its answer
+    has the shape of the echo ECU's."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        service.latency_ms(b"\x19\x02\xff", timeout_s=0.5)
+        if service.last_answer == b"\x59\x02\xff":
+            return
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"19 02 FF still answered {service.last_answer.hex(' ')}")
+        time.sleep(0.5)
+
+
 def measure(
-    echo: TesterChannel, service: TesterChannel, condition: str, count: int, seed: int
+    echo: TesterChannel,
+    service: TesterChannel,
+    condition: str,
+    count: int,
+    seed: int,
+    requests: tuple[bytes, ...] = REQUESTS,
 ) -> list[Comparison]:
     rng = random.Random(seed)
     out = []
-    for request in REQUESTS:
+    for request in requests:
         times: dict[str, list[float]] = {"echo": [], "service": []}
+        echo.answer_lengths.clear()
+        service.answer_lengths.clear()
         for i in range(count):
             order = (("echo", echo), ("service", service))
             for name, channel in order if i % 2 else order[::-1]:
                 time.sleep(rng.uniform(0.0, 0.010))
                 times[name].append(channel.latency_ms(request))
-        out.append(Comparison(condition, request, times["echo"], times["service"]))
+        out.append(
+            Comparison(
+                condition,
+                request,
+                times["echo"],
+                times["service"],
+                tuple(sorted(echo.answer_lengths)),
+                tuple(sorted(service.answer_lengths)),
+            )
+        )
         print(condition, request.hex(" "), *(f"{v:.2f}" for v in out[-1].figures()), flush=True)
     return out
 
 
-def hub_run(count: int = 200, seed: int = 0) -> HubRun:
+def hub_run(count: int = 200, seed: int = 0, requests: tuple[bytes, ...] = REQUESTS) -> HubRun:
     """Idle, then under ``LOAD_FPS`` of other traffic: ``count`` requests of each kind to each
     ECU, while the service diagnoses the simulator's frames at real time."""
     with tempfile.TemporaryDirectory() as scratch:
@@ -249,8 +298,11 @@ def hub_run(count: int = 200, seed: int = 0) -> HubRun:
                 _ready(service, "fdi-service")
                 _ready(echo, "the echo ECU")
                 time.sleep(3.0)  # the service diagnosing: a few samples in
-                measure(echo, service, "warm-up", 20, seed)
-                comparisons = measure(echo, service, "idle", count, seed)
+                if any(r[:1] == b"\x19" for r in requests):
+                    _settled(service)
+                measure(echo, service, "warm-up", 20, seed, requests)
+                load_before = os.getloadavg()[0]
+                comparisons = measure(echo, service, "idle", count, seed, requests)
                 load = rig.start(
                     "load",
                     [
@@ -264,9 +316,15 @@ def hub_run(count: int = 200, seed: int = 0) -> HubRun:
                 )
                 time.sleep(2.0)
                 comparisons += measure(
-                    echo, service, f"{LOAD_FPS:,.0f} frames/s other traffic", count, seed + 1
+                    echo,
+                    service,
+                    f"{LOAD_FPS:,.0f} frames/s other traffic",
+                    count,
+                    seed + 1,
+                    requests,
                 )
                 load_log = rig.stop(load)
+                load_after = os.getloadavg()[0]
             finally:
                 notifier.stop()
                 service.close()
@@ -276,4 +334,9 @@ def hub_run(count: int = 200, seed: int = 0) -> HubRun:
             logs = rig.stop_all()
     status = re.findall(r"stopped: (.*)", logs.get("service", ""))
     sent = re.findall(r"bus load: sent .*", load_log)
-    return HubRun(comparisons, status[-1] if status else "no status", sent[-1] if sent else "")
+    return HubRun(
+        comparisons,
+        status[-1] if status else "no status",
+        sent[-1] if sent else "",
+        (load_before, load_after),
+    )
