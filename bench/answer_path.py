@@ -19,12 +19,18 @@ waking threads must win the GIL). Printed; bench.service_bench includes the tabl
 from __future__ import annotations
 
 import copy
+import math
 import queue
 import random
+import tempfile
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import can
 import isotp
@@ -35,6 +41,26 @@ from service.classifier.model_io import default_model_path, load_model
 
 REQUEST = can.Message(arbitration_id=0x7E0, data=b"\x02\x01\x0c" + bytes(5), is_extended_id=False)
 ANSWER = bytes.fromhex("410c1a04")
+SERVICE_REQUESTS = (
+    b"\x01\x0c",  # OBD-II engine speed
+    b"\x3e\x00",  # UDS TesterPresent
+    b"\x22\xf1\x90",  # UDS VIN (multi-frame answer)
+    b"\x22\x01\x00\x01\x02\x01\x30",  # UDS live data: pressure, speed, decided state
+    b"\x19\x02\xff",  # UDS DTCs by status mask (none: the healthy engine's monitors ran)
+    b"\x19\x0a",  # UDS supported DTCs (multi-frame answer)
+)
+SETTLED_S = 20.0
+FLOW_CONTROL = can.Message(
+    arbitration_id=0x7E0, data=b"\x30\x00\x00" + bytes(5), is_extended_id=False
+)
+
+
+def single_frame(request: bytes) -> can.Message:
+    """A request of up to 7 bytes as its ISO-TP single frame on 0x7E0."""
+    if not 0 < len(request) <= 7:
+        raise ValueError(f"not a single-frame request: {request.hex(' ')}")
+    data = (bytes([len(request)]) + request).ljust(8, b"\x00")
+    return can.Message(arbitration_id=0x7E0, data=data, is_extended_id=False)
 
 
 class _Stamp:
@@ -149,6 +175,160 @@ def answer_paths(count: int = 300, seed: int = 0) -> list[tuple[str, str, list[f
     return rows
 
 
+class _AnswerStamp:
+    """The send function of an answer path: stamps the first frame of an answer and follows a
+    multi-frame one (its announced length) to its last consecutive frame."""
+
+    def __init__(self) -> None:
+        self.at = 0.0
+        self.first = threading.Event()
+        self.complete = threading.Event()
+        self.multi_frame = False
+        self._remaining = 0
+
+    def clear(self) -> None:
+        self.first.clear()
+        self.complete.clear()
+        self.multi_frame = False
+
+    def __call__(self, frame: can.Message) -> None:
+        kind = frame.data[0] >> 4
+        if not self.first.is_set():
+            self.at = time.perf_counter()
+            self.multi_frame = kind == 1
+            if kind == 1:
+                self._remaining = ((frame.data[0] & 0x0F) << 8 | frame.data[1]) - 6
+            else:
+                self.complete.set()
+            self.first.set()
+        elif kind == 2:
+            self._remaining -= 7
+            if self._remaining <= 0:
+                self.complete.set()
+
+
+@dataclass(frozen=True)
+class ServicePath:
+    """One request kind through the service's own handler: the whole path and the handler."""
+
+    condition: str
+    request: bytes
+    answer_bytes: int
+    total_ms: list[float]
+    handler_ms: list[float]
+
+
+def _service(scratch: Path) -> tuple[Any, Callable[[], None]]:
+    """A started ``Service`` that has diagnosed ``SETTLED_S`` of the nominal simulator's frames
+    (its monitors have run: ``19 02 FF`` finds no DTC, as on a healthy engine)."""
+    from service.runtime import Service
+    from service.settings import load_settings
+    from simulator.broadcast import SensorBroadcaster
+    from simulator.simulation import EngineSimulation
+
+    channel = f"answer-path-service-{uuid.uuid4().hex[:8]}"
+    engine_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    service_bus = can.Bus(interface="virtual", channel=channel)
+    service = Service(service_bus, load_settings(state_dir=scratch, watchdog_timeout_s=0.0))
+    service.start()
+    SensorBroadcaster(
+        engine_bus, EngineSimulation(noise_fraction=0.02, seed=1), speed=math.inf
+    ).run_until(SETTLED_S)
+    service.wait_for_sample(SETTLED_S, timeout_s=60)
+
+    def close() -> None:
+        service.stop()
+        engine_bus.shutdown()
+        service_bus.shutdown()
+
+    return service, close
+
+
+def service_answer_paths(
+    count: int = 300, seed: int = 0, requests: tuple[bytes, ...] = SERVICE_REQUESTS
+) -> list[ServicePath]:
+    """Each request ``count`` times through an ``ObdServer`` with the running service's
+    handler, the process idle and with the diagnosis thread busy (:func:`busy_diagnosis`)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as scratch:
+        service, close = _service(Path(scratch))
+        stamp = _AnswerStamp()
+        handler_ms: list[float] = []
+        answer_bytes = [0]
+
+        def handler(request: bytes, functional: bool) -> Any:
+            start = time.perf_counter()
+            answer = service._answer_obd(request, functional)
+            handler_ms.append((time.perf_counter() - start) * 1e3)
+            answer_bytes[0] = len(answer) if isinstance(answer, bytes) else -1
+            return answer
+
+        bus = can.Bus(interface="virtual", channel=f"answer-path-uds-{uuid.uuid4().hex[:8]}")
+        notifier = can.Notifier(bus, [], timeout=0.1)
+        server = ObdServer(stamp, notifier, handler)
+        server.start()
+        rng = random.Random(seed)
+        try:
+            for busy in (False, True):
+                condition = "diagnosis thread busy" if busy else "idle process"
+                with busy_diagnosis(busy):
+                    for request in requests:
+                        frame = single_frame(request)
+                        totals: list[float] = []
+                        handler_ms.clear()
+                        for _ in range(count):
+                            time.sleep(rng.uniform(0.0005, 0.003))
+                            stamp.clear()
+                            start = time.perf_counter()
+                            server.router.on_message_received(frame)
+                            if not stamp.first.wait(1.0):
+                                totals.append(math.inf)
+                                continue
+                            totals.append((stamp.at - start) * 1e3)
+                            if stamp.multi_frame:
+                                server.router.on_message_received(FLOW_CONTROL)
+                            stamp.complete.wait(1.0)
+                        rows.append(
+                            ServicePath(
+                                condition, request, answer_bytes[0], totals, list(handler_ms)
+                            )
+                        )
+        finally:
+            server.stop()
+            notifier.stop()
+            bus.shutdown()
+            close()
+    return rows
+
+
+def service_path_lines(
+    rows: list[ServicePath], floor: list[tuple[str, str, list[float]]]
+) -> list[str]:
+    """The service's rows, with their ratio to the canned ``ObdServer`` row of the condition."""
+    floors = {
+        condition: values for condition, name, values in floor if name.startswith("ObdServer")
+    }
+    lines = [
+        "| process | request | answer bytes | p50 / p99 ms | handler p50 / p99 ms "
+        "| ratio to canned p50 / p99 |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for row in rows:
+        t50, t99 = nearest_rank(row.total_ms, 0.5), nearest_rank(row.total_ms, 0.99)
+        h50, h99 = nearest_rank(row.handler_ms, 0.5), nearest_rank(row.handler_ms, 0.99)
+        base = floors.get(row.condition)
+        ratio = (
+            "-"
+            if base is None
+            else f"{t50 / nearest_rank(base, 0.5):.2f} / {t99 / nearest_rank(base, 0.99):.2f}"
+        )
+        lines.append(
+            f"| {row.condition} | `{row.request.hex(' ')}` | {row.answer_bytes} "
+            f"| {t50:.3f} / {t99:.3f} | {h50:.3f} / {h99:.3f} | {ratio} |"
+        )
+    return lines
+
+
 def answer_path_lines(rows: list[tuple[str, str, list[float]]]) -> list[str]:
     lines = [
         "| process | answer path | p50 ms | p99 ms | max ms |",
@@ -163,7 +343,10 @@ def answer_path_lines(rows: list[tuple[str, str, list[float]]]) -> list[str]:
 
 
 def main() -> int:
-    print("\n".join(answer_path_lines(answer_paths())))
+    floor = answer_paths()
+    print("\n".join(answer_path_lines(floor)))
+    print()
+    print("\n".join(service_path_lines(service_answer_paths(), floor)))
     return 0
 
 
