@@ -9,18 +9,23 @@ sampler, classifier adapting on every sample, DTC memory, OBD server) in one pro
    frames the service decoded over the wall time until the last one was, and "none lost"
    means every frame sent was counted as a valid frame. Then the same at the rate of a
    saturated 1 Mbit/s CAN bus (about 9,000 eight-byte frames/s), paced, to see it keep up;
-2. **OBD latency**: from the tester's ``send`` of a single-frame request on 0x7E0 to the
-   arrival of the first response frame on 0x7E8 (what P2CAN = 50 ms bounds), for ``01 0C``
+2. **OBD and UDS latency**: from the tester's ``send`` of a single-frame request on 0x7E0 to
+   the arrival of the first response frame on 0x7E8 (what P2CAN = 50 ms bounds), for ``01 0C``
    (engine speed), ``03`` (DTCs) and ``09 02`` (VIN, first frame of a multi-frame answer),
-   on an idle bus and while the sensor frames flood it at the saturated-bus rate;
+   and the UDS requests of ``bench.hub_latency.UDS_REQUESTS`` (``3E 00``, ``22 F1 90``, three
+   live DIDs, ``19 02 FF``, ``19 0A``), on an idle bus and while the sensor frames flood it at
+   the saturated-bus rate;
 3. **detection latency**: simulated time from the fault's onset to the pending and the
    confirmed DTC, per fault family, with the shipped model and the default debouncing;
 4. **sampling**: the spread of the samples and the verdicts with the period mean (the
    default) and with the latest value (docs/service.md says why the mean);
-5. **OBD latency against the transport's floor** (``bench.hub_latency``): ``fdi-service run``
-   and a minimal echo ECU (``bench.echo_ecu``) as separate processes on a python-can-remote
-   hub with the simulator at real time, one can-isotp tester timing both in turn, idle and
-   under 4,000 frames/s of other traffic (``bench.bus_load``); p50/p99 of both and their ratio.
+5. **OBD and UDS latency against the transport's floor** (``bench.hub_latency``):
+   ``fdi-service run`` and a minimal echo ECU (``bench.echo_ecu``, canned answers of the
+   service's lengths) as separate processes on a python-can-remote hub with the simulator at
+   real time, one can-isotp tester timing both in turn, idle and under 4,000 frames/s of
+   other traffic (``bench.bus_load``); p50/p99 of both, their ratio against the targets
+   (1.2x p50, 1.5x p99), and the answer path inside one process (``bench.answer_path``) with
+   the diagnosis thread idle and busy, for the canned answer and the service's own handler.
 
 It prints the figures and writes them to ``docs/service-bench.md``.
 """
@@ -42,8 +47,14 @@ from typing import Any
 
 import can
 
-from bench.answer_path import answer_path_lines, answer_paths
-from bench.hub_latency import LOAD_FPS, HubRun, hub_run, nearest_rank
+from bench.answer_path import (
+    ServicePath,
+    answer_path_lines,
+    answer_paths,
+    service_answer_paths,
+    service_path_lines,
+)
+from bench.hub_latency import LOAD_FPS, REQUESTS, HubRun, hub_run, nearest_rank
 from dbc import load_engine_database
 from dbc.codec import FrameCodec
 from dbc.states import FaultFamily
@@ -58,7 +69,10 @@ OUT = Path(__file__).resolve().parents[1] / "docs" / "service-bench.md"
 SATURATED_BUS_FPS = 9000
 P2CAN_MS = 50.0
 CODEC = FrameCodec(load_engine_database())
-OBD_REQUESTS = (b"\x01\x0c", b"\x03", b"\x09\x02")
+OBD_REQUESTS = REQUESTS  # OBD-II and UDS (bench.hub_latency)
+P50_TARGET = 1.2
+P99_TARGET = 1.5
+"""Issue 22: answers within 1.2x (p50) and 1.5x (p99) of the echo ECU's, as for OBD."""
 DETECTION_CASES = (
     "leak:0.20@10",
     "egr:1.0@10",
@@ -345,6 +359,7 @@ def report(
     command: str,
     hub: HubRun | None = None,
     paths: list[tuple[str, str, list[float]]] | None = None,
+    service_paths: list[ServicePath] | None = None,
 ) -> str:
     lines = [
         "# Diagnostic service benchmark",
@@ -376,7 +391,7 @@ def report(
         "last frame was decoded, so a service that falls behind shows a rate below the "
         "sender's; 'lost' is frames sent minus frames counted.",
         "",
-        "## OBD request to first response frame",
+        "## OBD and UDS request to first response frame",
         "",
         f"| condition | request | n | median (ms) | p99 (ms) | max (ms) | <= {P2CAN_MS:g} ms |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -391,8 +406,10 @@ def report(
     lines += [
         "",
         "Measured from the tester's `bus.send` of the single-frame request on 0x7E0 to the",
-        "tester's Notifier receiving the first frame on 0x7E8 (for `09 02` the first frame of",
-        "the multi-frame VIN; the tester then sends its flow control).",
+        "tester's Notifier receiving the first frame on 0x7E8 (for `09 02`, `22 f1 90`, the",
+        "three DIDs and `19 0a` the first frame of the multi-frame answer; the tester then",
+        "sends its flow control). `19 02 ff` lists the DTCs whose status matches: on this",
+        "constant healthy engine none once the monitors have run, every DTC before.",
         "",
         "## Detection latency (simulated time)",
         "",
@@ -441,37 +458,85 @@ def report(
         "",
     ]
     if hub is not None:
-        lines += hub_section(hub, paths or [])
+        lines += hub_section(hub, paths or [], service_paths or [])
     return "\n".join(lines)
 
 
-def hub_section(hub: HubRun, paths: list[tuple[str, str, list[float]]]) -> list[str]:
+def _verdict(ratio: float, target: float) -> str:
+    return "met" if ratio <= target else f"missed (+{ratio / target * 100 - 100:.0f} %)"
+
+
+def target_rows(hub: HubRun) -> list[tuple[str, bytes, float, float, str, str]]:
+    """(condition, request, p50 ratio, p99 ratio, p50 verdict, p99 verdict) per comparison."""
+    rows = []
+    for c in hub.comparisons:
+        e50, e99, s50, s99 = c.figures()
+        r50, r99 = s50 / e50, s99 / e99
+        rows.append(
+            (
+                c.condition,
+                c.request,
+                r50,
+                r99,
+                _verdict(r50, P50_TARGET),
+                _verdict(r99, P99_TARGET),
+            )
+        )
+    return rows
+
+
+def _lengths(values: tuple[int, ...]) -> str:
+    return "/".join(str(v) for v in values) or "-"
+
+
+def hub_section(
+    hub: HubRun,
+    paths: list[tuple[str, str, list[float]]],
+    service_paths: list[ServicePath] | None = None,
+) -> list[str]:
     """The service against the echo ECU through the hub (bench.hub_latency)."""
+    before, after = hub.load_average
     lines = [
-        "## OBD answers against the transport's floor (python-can-remote hub)",
+        "## OBD and UDS answers against the transport's floor (python-can-remote hub)",
         "",
         "Separate processes on one python-can-remote hub: `engine-sim run --noise` at real",
         "time, `fdi-service run` diagnosing its frames (a sample every 0.5 s, the shipped",
         "model adapting), the echo ECU `python -m bench.echo_ecu` (can-isotp's `CanStack`,",
-        "canned answers shaped as the service's, nothing else in its process) and, for the loaded",
-        f"rows, `python -m bench.bus_load --fps {LOAD_FPS:.0f}` (other IDs). One can-isotp",
+        "canned answers of the service's lengths, nothing else in its process) and, for the",
+        f"loaded rows, `python -m bench.bus_load --fps {LOAD_FPS:.0f}` (other IDs). One can-isotp",
         "tester in the benchmark's process asks both ECUs in turn (order alternating, 0-10 ms",
         "random pause); latency = the request's single frame handed to `bus.send` to the",
-        "first answer frame at the tester's Notifier (for `09 02` the first frame of the VIN).",
+        "first answer frame at the tester's Notifier (for a multi-frame answer its first frame;",
+        "the tester then sends the flow control and takes the whole answer).",
         f"Every process's bus is opened with acceptance filters, which the hub applies. n = "
-        f"{len(hub.comparisons[0].echo_ms)} per request, ECU and condition.",
+        f"{len(hub.comparisons[0].echo_ms)} per request, ECU and condition. The UDS requests",
+        "wait until the service's monitors have run (`19 02 ff` finds no DTC), so that its",
+        "answers have the echo ECU's lengths ('bytes': the answer lengths each gave).",
         "",
-        "| condition | request | echo ECU p50 / p99 ms | fdi-service p50 / p99 ms "
-        "| ratio p50 / p99 |",
-        "| --- | --- | --- | --- | --- |",
+        f"Load average (1 min) while measured: {before:.1f} at the start, {after:.1f} at the",
+        f"end, on {os.cpu_count()} cores shared with other jobs. Both ECUs are measured in the",
+        "same run, interleaved, so the ratio compares them under the same load; the tails",
+        "(p99) of both are mostly the scheduler's.",
+        "",
+        "| condition | request | bytes echo / service | echo ECU p50 / p99 ms "
+        "| fdi-service p50 / p99 ms | ratio p50 / p99 "
+        f"| p50 <= {P50_TARGET:g}x | p99 <= {P99_TARGET:g}x |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for c in hub.comparisons:
+    for c, (_, _, r50, r99, v50, v99) in zip(hub.comparisons, target_rows(hub), strict=True):
         e50, e99, s50, s99 = c.figures()
         lines.append(
-            f"| {c.condition} | `{c.request.hex(' ')}` | {_ms(e50)} / {_ms(e99)} "
-            f"| {_ms(s50)} / {_ms(s99)} | {s50 / e50:.2f} / {s99 / e99:.2f} |"
+            f"| {c.condition} | `{c.request.hex(' ')}` "
+            f"| {_lengths(c.echo_lengths)} / {_lengths(c.service_lengths)} "
+            f"| {_ms(e50)} / {_ms(e99)} "
+            f"| {_ms(s50)} / {_ms(s99)} | {r50:.2f} / {r99:.2f} | {v50} | {v99} |"
         )
+    verdicts = target_rows(hub)
+    met = sum(v50 == "met" and v99 == "met" for *_, v50, v99 in verdicts)
     lines += [
+        "",
+        f"Rows meeting both targets in this run: {met} of {len(verdicts)}. One run on a shared",
+        "machine: a ratio near its target can fall either side in the next run.",
         "",
         f"The service while measured: {hub.service_status}.",
         f"The load process: {hub.load_report or 'no report'}.",
@@ -498,10 +563,6 @@ def hub_section(hub: HubRun, paths: list[tuple[str, str, list[float]]]) -> list[
         "- *The Notifier*: one thread for every listener; with the filters in the hub it sees",
         "  only the 150 sensor frames/s and the OBD requests.",
         "",
-        "On a shared 2-core machine the tails (p99) of both ECUs are the scheduler's: every",
-        "process of the run (hub, simulator, service, echo ECU, load, tester) competes with",
-        "the other work for the cores (load average in the header).",
-        "",
     ]
     if paths:
         lines += [
@@ -520,6 +581,20 @@ def hub_section(hub: HubRun, paths: list[tuple[str, str, list[float]]]) -> list[
             *answer_path_lines(paths),
             "",
         ]
+    if paths and service_paths:
+        lines += [
+            "The same path with the running service's own handler (`Service._answer_obd`: "
+            "OBD-II, and UDS",
+            "through `service.uds` with the view of its snapshot) in place of the canned "
+            "answer, for OBD and UDS",
+            f"requests, n = {len(service_paths[0].total_ms)} each; 'handler' is the time "
+            "spent inside the handler call (in the",
+            "answering thread), the ratio is to the canned `ObdServer` row of the same "
+            "condition above.",
+            "",
+            *service_path_lines(service_paths, paths),
+            "",
+        ]
     return lines
 
 
@@ -533,7 +608,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     if args.hub_only:
-        print("\n".join(hub_section(hub_run(args.requests), answer_paths())))
+        floor = answer_paths()
+        print("\n".join(hub_section(hub_run(args.requests), floor, service_answer_paths())))
         return 0
     command = "python -m bench.service_bench"
     with tempfile.TemporaryDirectory() as scratch:
@@ -560,8 +636,17 @@ def main(argv: list[str] | None = None) -> int:
             print(run)
         hub = hub_run(args.requests)
         paths = answer_paths()
+        service_paths = service_answer_paths()
         text = report(
-            throughputs, idle + loaded, detections, sampling, rig.settings, command, hub, paths
+            throughputs,
+            idle + loaded,
+            detections,
+            sampling,
+            rig.settings,
+            command,
+            hub,
+            paths,
+            service_paths,
         )
     print(text)
     if not args.no_write:
