@@ -55,7 +55,7 @@ from service.classifier.model_io import save_model
 from service.classifier.online import Diagnosis
 from service.diagnostics.fault_frame import FAULT_FRAME, FaultFramePacer, FaultStatus
 from service.diagnostics.live_values import LiveValues
-from service.diagnostics.memory import DtcEvent
+from service.diagnostics.memory import DtcEvent, DtcMemory
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
 from service.recorder import Period
@@ -457,16 +457,19 @@ class Service:
     # --- UDS (service/uds/): the view a request reads, the actions it may take --------------
 
     def _uds_view(self) -> UdsView:
+        # Under the lock only the snapshot (the memory's to_dict: plain values); the copy is
+        # built from it outside the lock, and only if the request reads the memory (0x19).
         live = self.live_values()
         trims = self.diagnosis.trims
+        config = self.memory.config
         with self._lock:
-            memory = self.memory.copy()
+            state = self.memory.to_dict()
             step, lost = self.recorder.last_step, self.communication_lost
             diagnosis = None if lost or step is None else step.diagnosis
             fault_type = int(self.recorder.fault_status().fault_type)
         return snapshot_view(
             live=live,
-            memory=memory,
+            memory=lambda: DtcMemory.from_dict(state, config),
             identity=self.identity,
             provenance=self.classifier.provenance,
             diagnosis=diagnosis,

@@ -84,7 +84,7 @@ def build_server(
 def snapshot_view(
     *,
     live: LiveValues,
-    memory: DtcMemory,
+    memory: DtcMemory | Callable[[], DtcMemory],
     identity: EcuIdentity,
     provenance: dict[str, Any],
     diagnosis: Diagnosis | None,
@@ -94,12 +94,13 @@ def snapshot_view(
     trims: Iterable[float] | None,
     trims_learning: bool | None,
 ) -> UdsView:
-    """One request's view; ``diagnosis``/``residuals`` None while no sample is classified."""
+    """One request's view; ``diagnosis``/``residuals`` None while no sample is classified;
+    ``memory`` the DTC memory's copy or a function building it (see ``UdsView.memory``)."""
     sha = provenance.get("base_sha256")
     decided = None if diagnosis is None or diagnosis.unknown else int(diagnosis.state)
     return UdsView(
         live=live,
-        memory=memory,
+        memory_source=memory,
         identity=identity,
         software_version=SOFTWARE_VERSION,
         model_sha256=bytes.fromhex(sha) if isinstance(sha, str) else b"",

@@ -1,7 +1,9 @@
 """What the UDS handlers read (:class:`UdsView`) and what they may do (:class:`UdsActions`).
 
 The runtime builds a view per request from a consistent snapshot (the DTC memory a copy), so
-the handlers never hold the service's locks; the actions take them themselves and may do I/O,
+the handlers never hold the service's locks; the copy of the memory is built from that snapshot
+only when a handler first reads :attr:`UdsView.memory` (0x22 and 0x3E never do: it is most of a
+view's cost); the actions take them themselves and may do I/O,
 so the server returns them as deferred answers (NRC 0x78 when slower than P2).
 """
 
@@ -9,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcMemory
@@ -20,7 +23,9 @@ __all__ = ["UdsView", "UdsActions"]
 @dataclass(frozen=True)
 class UdsView:
     live: LiveValues
-    memory: DtcMemory
+    memory_source: DtcMemory | Callable[[], DtcMemory]
+    """The DTC memory, or a function building it from the view's snapshot (called once, at the
+    first read of :attr:`memory`)."""
     identity: EcuIdentity = field(default_factory=EcuIdentity)
     software_version: str = ""
     model_sha256: bytes = b""
@@ -36,6 +41,11 @@ class UdsView:
     """The baseline trims (fractions); None for raw features."""
     trims_learning: bool | None = None
     """The trims' learning phase is running; None for raw features."""
+
+    @cached_property
+    def memory(self) -> DtcMemory:
+        source = self.memory_source
+        return source if isinstance(source, DtcMemory) else source()
 
 
 @dataclass(frozen=True)
