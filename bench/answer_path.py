@@ -302,30 +302,46 @@ def service_answer_paths(
 
 
 def service_path_lines(
-    rows: list[ServicePath], floor: list[tuple[str, str, list[float]]]
+    rows: list[ServicePath],
+    floor: list[tuple[str, str, list[float]]],
+    targets: tuple[float, float] = (1.2, 1.5),
 ) -> list[str]:
-    """The service's rows, with their ratio to the canned ``ObdServer`` row of the condition."""
+    """The service's rows, with their ratio to the canned ``ObdServer`` row of the condition
+    and whether it is within ``targets`` (p50, p99), then what the handler's share says."""
     floors = {
         condition: values for condition, name, values in floor if name.startswith("ObdServer")
     }
     lines = [
         "| process | request | answer bytes | p50 / p99 ms | handler p50 / p99 ms "
-        "| ratio to canned p50 / p99 |",
-        "| --- | --- | --- | --- | --- | --- |",
+        f"| ratio to canned p50 / p99 | p50 <= {targets[0]:g}x | p99 <= {targets[1]:g}x |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for row in rows:
         t50, t99 = nearest_rank(row.total_ms, 0.5), nearest_rank(row.total_ms, 0.99)
         h50, h99 = nearest_rank(row.handler_ms, 0.5), nearest_rank(row.handler_ms, 0.99)
         base = floors.get(row.condition)
-        ratio = (
-            "-"
-            if base is None
-            else f"{t50 / nearest_rank(base, 0.5):.2f} / {t99 / nearest_rank(base, 0.99):.2f}"
-        )
+        if base is None:
+            ratio, v50, v99 = "-", "-", "-"
+        else:
+            r50, r99 = t50 / nearest_rank(base, 0.5), t99 / nearest_rank(base, 0.99)
+            ratio = f"{r50:.2f} / {r99:.2f}"
+            v50, v99 = (
+                "met" if r <= t else "missed" for r, t in zip((r50, r99), targets, strict=True)
+            )
         lines.append(
             f"| {row.condition} | `{row.request.hex(' ')}` | {row.answer_bytes} "
-            f"| {t50:.3f} / {t99:.3f} | {h50:.3f} / {h99:.3f} | {ratio} |"
+            f"| {t50:.3f} / {t99:.3f} | {h50:.3f} / {h99:.3f} | {ratio} | {v50} | {v99} |"
         )
+    for condition in dict.fromkeys(row.condition for row in rows):
+        of = [row for row in rows if row.condition == condition]
+        handler = max(nearest_rank(row.handler_ms, 0.99) for row in of)
+        total = max(nearest_rank(row.total_ms, 0.99) for row in of)
+        lines += [
+            "",
+            f"{condition}: the handler's p99 at most {handler:.3f} ms, the whole path's p99 "
+            f"up to {total:.3f} ms (the rest is outside the handler: the hand-off to the "
+            "answering thread and its wait for the GIL).",
+        ]
     return lines
 
 

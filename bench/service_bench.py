@@ -562,6 +562,17 @@ def hub_section(
         "  help). The service never runs so: the hub rows above are taken while it diagnoses.",
         "- *The Notifier*: one thread for every listener; with the filters in the hub it sees",
         "  only the 150 sensor frames/s and the OBD requests.",
+        "- *UDS and the diagnosis step*: a UDS request takes no lock the classifier step holds",
+        "  (the step runs under the recorder's `model_lock`, which no answer takes); the UDS",
+        "  view takes the service lock for its snapshot, and the diagnosis thread holds that",
+        "  lock only to record a sample into the DTC memory, not while it steps. What a UDS",
+        "  answer costs beyond OBD is its view (profiled: the DTC memory's copy, `to_dict` and",
+        "  a validating `from_dict`, was ~80 % of a 0x22 answer's handler time, built under",
+        "  that lock on every request). Now only `to_dict` runs under the lock and the copy is",
+        "  built outside it, only for the requests that read the memory (0x19). What is left",
+        "  in the 'diagnosis thread busy' rows is the GIL, as for OBD (the handler's share in",
+        "  the last table): not fixed here, it needs the step out of the GIL's way (its own",
+        "  process, or numpy operations large enough to release it), not a small change.",
         "",
     ]
     if paths:
@@ -590,9 +601,11 @@ def hub_section(
             f"requests, n = {len(service_paths[0].total_ms)} each; 'handler' is the time "
             "spent inside the handler call (in the",
             "answering thread), the ratio is to the canned `ObdServer` row of the same "
-            "condition above.",
+            "condition above, against the same targets (an in-process floor: with the",
+            "diagnosis thread busy the canned answer waits for the GIL too, so a ratio met",
+            "there does not say the answer did not wait; the p99 in ms does).",
             "",
-            *service_path_lines(service_paths, paths),
+            *service_path_lines(service_paths, paths, (P50_TARGET, P99_TARGET)),
             "",
         ]
     return lines

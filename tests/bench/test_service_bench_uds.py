@@ -57,9 +57,12 @@ def test_the_service_answer_paths_give_well_formed_rows() -> None:
         assert sorted(row.handler_ms)[0] <= sorted(row.total_ms)[-1]
     floor = [("idle process", "ObdServer (one hand-off)", [0.1, 0.2])]
     lines = service_path_lines(rows, floor)
-    assert len(lines) == 2 + len(rows)
-    assert all(line.count("|") == lines[0].count("|") for line in lines)
-    assert "| - |" in lines[-1]  # no floor row for the busy condition: no ratio
+    assert len([line for line in lines if line.startswith("| ")]) == 2 + len(rows)
+    table = [line for line in lines if line.startswith("| ")]
+    assert all(line.count("|") == table[0].count("|") for line in table)
+    assert lines[-1].startswith("diagnosis thread busy: the handler")
+    busy = [line for line in lines if line.startswith("| diagnosis thread busy")]
+    assert busy and all("| - | - | - |" in line for line in busy)  # no floor row: no ratio
 
 
 def test_target_verdicts_follow_the_ratios() -> None:
