@@ -340,7 +340,7 @@ def service_path_lines(
             "",
             f"{condition}: the handler's p99 at most {handler:.3f} ms, the whole path's p99 "
             f"up to {total:.3f} ms (the rest is outside the handler: the hand-off to the "
-            "answering thread and its wait for the GIL).",
+            "answering thread and, with another thread running, its wait for the GIL).",
         ]
     return lines
 
