@@ -46,7 +46,7 @@ SERVICE_REQUESTS = (
     b"\x3e\x00",  # UDS TesterPresent
     b"\x22\xf1\x90",  # UDS VIN (multi-frame answer)
     b"\x22\x01\x00\x01\x02\x01\x30",  # UDS live data: pressure, speed, decided state
-    b"\x19\x02\xff",  # UDS DTCs by status mask (none: the healthy engine's monitors ran)
+    b"\x19\x02\xff",  # UDS DTCs by status mask (P2227, P0071 not completed)
     b"\x19\x0a",  # UDS supported DTCs (multi-frame answer)
 )
 SETTLED_S = 20.0
@@ -220,7 +220,7 @@ class ServicePath:
 
 def _service(scratch: Path) -> tuple[Any, Callable[[], None]]:
     """A started ``Service`` that has diagnosed ``SETTLED_S`` of the nominal simulator's frames
-    (its monitors have run: ``19 02 FF`` finds no DTC, as on a healthy engine)."""
+    (its monitors have run: ``19 02 FF`` lists only P2227 and P0071, as on a healthy engine)."""
     from service.runtime import Service
     from service.settings import load_settings
     from simulator.broadcast import SensorBroadcaster

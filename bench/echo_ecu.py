@@ -4,8 +4,9 @@ bench.service_bench.
 ``python -m bench.echo_ecu -i remote -c ws://127.0.0.1:54701/ [--request-id 0x7E1]`` answers
 ``01 0C``, ``03`` and ``09 02`` (OBD-II) and ``3E 00``, ``22 F1 90``, ``22 01 00 01 02 01 30``
 ``19 02 FF`` and ``19 0A`` (UDS) with fixed answers of the length and shape of the service's
-on a healthy engine (single frames; the 20-byte VINs, the 12-byte live data and the 27-byte
-list of the six supported DTCs in a first frame and consecutive frames) through can-isotp's own
+on a healthy engine (single frames; the 20-byte VINs, the 12-byte live data, the 11-byte
+list of the two DTCs a short drive cannot complete (P2227, P0071) and the 67-byte list of the
+16 supported DTCs in a first frame and consecutive frames) through can-isotp's own
 ``CanStack`` on a python-can bus: the standard stack used the plainest way, with nothing
 else in the process. The bus is opened with acceptance filters for its request ID (on a
 python-can-remote hub they apply in the hub), as any ECU would.
@@ -30,8 +31,13 @@ ANSWERS = {
     b"\x3e\x00": bytes.fromhex("7e00"),
     b"\x22\xf1\x90": bytes.fromhex("62f190") + b"WF0XXXGCDX1234567",
     b"\x22\x01\x00\x01\x02\x01\x30": bytes.fromhex("620100180601023390013000"),
-    b"\x19\x02\xff": bytes.fromhex("5902ff"),
-    b"\x19\x0a": bytes.fromhex("590aff22797a00040192000106640001116400c100870011100000"),
+    b"\x19\x02\xff": bytes.fromhex("5902ff22276450007164" "50"),
+    b"\x19\x0a": bytes.fromhex(
+        "590aff22797a00040192000106640001116400c100870011100000"
+        "222629002227645022281600222917002230"
+        "2f00007029000071645000721600007317000074"
+        "2f00"
+    ),
 }
 
 

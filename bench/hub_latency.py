@@ -35,6 +35,7 @@ from typing import IO
 import can
 import isotp
 
+from bench.echo_ecu import ANSWERS
 from service.bus.obd_server import isotp_params
 
 OBD_REQUESTS = (b"\x01\x0c", b"\x03", b"\x09\x02")
@@ -42,8 +43,8 @@ UDS_REQUESTS = (
     b"\x3e\x00",  # TesterPresent
     b"\x22\xf1\x90",  # VIN: a 20-byte answer, first frame and consecutive frames
     b"\x22\x01\x00\x01\x02\x01\x30",  # live data: pressure, speed, decided state (12 bytes)
-    b"\x19\x02\xff",  # DTCs by status mask: none on the healthy engine once its monitors ran
-    b"\x19\x0a",  # supported DTCs with their status: six (27 bytes)
+    b"\x19\x02\xff",  # by status mask: once the monitors ran, the two a short drive cannot run
+    b"\x19\x0a",  # supported DTCs with their status: sixteen (67 bytes)
 )
 REQUESTS = OBD_REQUESTS + UDS_REQUESTS
 LOAD_FPS = 4000.0
@@ -231,12 +232,13 @@ def _ready(channel: TesterChannel, what: str, timeout_s: float = 60.0) -> None:
 
 def _settled(service: TesterChannel, timeout_s: float = 90.0) -> None:
     """Wait until the service's monitors have run on the healthy engine: ``19 02 FF`` then
-    finds no DTC (before, every DTC reads testNotCompleted and is listed), so that its answer
-    has the shape of the echo ECU's."""
+    lists only the two DTCs whose checks a short drive at part throttle cannot run (P2227
+    needs learnt-baro references at wide-open throttle, P0071 a cold soak; both read
+    testNotCompleted), as the echo ECU's answer does; before, every DTC is listed."""
     deadline = time.monotonic() + timeout_s
     while True:
         service.latency_ms(b"\x19\x02\xff", timeout_s=0.5)
-        if service.last_answer == b"\x59\x02\xff":
+        if service.last_answer == ANSWERS[b"\x19\x02\xff"]:
             return
         if time.monotonic() > deadline:
             raise RuntimeError(f"19 02 FF still answered {service.last_answer.hex(' ')}")
