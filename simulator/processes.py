@@ -1,6 +1,7 @@
 """Local worker processes, one way for the whole simulator: forked from a clean forkserver.
 
-Both users of local processes start them here: the sweeps' pools (:mod:`simulator.sweep`,
+Both users of local processes start them here (through :mod:`infra.workers`, the mechanism
+the service's fleet replay shares): the sweeps' pools (:mod:`simulator.sweep`,
 ``--workers N``: one pool a sweep, with the sweep's ``setup`` run once in each worker) and
 :func:`~simulator.frame_traces.simulate_frames` (``workers=N``: a pool kept for the next calls,
 its workers writing their rows into shared memory). docs/sweeps.md says why there are two
@@ -13,29 +14,23 @@ caller's threads (a lock one of them holds) without the threads.
 
 from __future__ import annotations
 
-import multiprocessing
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from multiprocessing.context import BaseContext
 
-__all__ = ["discard_kept_pool", "kept_pool", "new_pool"]
+from infra import workers as _workers
 
-# What the server imports before it forks the first worker.
-_PRELOAD = ["simulator.frame_traces"]
+__all__ = ["PRELOAD", "discard_kept_pool", "kept_pool", "new_pool"]
+
+PRELOAD = ("simulator.frame_traces",)
+"""What the server imports before it forks the first worker."""
 
 _KEPT: dict[int, ProcessPoolExecutor] = {}
 
 
-def _context() -> BaseContext:
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(_PRELOAD)
-    return context
-
-
 def new_pool(workers: int, initializer: Callable[[], object] | None = None) -> ProcessPoolExecutor:
     """``workers`` fresh worker processes, each running ``initializer`` first; the caller
-    shuts them down (``with new_pool(...) as pool``)."""
-    return ProcessPoolExecutor(workers, mp_context=_context(), initializer=initializer)
+    shuts them down (``with new_pool(...) as pool``). :func:`infra.workers.new_pool`."""
+    return _workers.new_pool(workers, initializer, preload=PRELOAD)
 
 
 def kept_pool(workers: int) -> ProcessPoolExecutor:
