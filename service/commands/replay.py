@@ -10,6 +10,7 @@ from typing import Any
 
 from infra.atomic_file import write_bytes_atomically, write_text_atomically
 from service.classifier.model_io import ModelFileError
+from service.commands.replay_fleet import add_fleet_arguments, is_fleet, run_fleet_command
 from service.commands.run import add_settings_arguments, settings_from_args
 from service.replay.log_source import SUFFIXES, LogReadError
 from service.replay.plot import PlotUnavailable, plot_replay
@@ -49,7 +50,11 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
         "--fault leak:0.1@30s --log drive.blf && fdi-service replay drive.blf",
     )
     parser.add_argument(
-        "log", type=Path, metavar="LOG", help="the CAN log or OBD-II PID log to diagnose"
+        "log",
+        type=Path,
+        nargs="+",
+        metavar="LOG",
+        help="the CAN log or OBD-II PID log to diagnose; or many, folders, globs: a fleet",
     )
     parser.add_argument(
         "--format",
@@ -73,6 +78,7 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_settings_arguments(parser, skip=_LIVE_ONLY)
+    add_fleet_arguments(parser)
     parser.set_defaults(func=run)
     return parser
 
@@ -89,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
     except SettingsError as exc:
         print(f"{name}: {exc}", file=sys.stderr)
         return 2
+    if is_fleet(args):
+        return run_fleet_command(args, settings)
+    args.log = args.log[0]
     try:
         report = replay_log(
             args.log,
