@@ -61,6 +61,84 @@ def record(folder: Path, duration_s: float) -> dict[str, Path]:
     return paths
 
 
+FLEET_FAULTS = (
+    None,
+    "leak:0.10@{onset}",
+    "pressure-sensor:1.2@{onset}",
+    None,
+    "leak:0.20@{onset}",
+    "pressure-sensor:0.85@{onset}",
+)
+"""The faults of a simulated fleet's drives, cycled over the engines (None: a sound one)."""
+
+
+def write_fleet_logs(
+    folder: Path, count: int, duration_s: float, *, seed: int = 0, workers: int = 1
+) -> list[Path]:
+    """``count`` drives of as many engines of a production batch (their parameters drawn
+    within the tolerances), each ``duration_s`` long with 2 % noise and a fault of
+    :data:`FLEET_FAULTS` from a third of the way in, integrated together by the batch
+    simulator (:func:`simulator.frame_traces.simulate_frames`) and written frame by frame as
+    the broadcaster encodes them (the DBC's cycles, alive counters and CRCs) into
+    ``folder/vehicle-NNNN.blf`` by python-can's ``BLFWriter``."""
+    from dbc import load_engine_database
+    from dbc.codec import FrameCodec
+    from simulator.batch import EngineRun
+    from simulator.broadcast import SIGNAL_SOURCES, FrameSchedule, SensorFrameEncoder
+    from simulator.engines import production_batch
+    from simulator.frame_traces import simulate_frames
+
+    onset = f"{duration_s / 3:g}"
+    runs = [
+        EngineRun(
+            params=params,
+            faults=()
+            if FLEET_FAULTS[k % len(FLEET_FAULTS)] is None
+            else (parse_fault(str(FLEET_FAULTS[k % len(FLEET_FAULTS)]).format(onset=onset)),),
+            noise_fraction=0.02,
+            seed=seed * 100_003 + k,
+        )
+        for k, params in enumerate(production_batch(count, seed))
+    ]
+    traces = simulate_frames(runs, duration_s, workers=workers)
+    codec = FrameCodec(load_engine_database())
+    schedule = FrameSchedule.from_database(codec.database)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for k in range(count):
+        path = folder / f"vehicle-{k:04d}.blf"
+        encoder = SensorFrameEncoder(codec)
+        at = {c: 0 for c in traces.values}
+        latest = {c: 0.0 for c in traces.values}
+        writer = can.BLFWriter(path)
+        try:
+            for t_s in traces.tick_times_s:
+                t_ms = int(round(t_s * 1000.0))
+                for column, times in traces.times_s.items():
+                    i = at[column]
+                    if i < times.size and abs(times[i] - t_s) < 1e-9:
+                        latest[column] = float(traces.values[column][k, i])
+                        at[column] = i + 1
+                signals = {
+                    name: latest[source.attribute] * source.scale
+                    for name, source in SIGNAL_SOURCES.items()
+                    if source.attribute in latest
+                }
+                for frame in schedule.due_at(t_ms):
+                    writer.on_message_received(
+                        can.Message(
+                            timestamp=float(t_s),
+                            arbitration_id=frame.frame_id,
+                            is_extended_id=False,
+                            data=encoder.encode(frame, signals),
+                        )
+                    )
+        finally:
+            writer.stop()
+        paths.append(path)
+    return paths
+
+
 def measure(path: Path) -> Result:
     settings = load_settings(state_dir=Path("."))
     start = time.perf_counter()
