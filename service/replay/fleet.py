@@ -233,6 +233,7 @@ def replay_one(task: LogTask) -> LogOutcome:
     }
     text = json.dumps(data, indent=1, allow_nan=False) + "\n"
     try:
+        report_path.parent.mkdir(parents=True, exist_ok=True)
         write_text_atomically(report_path, text)
     except OSError as exc:
         return LogOutcome(task.path, None, f"cannot write the report {report_path}: {exc}")
