@@ -6,6 +6,13 @@ each format python-can writes without extra packages, then replays each file thr
 :func:`service.replay.run.replay_log` (the live service's pipeline, no plot) and times it. Reading
 the file alone (python-can's reader, nothing else) is timed too, so that the pipeline's share
 shows. It prints the figures and writes them to ``docs/replay-bench.md``.
+
+Its fleet section (``--fleet-logs N``, 0: none) writes N drives of a production batch with
+the batch simulator (:func:`write_fleet_logs`) and replays them as ``fdi-service replay``
+does a fleet (:mod:`service.replay.fleet`), in this process and on two local worker
+processes, in the same run (the speed-up, with the machine's load before and after), and
+replays one long drive (``--long-duration``) in a child process for its peak RSS beside a
+short one's: a log is streamed, not loaded whole.
 """
 
 from __future__ import annotations
@@ -14,6 +21,8 @@ import argparse
 import math
 import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -188,15 +197,179 @@ def write(results: list[Result], duration_s: float) -> str:
     return "\n".join(lines)
 
 
+@dataclass(frozen=True)
+class FleetResult:
+    logs: int
+    duration_s: float
+    frames: int
+    one_worker_s: float
+    two_workers_s: float
+    load_before: tuple[float, float, float]
+    load_after: tuple[float, float, float]
+    failed: int
+    same_summary: bool
+    machine_speedup: float
+    """What two workers gave over one, at the same time, on a pure Python loop (no I/O, no
+    memory): what the machine's load left for a second worker."""
+
+    @property
+    def speedup(self) -> float:
+        return self.one_worker_s / self.two_workers_s
+
+
+def _fleet_run(logs: list[Path], out: Path, workers: int) -> tuple[float, bytes, int]:
+    """Seconds for the fleet on ``workers`` (the workers' start included), the summary's
+    CSV bytes, logs not replayed."""
+    from infra.workers import open_sweep
+    from service.replay.fleet import PRELOAD, plan, quiet_worker, run_fleet
+    from service.replay.summary import FILES, summarise, write_summary
+
+    settings = load_settings(state_dir=Path("."))
+    tasks = plan(logs, settings, report_dir=out / "reports", force=True)
+    start = time.perf_counter()
+    with open_sweep(workers, setup=quiet_worker, preload=PRELOAD) as sweep:
+        outcomes = list(run_fleet(tasks, sweep.map))
+    elapsed = time.perf_counter() - start
+    write_summary(summarise(outcomes), out / "summary")
+    data = (out / "summary" / FILES["logs_csv"]).read_bytes()
+    return elapsed, data, sum(1 for o in outcomes if o.report is None)
+
+
+def _burn(_: int) -> int:
+    total = 0
+    for k in range(2_000_000):
+        total += k
+    return total
+
+
+def machine_speedup(tasks: int = 16) -> float:
+    """Two local workers over one on :func:`_burn` (the workers' start left out)."""
+    from infra.workers import open_sweep
+
+    seconds = []
+    for workers in (1, 2):
+        with open_sweep(workers) as sweep:
+            list(sweep.map(_burn, range(workers)))  # started
+            start = time.perf_counter()
+            list(sweep.map(_burn, range(tasks)))
+            seconds.append(time.perf_counter() - start)
+    return seconds[0] / seconds[1]
+
+
+def measure_fleet(folder: Path, count: int, duration_s: float) -> FleetResult:
+    logs = write_fleet_logs(folder / "logs", count, duration_s, seed=1)
+    frames = sum(1 for _ in can.LogReader(logs[0])) * count
+    load_before = os.getloadavg()
+    one_s, one, failed = _fleet_run(logs, folder / "one", 1)
+    two_s, two, _ = _fleet_run(logs, folder / "two", 2)
+    load_after = os.getloadavg()
+    return FleetResult(
+        count,
+        duration_s,
+        frames,
+        one_s,
+        two_s,
+        load_before,
+        load_after,
+        failed,
+        one == two,
+        machine_speedup(),
+    )
+
+
+_RSS_CHILD = """
+import resource, sys
+from pathlib import Path
+from service.replay.run import replay_log
+from service.settings import load_settings
+report = replay_log(Path(sys.argv[1]), load_settings(state_dir=Path(".")))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, report.counters["frames"])
+"""
+
+
+def peak_rss(path: Path) -> tuple[int, int]:
+    """Peak RSS (kB) of a fresh process replaying ``path``, and the frames it used."""
+    out = subprocess.run(
+        [sys.executable, "-c", _RSS_CHILD, str(path)],
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+    ).stdout.split()
+    return int(out[0]), int(out[1])
+
+
+def write_fleet(result: FleetResult, rss: list[tuple[float, int, int, int]]) -> str:
+    r = result
+    lines = [
+        "## Fleet",
+        "",
+        f"{r.logs} drives of {r.duration_s:g} s of a production batch (engines within the "
+        "tolerances; sound, an intake leak of 10 or 20 %, a manifold pressure sensor 20 % over "
+        "or 15 % under, from a third of the way in; 2 % noise), simulated by the batch "
+        "simulator and written as .blf (`write_fleet_logs`), then replayed as `fdi-service "
+        "replay DIR` replays a fleet (a report per log, the summary; the workers' start "
+        "included), once in this process and once on two local worker processes, one after "
+        "the other in the same run.",
+        "",
+        "| logs | frames | 1 worker s | 2 workers s | speed-up | a CPU loop's speed-up | "
+        "summary the same | load (1, 5, 15 min) before | after |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        f"| {r.logs} | {r.frames:,} | {r.one_worker_s:.1f} | {r.two_workers_s:.1f} | "
+        f"{r.speedup:.2f}x | {r.machine_speedup:.2f}x | {'yes' if r.same_summary else 'NO'} | "
+        f"{', '.join(f'{x:.2f}' for x in r.load_before)} | "
+        f"{', '.join(f'{x:.2f}' for x in r.load_after)} |",
+        "",
+        f"On {os.cpu_count()} cores shared with other work: a load above the cores while "
+        "measured takes from the second worker's share; 'a CPU loop's speed-up' is what two "
+        "workers gave over one on a pure Python loop right after, i.e. what the machine's "
+        "load left for the second worker.",
+        "",
+        "Peak RSS of a fresh process replaying one drive (python, the pipeline, the model; "
+        "the frames streamed from the file, the report's samples kept):",
+        "",
+        "| drive | frames | file size | peak RSS |",
+        "| --- | --- | --- | --- |",
+    ]
+    for duration_s, frames, size, rss_kb in rss:
+        lines.append(
+            f"| {duration_s / 60:g} min | {frames:,} | {size / 1e6:.1f} MB | "
+            f"{rss_kb / 1024:.0f} MB |"
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=600.0, help="engine seconds (600)")
+    parser.add_argument(
+        "--fleet-logs", type=int, default=100, help="drives of the fleet section (100; 0: none)"
+    )
+    parser.add_argument(
+        "--fleet-duration", type=float, default=60.0, help="engine seconds of each (60)"
+    )
+    parser.add_argument(
+        "--long-duration",
+        type=float,
+        default=3600.0,
+        help="engine seconds of the long drive whose peak RSS is measured (3600)",
+    )
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as folder:
         paths = record(Path(folder), args.duration)
         results = [measure(paths[suffix]) for suffix in FORMATS]
     text = write(results, args.duration)
+    if args.fleet_logs > 0:
+        with tempfile.TemporaryDirectory() as folder:
+            fleet = measure_fleet(Path(folder), args.fleet_logs, args.fleet_duration)
+            rss = []
+            for duration_s in (args.long_duration / 6, args.long_duration):
+                (log,) = write_fleet_logs(Path(folder) / f"long-{duration_s:g}", 1, duration_s)
+                rss_kb, frames = peak_rss(log)
+                rss.append((duration_s, frames, log.stat().st_size, rss_kb))
+        text += "\n" + write_fleet(fleet, rss)
     print(text)
     if not args.no_write:
         OUT.write_text(text)
