@@ -202,6 +202,8 @@ def replay_one(task: LogTask) -> LogOutcome:
     raises for a bad log (the outcome's ``error``); a module-level function, for the
     workers."""
     path = Path(task.path)
+    if not path.is_file():
+        return LogOutcome(task.path, None, "no such file")
     try:
         log_sha = _sha256_file(path)
         size = path.stat().st_size

@@ -187,3 +187,15 @@ def test_one_log_still_writes_its_report_and_plot(fleet, tmp_path) -> None:
         "P2279"
     ]
     assert not (tmp_path / "fleet-summary").exists()
+
+
+def test_a_missing_log_is_a_row_too(fleet, tmp_path) -> None:
+    missing = tmp_path / "gone.blf"
+    log = fleet / "batch" / "vehicle-0000.blf"
+    argv = ["replay", str(missing), str(log), "--summary", str(tmp_path / "s")]
+    assert service_main([*argv, "--report-dir", str(tmp_path / "r"), "--no-progress"]) == 0
+    rows = _rows(tmp_path / "s")
+    assert [(r["log"], r["status"], r["problem"]) for r in rows] == [
+        (str(log), "ok", ""),
+        (str(missing), "error", "no such file"),
+    ]
