@@ -23,7 +23,7 @@ DEFAULT_SUMMARY = Path("fleet-summary")
 def add_fleet_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group(
         "many logs (a fleet)",
-        "given more than one LOG, a folder or a glob, or --summary: a report per log "
+        "given more than one LOG, a folder or a glob, or any of these options: a report per log "
         "(LOG.report.json, no plot) and the fleet summary (docs/fleet.md)",
     )
     group.add_argument(
@@ -55,6 +55,8 @@ def is_fleet(args: argparse.Namespace) -> bool:
         len(logs) > 1
         or args.summary is not None
         or args.report_dir is not None
+        or args.workers != 1
+        or args.scheduler is not None
         or any(p.is_dir() or (not p.exists() and any(c in str(p) for c in "*?[")) for p in logs)
     )
 
