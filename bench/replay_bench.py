@@ -260,8 +260,15 @@ def measure_fleet(folder: Path, count: int, duration_s: float) -> FleetResult:
     logs = write_fleet_logs(folder / "logs", count, duration_s, seed=1)
     frames = sum(1 for _ in can.LogReader(logs[0])) * count
     load_before = os.getloadavg()
-    one_s, one, failed = _fleet_run(logs, folder / "one", 1)
-    two_s, two, _ = _fleet_run(logs, folder / "two", 2)
+    # 1, 2, 2, 1 workers: a load that rises or falls steadily while measured weighs on both
+    seconds = {1: 0.0, 2: 0.0}
+    summaries = set()
+    failed = 0
+    for k, workers in enumerate((1, 2, 2, 1)):
+        elapsed, summary, failed = _fleet_run(logs, folder / f"run-{k}", workers)
+        seconds[workers] += elapsed / 2
+        summaries.add(summary)
+    one_s, two_s = seconds[1], seconds[2]
     load_after = os.getloadavg()
     return FleetResult(
         count,
@@ -272,7 +279,7 @@ def measure_fleet(folder: Path, count: int, duration_s: float) -> FleetResult:
         load_before,
         load_after,
         failed,
-        one == two,
+        len(summaries) == 1,
         machine_speedup(),
     )
 
@@ -309,8 +316,8 @@ def write_fleet(result: FleetResult, rss: list[tuple[float, int, int, int]]) -> 
         "or 15 % under, from a third of the way in; 2 % noise), simulated by the batch "
         "simulator and written as .blf (`write_fleet_logs`), then replayed as `fdi-service "
         "replay DIR` replays a fleet (a report per log, the summary; the workers' start "
-        "included), once in this process and once on two local worker processes, one after "
-        "the other in the same run.",
+        "included), in this process and on two local worker processes, in the order 1, 2, 2, 1 "
+        "workers in the same run (the seconds: the mean of the two runs of each).",
         "",
         "| logs | frames | 1 worker s | 2 workers s | speed-up | a CPU loop's speed-up | "
         "summary the same | load (1, 5, 15 min) before | after |",
