@@ -69,6 +69,13 @@ class LogTask:
     provenance: dict[str, str]
     log_format: str = "auto"
     force: bool = False
+    name: str = ""
+    """The log as given (the summary's ``log``); ``path`` and ``report`` are absolute, for
+    workers in other folders or on other machines."""
+
+    @property
+    def shown(self) -> str:
+        return self.name or self.path
 
 
 @dataclass(frozen=True)
@@ -178,13 +185,14 @@ def plan(
     root = _common_root(logs) if report_dir is not None else None
     return [
         LogTask(
-            str(p),
-            str(report_path_for(p, report_dir, root)),
+            str(p.absolute()),
+            str(report_path_for(p, report_dir, root).absolute()),
             settings,
             config,
             provenance,
             log_format,
             force,
+            name=str(p),
         )
         for p in logs
     ]
@@ -203,14 +211,14 @@ def replay_one(task: LogTask) -> LogOutcome:
     workers."""
     path = Path(task.path)
     if not path.is_file():
-        return LogOutcome(task.path, None, "no such file")
+        return LogOutcome(task.shown, None, "no such file")
     try:
         log_sha = _sha256_file(path)
         size = path.stat().st_size
     except OSError as exc:
-        return LogOutcome(task.path, None, _error_text(path, exc))
+        return LogOutcome(task.shown, None, _error_text(path, exc))
     if size == 0:
-        return LogOutcome(task.path, None, "empty file (0 bytes)")
+        return LogOutcome(task.shown, None, "empty file (0 bytes)")
     fingerprint = _fingerprint({**task.provenance, "log_sha256": log_sha})
     report_path = Path(task.report)
     if not task.force:
@@ -218,14 +226,14 @@ def replay_one(task: LogTask) -> LogOutcome:
         if existing is not None and existing.get("provenance", {}).get("fingerprint") == (
             fingerprint
         ):
-            return LogOutcome(task.path, existing, reused=True)
+            return LogOutcome(task.shown, existing, reused=True)
     try:
         report = replay_log(path, task.settings, log_format_name=task.log_format)
     except (LogReadError, SettingsError, ModelFileError) as exc:
-        return LogOutcome(task.path, None, _error_text(path, exc))
+        return LogOutcome(task.shown, None, _error_text(path, exc))
     except Exception as exc:  # a reader or a part failing on a broken file: a row, not a stop
         log.warning("%s: replay failed\n%s", path, traceback.format_exc())
-        return LogOutcome(task.path, None, f"replay failed: {type(exc).__name__}: {exc}")
+        return LogOutcome(task.shown, None, f"replay failed: {type(exc).__name__}: {exc}")
     data = report.to_dict()
     data["integrity"] = integrity_problem(path, size, report.log.get("records"))
     data["provenance"] = {
@@ -238,9 +246,9 @@ def replay_one(task: LogTask) -> LogOutcome:
         report_path.parent.mkdir(parents=True, exist_ok=True)
         write_text_atomically(report_path, text)
     except OSError as exc:
-        return LogOutcome(task.path, None, f"cannot write the report {report_path}: {exc}")
+        return LogOutcome(task.shown, None, f"cannot write the report {report_path}: {exc}")
     # what the summary reads is the JSON, as a resumed run reads it back
-    return LogOutcome(task.path, json.loads(text))
+    return LogOutcome(task.shown, json.loads(text))
 
 
 def integrity_problem(path: Path, size: int, records: object) -> str | None:
