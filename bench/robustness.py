@@ -235,15 +235,23 @@ def _quantiser() -> dict[str, tuple[float, float]]:
 
 
 def service_samples(
-    traces: FrameTraces, k: int, quantise: dict[str, tuple[float, float]]
+    traces: FrameTraces,
+    k: int,
+    quantise: dict[str, tuple[float, float]],
+    optional: Sequence[str] = (),
 ) -> list[Sample]:
     """Engine k's frames through the service's own SampleAssembler, tick by tick (the
-    reference that :func:`period_samples` is checked against)."""
+    reference that :func:`period_samples` is checked against); ``optional``: the ambient
+    columns the vehicle has (``barometric_pressure_bar``, ``ambient_temperature_k``), as
+    the sampler's optional inputs (``ambient_pressure_bar``, ``ambient_temperature_k``)."""
     engine = traces.engine(k)
     by_tick: dict[int, dict[str, float]] = {}
-    for column in COLUMNS:
+    for column in (*COLUMNS, *optional):
         times, values = engine[column]
-        source_name, factor = _SIGNAL_OF[column]
+        if column in OPTIONAL_INPUT:  # the service's name, in the column's unit
+            source_name, factor = OPTIONAL_INPUT[column], 1.0
+        else:
+            source_name, factor = _SIGNAL_OF[column]
         quantised = _quantised(values, quantise[column])
         for t, v in zip(
             np.rint(times * 1000.0).astype(np.int64).tolist(),
@@ -251,7 +259,9 @@ def service_samples(
             strict=True,
         ):
             by_tick.setdefault(t, {})[source_name] = v
-    assembler = SampleAssembler(period_s=PERIOD_S)
+    assembler = SampleAssembler(
+        period_s=PERIOD_S, optional_signals=tuple((OPTIONAL_INPUT[c], 1.0) for c in optional)
+    )
     samples: list[Sample] = []
     for t_ms in sorted(by_tick):
         samples += [o for o in assembler.add(t_ms / 1000.0, by_tick[t_ms]) if isinstance(o, Sample)]
@@ -264,20 +274,29 @@ def _quantised(values: np.ndarray, scale_offset: tuple[float, float]) -> np.ndar
 
 
 _SIGNAL_OF = {source.attribute: (name, source.scale) for name, source in SIGNAL_SOURCES.items()}
+OPTIONAL_INPUT = {
+    "barometric_pressure_bar": "ambient_pressure_bar",
+    "ambient_temperature_k": "ambient_temperature_k",
+}
+"""The simulator's ambient columns and the service's optional inputs they feed."""
 
 
 def period_samples(
-    traces: FrameTraces, quantise: dict[str, tuple[float, float]]
+    traces: FrameTraces,
+    quantise: dict[str, tuple[float, float]],
+    columns_of: Sequence[str] = COLUMNS,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Every engine's samples at once: (N, S, 4) period means of its quantised frames, and
     the S period ends. The same arithmetic as ``SampleAssembler`` in mode ``mean`` (each
     period [k T, (k + 1) T) closed by the first frame at or after its end), vectorised;
-    :func:`check_sampler` compares the two on real engines."""
+    :func:`check_sampler` compares the two on real engines. ``columns_of``: the columns
+    averaged (default the four inputs; the ambient ones, sent in every period, the same
+    way), the periods always those the four inputs close."""
     period_ms = int(round(PERIOD_S * 1000))
     last_ms = min(int(round(traces.times_s[c][-1] * 1000)) for c in COLUMNS)
     count = last_ms // period_ms  # periods closed by a later frame
     columns = []
-    for column in COLUMNS:
+    for column in columns_of:
         times_ms = np.rint(traces.times_s[column] * 1000).astype(np.int64)
         index = times_ms // period_ms
         used = index < count
@@ -812,7 +831,10 @@ def report(
     where: str,
     raw_origin: str,
     residual_origin: str,
+    ambient: Sequence[str] = (),
 ) -> str:
+    """docs/robustness.md: the sea-level figures, then ``ambient`` (the altitude and
+    weather section of bench/ambient_cells.py)."""
     lines = [
         "# Robustness: diagnosis across the operating envelope",
         "",
@@ -859,6 +881,8 @@ def report(
         p = "never" if s.pending_at_percent is None else f"{s.pending_at_percent:.1f}"
         c = "never" if s.confirmed_at_percent is None else f"{s.confirmed_at_percent:.1f}"
         lines.append(f"| {s.condition} | {s.config} | {p} | {c} |")
+    if ambient:
+        lines += ["", *ambient]
     return "\n".join(lines) + "\n"
 
 
@@ -914,7 +938,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         ]
         + [c for c in grid if c.group in ("aged", "batch")][-3:]
     )
+    from bench import ambient_cells
+
+    ambient_grid = ambient_cells.ambient_grid(args.quick)
+    ambient_drives, ambient_drive_s = (2, 180.0) if args.quick else (30, ambient_cells.DRIVE_S)
     total = len(grid) * len(fault_cases()) + len(drives) + len(slow)
+    total += sum(len(c) for _, c in ambient_grid) * len(fault_cases()) + 2 * ambient_drives
     with tempfile.TemporaryDirectory() as tmp:
         raw_path, residual_path, raw_origin, residual_origin = _train_models(
             Path(tmp), args.seed, args.residual_model
@@ -928,8 +957,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             cells = grid_cells(grid, sweep=sweep, progress=bar.update)
             cells += drive_cells(drives, drive_s, sweep=sweep, progress=bar.update)
             slow_results = slow_leaks(slow, sweep=sweep, progress=bar.update)
+            ambient_start = time.perf_counter()
+            at_altitude = ambient_cells.ambient_fault_cells(
+                ambient_grid, sweep=sweep, progress=bar.update
+            )
+            ambient_free = ambient_cells.ambient_drive_cells(
+                ambient_drives, ambient_drive_s, sweep=sweep, progress=bar.update
+            )
+            ambient_wall = time.perf_counter() - ambient_start
     wall = time.perf_counter() - start
-    text = report(cells, slow_results, args, wall, where, raw_origin, residual_origin)
+    ambient_lines = ambient_cells.report_lines(at_altitude, ambient_free, ambient_wall)
+    text = report(
+        cells, slow_results, args, wall, where, raw_origin, residual_origin, ambient_lines
+    )
     print(text)
     if not args.quick or args.out:
         out = args.out or OUT

@@ -416,10 +416,13 @@ def ambient_monitor(
     )
 
 
-def offline_recorder(classifier: OnlineClassifier, *, trims: bool = True) -> PeriodRecorder:
+def offline_recorder(
+    classifier: OnlineClassifier, *, trims: bool = True, ambient: AmbientMonitor | None = None
+) -> PeriodRecorder:
     """The diagnosis, a fresh DTC memory and the record step with the default settings, for
-    a caller that computes its samples (and residuals) itself: no frames, no state files."""
-    return PeriodRecorder(engine_diagnosis(classifier, trims=trims), DtcMemory())
+    a caller that computes its samples (and residuals) itself: no frames, no state files.
+    ``ambient``: the vehicle's ambient monitor (None: the nominal engine's ambient)."""
+    return PeriodRecorder(engine_diagnosis(classifier, trims=trims), DtcMemory(), ambient=ambient)
 
 
 # --- the whole --------------------------------------------------------------------------------

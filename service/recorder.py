@@ -191,10 +191,12 @@ class PeriodRecorder:
             return Period(
                 sample.end_s, sample, stopped, live, engine_running=False, ambient=ambient
             )
-        # Ambient enters the residuals only: a caller's own residuals (the benchmarks) and
-        # raw features take none.
+        # Ambient enters the residuals (p_a, T_a), the EGR size (T_a) and whether the
+        # monitors may run; raw features take none. A caller's own residuals (the
+        # benchmarks) must have been computed with these inputs: the step then uses only
+        # their readiness and T_a.
         inputs = None
-        if ambient is not None and residuals is None and self.diagnosis.front_end is not None:
+        if ambient is not None and self.diagnosis.front_end is not None:
             inputs = ambient.inputs
         try:
             with self.model_lock:

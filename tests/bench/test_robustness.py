@@ -5,6 +5,7 @@ driving and on a production-batch engine never trained on. The full grid and its
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import partial
 
 import pytest
@@ -75,3 +76,57 @@ def test_a_sweep_on_a_dask_cluster_equals_the_local_run(local_cluster) -> None:
     as_json = [json.dumps([asdict(c) for c in cells], sort_keys=True) for cells in (local, remote)]
     assert as_json[0] == as_json[1]
     assert len(local) == len(cases) * len(robustness.CONFIGS)
+
+
+def test_ambient_cells_batch_path_equals_the_services_own_path() -> None:
+    """Altitude and weather cells (bench/ambient_cells.py): the batch residuals with the
+    pre-pass's ambient, through the service's recorder, give the same trace as the
+    service's path alone (its own ambient monitor and front end on every sample), with and
+    without a baro sensor, and the pre-pass's inputs held on every sample."""
+    import numpy as np
+
+    from bench import ambient_cells
+
+    robustness.init_models(str(default_model_path("raw")), str(default_model_path("residual")))
+    leak = next(c for c in robustness.fault_cases() if c.label == "leak-10")
+    condition = robustness.Condition("PID sine 2.0-3.8 krpm", "pid", "pid:sine:2.0:3.8:30")
+    runs, sensors = [], []
+    for k, (case, _) in enumerate(ambient_cells.ambient_grid(quick=True)):
+        run = robustness._run(condition, (leak.fault(robustness.ONSET_S),), 100 + k)
+        runs.append(replace(run, ambient=case.ambient()))
+        sensors.append(case.baro_sensor)
+    assert set(sensors) == {True, False}
+    end_s = robustness.ONSET_S + robustness.FAULT_S
+    for job in ambient_cells.ambient_jobs(runs, sensors, end_s):
+        batch = ambient_cells.ambient_engine(job)
+        reference = ambient_cells.service_path(job)
+        assert not batch.rerun
+        assert batch.trace.events == reference.events
+        assert batch.trace.family == reference.family
+        assert np.array_equal(batch.trace.state, reference.state)
+        assert np.allclose(batch.trace.size, reference.size, rtol=1e-9, atol=1e-9)
+        confirmed = [t for t, kind, code in batch.trace.events if kind == "confirmed"]
+        assert confirmed and all(t > robustness.ONSET_S for t in confirmed)
+
+
+def test_key_on_phase_is_an_engine_off_reading_of_the_ambient() -> None:
+    """The key-on frames: engine stopped, MAP and the Ambient frame at the run's ambient."""
+    import numpy as np
+
+    from bench import ambient_cells
+    from simulator.frame_traces import simulate_frames
+
+    (case, _), *_ = ambient_cells.ambient_grid(quick=True)
+    run = replace(
+        robustness._run(robustness.Condition("24", "throttle", "24"), (), 5),
+        ambient=case.ambient(),
+    )
+    traces = ambient_cells.with_key_on(simulate_frames([run], 2.0))
+    times = traces.times_s["engine_speed_krpm"]
+    off = times < ambient_cells.KEY_ON_S
+    assert np.all(traces.values["engine_speed_krpm"][0][off] == 0.0)
+    assert np.all(traces.values["engine_speed_krpm"][0][~off] > 1.0)
+    p = traces.values["manifold_pressure_bar"][0][
+        traces.times_s["manifold_pressure_bar"] < ambient_cells.KEY_ON_S
+    ]
+    assert abs(float(np.mean(p)) - ambient_cells.standard_pressure_bar(2000.0)) < 0.005
