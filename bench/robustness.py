@@ -919,6 +919,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_options(parser, os.cpu_count() or 1, "engines' passes through the pipeline")
     parser.add_argument("--residual-model", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=None, help=f"report file (default {OUT})")
+    parser.add_argument(
+        "--save-results", type=Path, default=None, help="also pickle the scored cells here"
+    )
     args = parser.parse_args(argv)
     start = time.perf_counter()
     import tempfile
@@ -966,6 +969,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             ambient_wall = time.perf_counter() - ambient_start
     wall = time.perf_counter() - start
+    if args.save_results is not None:
+        import pickle
+
+        results = (cells, slow_results, at_altitude, ambient_free, wall, ambient_wall, where)
+        args.save_results.write_bytes(pickle.dumps(results))
     ambient_lines = ambient_cells.report_lines(at_altitude, ambient_free, ambient_wall)
     text = report(
         cells, slow_results, args, wall, where, raw_origin, residual_origin, ambient_lines
