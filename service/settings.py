@@ -21,7 +21,15 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -249,6 +257,13 @@ class ServiceSettings(BaseSettings):
         "learnt) or 'auto' (the sensor if mapped, else the learnt value, else the stored one, "
         "else the nominal engine's; docs/diagnosis.md)",
     )
+    learnt_baro_max_age_s: float | None = Field(
+        150.0,
+        gt=0,
+        description="baro_source 'learnt' (and a 'sensor' falling back on the learnt baro): "
+        "the monitors wait once the learnt baro has not been updated this long (a road "
+        "climbs about 2 % of p_a in 150 s); none: never",
+    )
     ambient_timeout_s: float = Field(
         3.0,
         gt=0,
@@ -259,6 +274,16 @@ class ServiceSettings(BaseSettings):
     pid_log: PidLogSettings | None = Field(
         None, description="the columns of an OBD-II PID log (CSV) that replay reads"
     )
+    # UDS security access (service/uds/security.py, docs/uds.md); no secret ships: without
+    # one, 0x27 is not supported and no protected routine runs.
+    uds_security_secret: SecretStr | None = Field(
+        None, min_length=8, description="UDS security access secret (none: access disabled)"
+    )
+    uds_security_algorithm: Literal["hmac-sha256"] = Field(
+        "hmac-sha256", description="UDS key algorithm: key = algorithm(secret, seed)"
+    )
+    uds_security_max_attempts: int = Field(3, ge=1, le=255, description="UDS invalid keys: 0x36")
+    uds_security_delay_s: float = Field(10.0, ge=0, description="UDS delay after 0x36 (0x37)")
 
     @field_validator("obd_request_id", "obd_response_id", mode="before")
     @classmethod
