@@ -71,6 +71,12 @@ KEY_ON_S = 4.0
 mean of the samples that follow (tests/service/test_ambient_service.py uses the same)."""
 AMBIENT_COLUMNS = Measurement.AMBIENT_COLUMNS  # barometric_pressure_bar, ambient_temperature_k
 CELSIUS = 273.15
+BARO = {"sensor": "baro sensor", "learnt": "learnt baro", "auto": "learnt baro, auto"}
+"""How a cell's vehicle gets p_a: its baro sensor (``baro_source = auto``, the default);
+no baro sensor and ``baro_source = learnt`` (the setting docs/diagnosis.md gives for it:
+the monitors wait for a baro learnt in this drive cycle, and no longer than
+``learnt_baro_max_age_s``, 150 s, after its last update); no baro sensor and the default
+``auto`` (the learnt value however old)."""
 DRIVE_S = 1200.0  # each fault-free drive: 20 min (a 1,500 m climb takes 20 min)
 
 
@@ -92,7 +98,7 @@ class AmbientCase:
     group: str
     pressure: str
     temperature: str
-    baro_sensor: bool = True
+    baro: str = "sensor"
     off_grid: bool = False
     """An independent check: an altitude or temperature other than the issue's."""
 
@@ -104,8 +110,7 @@ class AmbientCase:
 
     @property
     def label(self) -> str:
-        baro = "baro sensor" if self.baro_sensor else "learnt baro"
-        return f"{self.name}, {baro}" + (" (off-grid check)" if self.off_grid else "")
+        return f"{self.name}, {BARO[self.baro]}" + (" (off-grid check)" if self.off_grid else "")
 
 
 def _c(celsius: float) -> str:
@@ -140,7 +145,7 @@ def ambient_grid(quick: bool = False) -> list[tuple[AmbientCase, list[rb.Conditi
     climb = _travel(_bar(1450), -_CLIMB_RATE)
     grid = [
         (AmbientCase("2,000 m, +25 degC", "altitude", high, warm), three),
-        (AmbientCase("2,000 m, +25 degC", "learnt", high, warm, baro_sensor=False), three),
+        (AmbientCase("2,000 m, +25 degC", "learnt", high, warm, baro="learnt"), three),
         (AmbientCase("0 m, -20 degC", "temperature", sea, _c(-20.0)), three),
         (AmbientCase("0 m, +45 degC", "temperature", sea, _c(45.0)), three),
         (AmbientCase("0 m, +25 degC", "altitude", sea, warm), one),
@@ -148,9 +153,9 @@ def ambient_grid(quick: bool = False) -> list[tuple[AmbientCase, list[rb.Conditi
         (AmbientCase("2,500 m, +25 degC", "altitude", f"{_bar(2500)}", warm), one),
         (AmbientCase("0 m, -5 degC", "temperature", sea, _c(-5.0)), one),
         (AmbientCase("2,000 m, -20 degC", "temperature", high, _c(-20.0)), one),
-        (AmbientCase("2,500 m, -5 degC", "learnt", f"{_bar(2500)}", _c(-5.0), False), one),
+        (AmbientCase("2,500 m, -5 degC", "learnt", f"{_bar(2500)}", _c(-5.0), "learnt"), one),
         (AmbientCase("climbing through 1,500 m", "climb", climb, _c(15.0)), one),
-        (AmbientCase("climbing through 1,500 m", "climb", climb, _c(15.0), False), one),
+        (AmbientCase("climbing through 1,500 m", "climb", climb, _c(15.0), "learnt"), one),
         (
             AmbientCase(
                 "descending through 1,500 m", "climb", _travel(_bar(1550), _CLIMB_RATE), _c(15.0)
@@ -159,7 +164,7 @@ def ambient_grid(quick: bool = False) -> list[tuple[AmbientCase, list[rb.Conditi
         ),
         (AmbientCase("1,300 m, +8 degC", "off-grid", f"{_bar(1300)}", _c(8.0), off_grid=True), one),
         (
-            AmbientCase("1,300 m, +8 degC", "off-grid", f"{_bar(1300)}", _c(8.0), False, True),
+            AmbientCase("1,300 m, +8 degC", "off-grid", f"{_bar(1300)}", _c(8.0), "learnt", True),
             one,
         ),
         (AmbientCase("400 m, +36 degC", "off-grid", f"{_bar(400)}", _c(36.0), off_grid=True), one),
@@ -256,22 +261,22 @@ def with_key_on(traces: FrameTraces, key_on_s: float = KEY_ON_S) -> FrameTraces:
     return replace(traces, times_s=times_s, values=values)
 
 
-def _optional(baro_sensor: bool) -> tuple[str, ...]:
-    return AMBIENT_COLUMNS if baro_sensor else AMBIENT_COLUMNS[1:]
+def _optional(baro: str) -> tuple[str, ...]:
+    return AMBIENT_COLUMNS if baro == "sensor" else AMBIENT_COLUMNS[1:]
 
 
-def _monitor(baro_sensor: bool) -> AmbientMonitor:
+def _monitor(baro: str) -> AmbientMonitor:
     return AmbientMonitor(
         NominalEngine(),
-        BaroSourceSetting.AUTO,
-        has_baro_sensor=baro_sensor,
+        BaroSourceSetting.LEARNT if baro == "learnt" else BaroSourceSetting.AUTO,
+        has_baro_sensor=baro == "sensor",
         has_temperature_sensor=True,
     )
 
 
-def _sample(x: np.ndarray, ambient: np.ndarray, end_s: float, baro_sensor: bool) -> Sample:
+def _sample(x: np.ndarray, ambient: np.ndarray, end_s: float, baro: str) -> Sample:
     optional: tuple[tuple[str, float], ...] = (("ambient_temperature_k", float(ambient[1])),)
-    if baro_sensor:
+    if baro == "sensor":
         optional = (("ambient_pressure_bar", float(ambient[0])), *optional)
     return Sample(end_s - rb.PERIOD_S, end_s, (x[0], x[1], x[2], x[3]), (), optional)
 
@@ -282,13 +287,13 @@ def check_ambient_sampler(
     x: np.ndarray,
     ambient: np.ndarray,
     k: int,
-    baro_sensor: bool,
+    baro: str,
 ) -> None:
     """Engine k's vectorised samples, ambient included, equal the service's
     SampleAssembler's (to rounding)."""
-    reference = rb.service_samples(traces, k, quantise, _optional(baro_sensor))
+    reference = rb.service_samples(traces, k, quantise, _optional(baro))
     expected = np.array([s.x_raw for s in reference])
-    columns = [i for i, c in enumerate(AMBIENT_COLUMNS) if c in _optional(baro_sensor)]
+    columns = [i for i, c in enumerate(AMBIENT_COLUMNS) if c in _optional(baro)]
     optional = np.array([[v for _, v in s.optional] for s in reference])
     ok = len(expected) == x.shape[1] and np.allclose(x[k], expected, rtol=1e-12, atol=1e-12)
     ok = ok and np.allclose(ambient[k][:, columns], optional, rtol=1e-12, atol=1e-12)
@@ -305,15 +310,15 @@ class Inputs:
     ready: np.ndarray
 
 
-def ambient_prepass(job: tuple[np.ndarray, np.ndarray, np.ndarray, bool]) -> Inputs:
+def ambient_prepass(job: tuple[np.ndarray, np.ndarray, np.ndarray, str]) -> Inputs:
     """One engine's ambient inputs (a pre-pass: no air-path DTC held, no ambient DTC
     stored; the recorder's pass checks that assumption sample by sample)."""
-    x, ambient, ends, baro_sensor = job
-    monitor = _monitor(baro_sensor)
+    x, ambient, ends, baro = job
+    monitor = _monitor(baro)
     n = len(ends)
     pressure, temperature, ready = np.empty(n), np.empty(n), np.zeros(n, dtype=bool)
     for i in range(n):
-        sample = _sample(x[i], ambient[i], float(ends[i]), baro_sensor)
+        sample = _sample(x[i], ambient[i], float(ends[i]), baro)
         step = monitor.update(
             sample.end_s,
             sample.x_raw,
@@ -355,7 +360,7 @@ def _record(
     x: np.ndarray,
     ambient: np.ndarray,
     ends: np.ndarray,
-    baro_sensor: bool,
+    baro: str,
     residuals: np.ndarray | None,
     inputs: Inputs | None,
 ) -> tuple[rb.Trace, bool, int]:
@@ -363,14 +368,14 @@ def _record(
     end). Returns the trace, whether it ran through (False: the recorder's ambient inputs
     differed from ``inputs``), and the running samples not ready."""
     classifier = copy.deepcopy(rb._models().residual)
-    recorder = offline_recorder(classifier, trims=True, ambient=_monitor(baro_sensor))
+    recorder = offline_recorder(classifier, trims=True, ambient=_monitor(baro))
     classifier.adapt = True
     classifier.reset()
     n = len(ends)
     trace = rb.Trace(ends - KEY_ON_S, [], np.zeros(n, dtype=np.int64), np.zeros(n))
     not_ready = 0
     for i in range(n):
-        sample = _sample(x[i], ambient[i], float(ends[i]), baro_sensor)
+        sample = _sample(x[i], ambient[i], float(ends[i]), baro)
         period = recorder.classify(sample, None if residuals is None else residuals[i])
         assert period is not None and period.ambient is not None
         got = period.ambient.inputs
@@ -396,23 +401,23 @@ def _record(
 def ambient_engine(job: AmbientJob) -> AmbientTrace:
     """One engine through the service's recorder with the batch residuals; again through
     the service's own front end if the recorder's ambient inputs differ from the pre-pass's."""
-    x, ambient, residuals, ends, inputs, baro_sensor = job
-    trace, through, not_ready = _record(x, ambient, ends, baro_sensor, residuals, inputs)
+    x, ambient, residuals, ends, inputs, baro = job
+    trace, through, not_ready = _record(x, ambient, ends, baro, residuals, inputs)
     if not through:
-        trace, _, not_ready = _record(x, ambient, ends, baro_sensor, None, None)
+        trace, _, not_ready = _record(x, ambient, ends, baro, None, None)
     air_path = {str(d) for d in FAMILY_DTC.values()} | {"P1110"}
     codes = {code for _, _, code in trace.events} - air_path
     return AmbientTrace(trace, not through, not_ready, tuple(sorted(codes)))
 
 
-AmbientJob = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Inputs, bool]
+AmbientJob = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Inputs, str]
 """One engine's samples, ambient readings, batch residuals, period ends, pre-pass inputs
-and whether it has a baro sensor: what :func:`ambient_engine` runs."""
+and how it gets baro (:data:`BARO`): what :func:`ambient_engine` runs."""
 
 
 def ambient_jobs(
     runs: Sequence[EngineRun],
-    baro_sensor: Sequence[bool],
+    baro: Sequence[str],
     duration_s: float,
     sweep: Sweep | None = None,
 ) -> list[AmbientJob]:
@@ -425,13 +430,13 @@ def ambient_jobs(
     x, ends = rb.period_samples(traces, quantise)
     ambient, _ = rb.period_samples(traces, quantise, AMBIENT_COLUMNS)
     for k in (0, len(x) - 1):
-        check_ambient_sampler(traces, quantise, x, ambient, k, baro_sensor[k])
+        check_ambient_sampler(traces, quantise, x, ambient, k, baro[k])
     del traces
     running = np.asarray(x[:, :, 3] >= ENGINE_RUNNING_KRPM)
     on = int(round(KEY_ON_S / rb.PERIOD_S))
     if running[:, :on].any() or not running[:, on:].all():
         raise AssertionError("the engines must run from the end of the key-on phase on")
-    jobs = [(x[k], ambient[k], ends, baro_sensor[k]) for k in range(len(x))]
+    jobs = [(x[k], ambient[k], ends, baro[k]) for k in range(len(x))]
     if sweep is None:
         inputs = [ambient_prepass(job) for job in jobs]
     else:
@@ -446,14 +451,12 @@ def ambient_jobs(
         residuals[:, i] = front_end(x[:, i, :], pressure[:, i], temperature[:, i])
     for k in (0, len(x) - 1):
         check_residuals(x[k], inputs[k], residuals[k], on)
-    return [
-        (x[k], ambient[k], residuals[k], ends, inputs[k], baro_sensor[k]) for k in range(len(x))
-    ]
+    return [(x[k], ambient[k], residuals[k], ends, inputs[k], baro[k]) for k in range(len(x))]
 
 
 def run_ambient_engines(
     runs: Sequence[EngineRun],
-    baro_sensor: Sequence[bool],
+    baro: Sequence[str],
     duration_s: float,
     sweep: Sweep | None = None,
     progress: Callable[[int], object] | None = None,
@@ -464,7 +467,7 @@ def run_ambient_engines(
     out: list[AmbientTrace] = []
     for first in range(0, len(runs), batch):
         last = min(first + batch, len(runs))
-        jobs = ambient_jobs(runs[first:last], baro_sensor[first:last], duration_s, sweep)
+        jobs = ambient_jobs(runs[first:last], baro[first:last], duration_s, sweep)
         if sweep is None:
             out += [ambient_engine(job) for job in jobs]
         else:
@@ -477,8 +480,8 @@ def run_ambient_engines(
 def service_path(job: AmbientJob) -> rb.Trace:
     """The engine of ``job`` through the service's path alone: the recorder's own ambient
     monitor and front end (some 5 ms a sample at altitude): the reference of the tests."""
-    x, ambient, _, ends, _, baro_sensor = job
-    return _record(x, ambient, ends, baro_sensor, None, None)[0]
+    x, ambient, _, ends, _, baro = job
+    return _record(x, ambient, ends, baro, None, None)[0]
 
 
 # --- cells ---------------------------------------------------------------------------------------
@@ -491,7 +494,7 @@ class AmbientCell:
     cell: rb.Cell
     ambient: str
     group: str
-    baro_sensor: bool
+    baro: str
     off_grid: bool
     rerun: bool
     not_ready_s: float
@@ -521,7 +524,7 @@ def ambient_fault_cells(
                 cells.append((case, condition, fault, run))
     end_s = rb.ONSET_S + rb.FAULT_S
     traces = run_ambient_engines(
-        [r for *_, r in cells], [c.baro_sensor for c, *_ in cells], end_s, sweep, progress
+        [r for *_, r in cells], [c.baro for c, *_ in cells], end_s, sweep, progress
     )
     return [
         _cell(rb.score(condition, fault, CONFIG, t.trace, rb.ONSET_S, end_s), case, t)
@@ -534,7 +537,7 @@ def _cell(cell: rb.Cell, case: AmbientCase, t: AmbientTrace) -> AmbientCell:
         cell,
         case.name,
         case.group,
-        case.baro_sensor,
+        case.baro,
         case.off_grid,
         t.rerun,
         t.not_ready * rb.PERIOD_S,
@@ -555,12 +558,14 @@ def ambient_drive_cells(
     rows = []
     for k, case in enumerate(cases):
         condition = drives[k]
-        for sensor in (True, False):
+        # every drive with the baro sensor and with learnt baro; every other one also with
+        # learnt baro under the default 'auto' (for run time)
+        for baro in ("sensor", "learnt", "auto") if k % 2 == 0 else ("sensor", "learnt"):
             run = replace(rb._run(condition, (), rb._seed(20, k)), ambient=case.ambient())
-            rows.append((replace(case, baro_sensor=sensor), condition, run))
+            rows.append((replace(case, baro=baro), condition, run))
     traces = run_ambient_engines(
         [r for *_, r in rows],
-        [c.baro_sensor for c, *_ in rows],
+        [c.baro for c, *_ in rows],
         duration_s,
         sweep,
         progress,
@@ -619,8 +624,8 @@ def report_lines(
         return [x for x in faulty if pred(x)]
 
     targets = {
-        "2,000 m, baro sensor": at(lambda x: x.ambient.startswith("2,000 m") and x.baro_sensor),
-        "2,000 m, learnt baro": at(lambda x: x.ambient.startswith("2,000 m") and not x.baro_sensor),
+        "2,000 m, baro sensor": at(lambda x: x.ambient[:7] == "2,000 m" and x.baro == "sensor"),
+        "2,000 m, learnt baro": at(lambda x: x.ambient[:7] == "2,000 m" and x.baro != "sensor"),
         "-20 degC": at(lambda x: "-20 degC" in x.ambient),
         "+45 degC": at(lambda x: "+45 degC" in x.ambient),
         "every on-grid ambient": at(lambda x: not x.off_grid),
@@ -634,8 +639,11 @@ def report_lines(
         "stopped, written by the bench: the simulator has no engine-off state), then the "
         f"sea-level cells' {rb.ONSET_S:g} s healthy and {rb.FAULT_S:g} s of fault; the "
         "Ambient frame (baro, ambient temperature, 100 ms, 2 % noise per frame) as the "
-        "vehicle's sensors; *learnt baro*: no baro sensor mapped, baro learnt from MAP "
-        "(`baro_source = auto`)."
+        "vehicle's sensors; *baro sensor*: both signals mapped (`baro_source = auto`, the "
+        "default); *learnt baro*: only the ambient temperature mapped, baro learnt from MAP "
+        "with `baro_source = learnt` (docs/diagnosis.md's setting for such a vehicle: not "
+        "ready until learnt in this cycle, nor 150 s after its last update); *learnt baro, "
+        "auto*: the same vehicle with the default `auto` (the learnt value however old)."
         + ("" if wall_s is None else f" These cells took {wall_s:.0f} s of the run's wall time."),
         "",
         "### Against the issue's targets",
@@ -643,17 +651,20 @@ def report_lines(
         "| target | cells | measured | verdict |",
         "| --- | --- | --- | --- |",
     ]
-    hours, pending, confirmed = _free(drives)
-    sensor_h = _free([d for d in drives if d.baro_sensor])
-    learnt_h = _free([d for d in drives if not d.baro_sensor])
-    lines.append(
-        "| 0 pending and 0 confirmed false DTCs over >= 10 h of fault-free driving "
-        "(0-2,500 m, -20..+45 degC, climbs) | "
-        f"{len(drives)} drives of {DRIVE_S / 60:g} min | baro sensor: {sensor_h[0]:.1f} h, "
-        f"{sensor_h[1]} pending, {sensor_h[2]} confirmed; learnt baro: {learnt_h[0]:.1f} h, "
-        f"{learnt_h[1]} pending, {learnt_h[2]} confirmed | "
-        f"{_met(hours >= 10 and pending == 0 and confirmed == 0)} |"
-    )
+    for baro, label in BARO.items():
+        xs = [d for d in drives if d.baro == baro]
+        if not xs:
+            continue
+        hours, pending, confirmed = _free(xs)
+        deferred = sum(d.not_ready_s for d in xs) / 3600.0
+        lines.append(
+            "| 0 pending and 0 confirmed false DTCs over >= 10 h of fault-free driving "
+            f"(0-2,500 m, -20..+45 degC, climbs), {label} | {len(xs)} drives of "
+            f"{(xs[0].cell.fault_free_s + rb.ONSET_S) / 60:g} min | "
+            f"{hours:.1f} h: {pending} pending, {confirmed} confirmed; "
+            f"monitors not ready {deferred:.1f} h | "
+            f"{_met(hours >= 10 and pending == 0 and confirmed == 0)} |"
+        )
     free_cells = _free(cells)
     lines.append(
         "| 0 false DTCs in the fault cells' healthy cells | "
@@ -699,16 +710,16 @@ def report_lines(
         "EGR size error | healthy cells: pending / confirmed | not ready (s per cell) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    keys = list(dict.fromkeys((x.ambient, x.baro_sensor, x.off_grid) for x in cells))
-    for name, sensor, off in keys:
-        xs = [x for x in cells if (x.ambient, x.baro_sensor, x.off_grid) == (name, sensor, off)]
+    keys = list(dict.fromkeys((x.ambient, x.baro, x.off_grid) for x in cells))
+    for name, baro, off in keys:
+        xs = [x for x in cells if (x.ambient, x.baro, x.off_grid) == (name, baro, off)]
         fx = [x for x in xs if x.cell.family != "none"]
         errs, egr = _errors(fx), _errors(fx, FaultFamily.EGR)
         _, n_pending, n_confirmed = _free(xs)
         deferred = float(np.mean([x.not_ready_s for x in xs]))
         lines.append(
             f"| {name}{' (off-grid check)' if off else ''} | "
-            f"{'sensor' if sensor else 'learnt'} | {_within(fx)} | {_family(fx)} | "
+            f"{BARO[baro]} | {_within(fx)} | {_family(fx)} | "
             f"{_q(errs, 50)} / {_q(errs, 95)} | {_q(egr, 50)} / {_q(egr, 95)} | "
             f"{n_pending} / {n_confirmed} | "
             f"{deferred:.1f} |"
@@ -717,7 +728,7 @@ def report_lines(
     misses = []
     for x in cells:
         c = x.cell
-        where = f"{x.ambient} ({'sensor' if x.baro_sensor else 'learnt'}), {c.condition}"
+        where = f"{x.ambient} ({BARO[x.baro]}), {c.condition}"
         if c.family != "none" and (c.confirmed_after_s is None or c.confirmed_after_s > 10):
             when = "never" if c.confirmed_after_s is None else f"after {c.confirmed_after_s:.1f} s"
             misses.append(f"- {where}, {c.case}: confirmed {when}")
@@ -734,7 +745,7 @@ def report_lines(
         if c.pending or c.confirmed:
             misses.append(
                 f"- fault-free {c.condition} ({d.ambient}, "
-                f"{'sensor' if d.baro_sensor else 'learnt'}): {c.pending} pending, "
+                f"{BARO[d.baro]}): {c.pending} pending, "
                 f"{c.confirmed} confirmed"
             )
     lines += misses or ["- none"]
@@ -747,7 +758,7 @@ def report_lines(
     ]
     for d in drives:
         lines.append(
-            f"| {d.cell.condition} | {d.ambient} | {'sensor' if d.baro_sensor else 'learnt'} | "
+            f"| {d.cell.condition} | {d.ambient} | {BARO[d.baro]} | "
             f"{d.cell.pending} | {d.cell.confirmed} | {d.not_ready_s:.0f} |"
         )
     return lines

@@ -94,8 +94,8 @@ def test_ambient_cells_batch_path_equals_the_services_own_path() -> None:
     for k, (case, _) in enumerate(ambient_cells.ambient_grid(quick=True)):
         run = robustness._run(condition, (leak.fault(robustness.ONSET_S),), 100 + k)
         runs.append(replace(run, ambient=case.ambient()))
-        sensors.append(case.baro_sensor)
-    assert set(sensors) == {True, False}
+        sensors.append(case.baro)
+    assert set(sensors) == {"sensor", "learnt"}
     end_s = robustness.ONSET_S + robustness.FAULT_S
     for job in ambient_cells.ambient_jobs(runs, sensors, end_s):
         batch = ambient_cells.ambient_engine(job)
