@@ -26,18 +26,20 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import can
 import cantools
 
 from dbc import load_engine_database
 from dbc.codec import COUNTER_MODULO, FrameCodec
-from dbc.states import Fault
+from dbc.states import AnyFault, Fault, UntrainedFamily, UntrainedFault
 from infra.reopening_bus import BusLostError
 
 if TYPE_CHECKING:
     from simulator.simulation import EngineSimulation, Measurement
+
+_F = TypeVar("_F", Fault, UntrainedFault)
 
 __all__ = [
     "ENGINE_NODE",
@@ -59,12 +61,14 @@ ENGINE_NODE = "ENGINE"
 """The DBC node whose frames the simulator sends."""
 
 
-def describe_fault(fault: Fault) -> str:
-    """``leak 0.1 (+10.0 %) from t=20.000 s`` (``, reached over 600 s`` if it grows)."""
-    text = (
-        f"{fault.family.value} {fault.magnitude:g} ({fault.size_percent:+.1f} %) "
-        f"from t={fault.onset_s:.3f} s"
-    )
+def describe_fault(fault: AnyFault) -> str:
+    """``leak 0.1 (+10.0 %) from t=20.000 s`` (``, reached over 600 s`` if it grows); a TPS
+    offset in deg (``tps +2 deg (+2.2 % of the travel)``)."""
+    if isinstance(fault, UntrainedFault) and fault.family is UntrainedFamily.TPS_OFFSET:
+        size = f"{fault.magnitude:+g} deg ({fault.size_percent:+.1f} % of the travel)"
+    else:
+        size = f"{fault.magnitude:g} ({fault.size_percent:+.1f} %)"
+    text = f"{fault.family.value} {size} from t={fault.onset_s:.3f} s"
     return f"{text}, reached over {fault.ramp_s:g} s" if fault.ramp_s > 0.0 else text
 
 
@@ -257,7 +261,7 @@ class SensorBroadcaster:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._next_tick_ms = self.schedule.first_tick_at_or_after(simulation.t_s * 1000.0)
-        self._announced: set[Fault] = set()
+        self._announced: set[AnyFault] = set()
         self.frames_sent = 0
         self.send_errors = 0
         self.max_lag_s = 0.0
@@ -370,7 +374,7 @@ class SensorBroadcaster:
 
     # -- faults -----------------------------------------------------------------------------
 
-    def inject_fault(self, fault: Fault) -> Fault:
+    def inject_fault(self, fault: _F) -> _F:
         """Add ``fault`` to the running simulation; an onset already past means now.
 
         "Now" is the next tick, the first whose frames are not sent yet, so that the first

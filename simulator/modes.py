@@ -50,8 +50,8 @@ from pydantic import (
     model_validator,
 )
 
-from dbc.states import Fault
-from simulator.faults import parse_fault
+from dbc.states import AnyFault
+from simulator.faults import check_faults, parse_any_fault
 from simulator.params import AGED_DEFAULT, DEFAULT_PARAMETERS, EngineParameters
 
 __all__ = [
@@ -472,7 +472,8 @@ class Ambient(BaseModel):
 
 
 class Scenario(BaseModel):
-    """What a run does: operating mode, ambient, faults (``parse_fault`` texts), noise, the
+    """What a run does: operating mode, ambient, faults (``parse_any_fault`` texts: Table 1's
+    and the untrained ones, by :func:`~simulator.faults.check_faults`' rules), noise, the
     engine.
 
     ``engine`` holds :class:`EngineParameters` fields that differ from the nominal engine;
@@ -527,12 +528,11 @@ class Scenario(BaseModel):
     @field_validator("faults")
     @classmethod
     def _faults_parse(cls, value: tuple[str, ...]) -> tuple[str, ...]:
-        for text in value:
-            parse_fault(text)
+        check_faults([parse_any_fault(text) for text in value])
         return value
 
-    def fault_list(self) -> list[Fault]:
-        return [parse_fault(text) for text in self.faults]
+    def fault_list(self) -> list[AnyFault]:
+        return [parse_any_fault(text) for text in self.faults]
 
 
 def load_scenario(path: str | Path) -> Scenario:
