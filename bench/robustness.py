@@ -26,6 +26,11 @@ cell runs healthy for ``ONSET_S`` (the trims' learning phase, then tracking) and
 hours of fault-free random PID driving with random load changes across the aged and batch
 engines, and a leak growing from 0 to 20 % over 10 minutes.
 
+Then the altitude and weather cells of issue 19 (``bench/ambient_cells.py``: the same cells
+and 20-minute fault-free drives at 0-2,500 m and -20..+45 degC, with climbs and descents, a
+key-on phase before each run, with and without a baro sensor) for the service's
+configuration only, in a section of their own.
+
 Per cell: confirmed with the right DTC or not, time from onset to confirmation, the share of
 samples after it that name the right family and the right Table 1 size class (for a size
 between two Table 1 sizes either neighbour counts), the reported size's error; fault-free:
@@ -946,7 +951,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ambient_grid = ambient_cells.ambient_grid(args.quick)
     ambient_drives, ambient_drive_s = (2, 180.0) if args.quick else (30, ambient_cells.DRIVE_S)
     total = len(grid) * len(fault_cases()) + len(drives) + len(slow)
-    total += sum(len(c) for _, c in ambient_grid) * len(fault_cases()) + 2 * ambient_drives
+    total += sum(len(c) for _, c in ambient_grid) * len(fault_cases())
+    total += 2 * ambient_drives + (ambient_drives + 1) // 2  # sensor, learnt; auto every other
     with tempfile.TemporaryDirectory() as tmp:
         raw_path, residual_path, raw_origin, residual_origin = _train_models(
             Path(tmp), args.seed, args.residual_model
