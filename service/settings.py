@@ -192,7 +192,7 @@ class ServiceSettings(BaseSettings):
         description="classifier inputs: 'residual' (against the nominal engine, the default "
         "model) or 'raw' (the paper's four measurements); default: the model file's",
     )
-    nominal_engine: dict[str, float] = Field(
+    nominal_engine: dict[str, float | list[float] | list[list[float]]] = Field(
         default_factory=dict,
         description="the engine the residual front end compares with (a [fdi-service."
         "nominal_engine] table of engine-sim's EngineParameters names; default: nominal)",

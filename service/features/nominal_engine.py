@@ -37,11 +37,11 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dbc import throttle
 
-__all__ = ["NominalEngine", "PressureMap"]
+__all__ = ["NominalEngine", "PressureMap", "bilinear"]
 
 Array = NDArray[np.float64]
 Ambient = float | Array
@@ -73,6 +73,71 @@ class NominalEngine(BaseModel):
     stoichiometric_air_fuel_ratio: float = Field(default=14.7, gt=0)
     inertia_kg_m2: float = Field(default=0.42, gt=0)
     load_coefficient_kw_krpm3: float = Field(default=0.236, ge=0)
+
+    # --- optional calibration tables (``fdi-service calibrate``, docs/commissioning.md) ---
+    # Absent (None), the laws above hold and every result is bit for bit the paper's.
+    throttle_table_deg: tuple[float, ...] | None = None
+    """Breakpoints of the throttle signal as logged, in the classifier's degrees (a sensor
+    percentage times ``throttle_full_travel_deg``/100), increasing."""
+    throttle_table_area: tuple[float, ...] | None = None
+    """The throttle's effective flow area at each breakpoint, in place of Hendricks'
+    beta1(alpha) (linear in between, the edge values held outside)."""
+    volumetric_efficiency_speed_krpm: tuple[float, ...] | None = None
+    volumetric_efficiency_pressure_bar: tuple[float, ...] | None = None
+    volumetric_efficiency: tuple[tuple[float, ...], ...] | None = None
+    """A correction factor on the linear port-flow law (s_i p - y_i), one row per speed
+    breakpoint and one column per pressure breakpoint, bilinear in between, edges held: the
+    volumetric efficiency map a production ECU carries, relative to the paper's law."""
+
+    @model_validator(mode="after")
+    def _check_tables(self) -> NominalEngine:
+        _check_table(
+            "throttle_table", self.throttle_table_deg, self.throttle_table_area, positive=True
+        )
+        speeds, pressures = (
+            self.volumetric_efficiency_speed_krpm,
+            self.volumetric_efficiency_pressure_bar,
+        )
+        table = self.volumetric_efficiency
+        given = [x is not None for x in (speeds, pressures, table)]
+        if any(given) and not all(given):
+            raise ValueError(
+                "volumetric_efficiency needs its _speed_krpm and _pressure_bar breakpoints"
+            )
+        if speeds is not None and pressures is not None and table is not None:
+            _check_table("volumetric_efficiency_speed_krpm", speeds, [0.0] * len(table))
+            _check_table("volumetric_efficiency_pressure_bar", pressures, table[0])
+            if any(len(row) != len(pressures) for row in table):
+                raise ValueError("volumetric_efficiency: each row needs one value per pressure")
+            if not all(v > 0 for row in table for v in row):
+                raise ValueError("volumetric_efficiency: the factors must be > 0")
+        return self
+
+    def throttle_area(self, throttle_deg: ArrayLike) -> Array:
+        """The throttle's effective area: the table's, else Hendricks' beta1(alpha)."""
+        if self.throttle_table_deg is None or self.throttle_table_area is None:
+            return throttle.angle_coefficients(throttle_deg)
+        return np.interp(
+            np.asarray(throttle_deg, dtype=np.float64),
+            self.throttle_table_deg,
+            self.throttle_table_area,
+        )
+
+    def volumetric_correction(
+        self, engine_speed_krpm: ArrayLike, manifold_pressure_bar: ArrayLike
+    ) -> Array | None:
+        """The volumetric efficiency table's factor (bilinear, edges held); None without one."""
+        speeds = self.volumetric_efficiency_speed_krpm
+        pressures = self.volumetric_efficiency_pressure_bar
+        if speeds is None or pressures is None or self.volumetric_efficiency is None:
+            return None
+        return bilinear(
+            np.asarray(speeds),
+            np.asarray(pressures),
+            np.asarray(self.volumetric_efficiency, dtype=np.float64),
+            engine_speed_krpm,
+            manifold_pressure_bar,
+        )
 
     # --- the manifold ---
 
@@ -121,7 +186,7 @@ class NominalEngine(BaseModel):
         """Air past the throttle (:mod:`dbc.throttle`): m_at1 p_a/sqrt(T_a) beta1 beta2(p/p_a)
         + m_at0 (the inflow term of eq. 1), at the given ambient (default: the fields)."""
         p_a, t_a = self.ambient(ambient_pressure_bar, ambient_temperature_k)
-        beta1 = throttle.angle_coefficients(throttle_deg)
+        beta1 = self.throttle_area(throttle_deg)
         ratio = np.asarray(manifold_pressure_bar, dtype=np.float64) / p_a
         beta2 = throttle.pressure_ratio_coefficients(ratio, self.critical_pressure_ratio)
         scale = self.throttle_flow_coefficient * p_a
@@ -133,10 +198,14 @@ class NominalEngine(BaseModel):
         manifold_temperature_k: ArrayLike,
         engine_speed_krpm: ArrayLike,
     ) -> Array:
-        """Speed-density flow into the cylinders: V_d n 1000/(120 R T_i) (s_i p_i - y_i)."""
+        """Speed-density flow into the cylinders: V_d n 1000/(120 R T_i) (s_i p_i - y_i),
+        times the volumetric efficiency table's factor where there is one."""
         p = np.asarray(manifold_pressure_bar, dtype=np.float64)
         charge = np.maximum(self.port_flow_slope * p - self.port_flow_offset_bar, 0.0)
         n = np.maximum(np.asarray(engine_speed_krpm, dtype=np.float64), 0.0)
+        correction = self.volumetric_correction(n, p)
+        if correction is not None:
+            charge = charge * correction
         temp = np.asarray(manifold_temperature_k, dtype=np.float64)
         return self.displacement_l * 1e-3 * n * 1000.0 / (120.0 * self.gas_constant * temp) * charge
 
@@ -310,6 +379,39 @@ class NominalEngine(BaseModel):
         )
         power = self.net_power_kw(p, n, ambient_pressure_bar=p_a, ambient_temperature_k=t_a)
         return power / (self.inertia_kw_s_krpm2 * np.maximum(n, 0.05))
+
+
+def _check_table(name: str, breakpoints: object, values: object, *, positive: bool = False) -> None:
+    if breakpoints is None and values is None:
+        return
+    if breakpoints is None or values is None:
+        raise ValueError(f"{name}: needs both its breakpoints and its values")
+    points = list(breakpoints)  # type: ignore[call-overload]
+    numbers = list(values)  # type: ignore[call-overload]
+    if len(points) < 2 or len(points) != len(numbers):
+        raise ValueError(f"{name}: at least 2 breakpoints, one value each")
+    if any(b <= a for a, b in zip(points, points[1:], strict=False)):
+        raise ValueError(f"{name}: the breakpoints must increase")
+    if positive and not all(v > 0 for v in numbers):
+        raise ValueError(f"{name}: the values must be > 0")
+
+
+def bilinear(
+    rows: Array, columns: Array, table: Array, row_value: ArrayLike, column_value: ArrayLike
+) -> Array:
+    """``table`` (rows x columns) at the given points: bilinear, the edge values held."""
+    r = np.clip(np.asarray(row_value, dtype=np.float64), rows[0], rows[-1])
+    c = np.clip(np.asarray(column_value, dtype=np.float64), columns[0], columns[-1])
+    i = np.clip(np.searchsorted(rows, r, side="right") - 1, 0, len(rows) - 2)
+    j = np.clip(np.searchsorted(columns, c, side="right") - 1, 0, len(columns) - 2)
+    u = (r - rows[i]) / (rows[i + 1] - rows[i])
+    v = (c - columns[j]) / (columns[j + 1] - columns[j])
+    return (
+        table[i, j] * (1 - u) * (1 - v)
+        + table[i + 1, j] * u * (1 - v)
+        + table[i, j + 1] * (1 - u) * v
+        + table[i + 1, j + 1] * u * v
+    )
 
 
 @functools.lru_cache(maxsize=16)
