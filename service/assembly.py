@@ -158,7 +158,7 @@ def nominal_engine(settings: ServiceSettings) -> NominalEngine:
     """The engine the residual front end compares with (the settings' table over the
     defaults)."""
     try:
-        return NominalEngine(**settings.nominal_engine)
+        return NominalEngine.model_validate(settings.nominal_engine)
     except ValidationError as exc:
         problems = "; ".join(
             f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()

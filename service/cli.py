@@ -23,6 +23,10 @@ COMMANDS: dict[str, Subcommand] = {
         "service.commands.replay:add_parser",
         "diagnose a recorded CAN log (candump, asc, blf, trc, csv, ...) into a report and plot",
     ),
+    "calibrate": Subcommand(
+        "service.commands.calibrate:add_parser",
+        "fit the nominal engine to healthy drives (PID or CAN logs) and write a settings file",
+    ),
     "demo": Subcommand(
         "service.commands.demo:add_parser",
         "simulator + service + OBD-II scan tool on a virtual CAN bus, in one process",
