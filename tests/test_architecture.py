@@ -45,7 +45,7 @@ SERVICE_LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
         ),
     ),
     ("assembly", ("service.assembly",)),
-    ("programs", ("service.runtime", "service.replay")),
+    ("programs", ("service.runtime", "service.replay", "service.calibration")),
     ("commands", ("service.commands", "service.cli")),
 )
 

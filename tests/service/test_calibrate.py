@@ -5,7 +5,6 @@ recovering its steady pressure, each refusal, and the config round trip into ``r
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -16,11 +15,12 @@ from service.cli import main as service_main
 from service.features.nominal_engine import NominalEngine
 from service.settings import load_settings
 from simulator import model
+from simulator.cli import main as sim_main
 from simulator.faults import parse_fault
 from simulator.modes import Constant, OperatingMode, RandomSteps
 from simulator.params import EngineParameters
 from simulator.simulation import EngineSimulation
-from tests.service.test_pid_log import ENGINE_OFF_ROW, POLL_S, ROW_S, write_config, write_log
+from tests.service.test_pid_log import ENGINE_OFF_ROW, polled_rows, write_config, write_log
 
 ENGINE = EngineParameters(
     displacement_l=1.6, throttle_flow_coefficient=3.3 * 1.2, port_flow_slope=0.961 * 0.92
@@ -28,32 +28,6 @@ ENGINE = EngineParameters(
 PRESSURE_TOLERANCE = 0.04
 """The fitted engine's steady pressure within 4 % of the simulated engine's over 10-44 deg,
 median 1 % (measured: 3.6 % at 12 deg, where one throttle count moves p most)."""
-
-
-def _rows(simulation: EngineSimulation, start_s: float, duration_s: float) -> list[list[str]]:
-    rows: list[list[str]] = []
-    held: list[float] | None = None
-    polled = [-math.inf] * 5
-    phase = (0.0, 0.45, 0.9, 1.35, 0.2)
-    t = 0.0
-    while t < duration_s:
-        simulation.advance_to(t)
-        m = simulation.measure()
-        fresh = [
-            float(math.floor(start_s + t)),
-            round(m.engine_speed_krpm * 4000.0) / 4.0,
-            round(m.throttle_deg / 90.0 * 255.0) * 100.0 / 255.0,
-            float(round(m.manifold_pressure_bar * 100.0)),
-            float(round(m.manifold_temperature_k - 273.15)),
-        ]
-        held = held or list(fresh)
-        for i in range(5):
-            if t + phase[i] - polled[i] >= POLL_S:
-                held[i], polled[i] = fresh[i], t + phase[i]
-        run, rpm, tps, map_kpa, iat = held
-        rows.append([f"{v:.6f}" for v in (run, rpm, 0.0, tps, map_kpa, iat, 101.0)])
-        t += ROW_S
-    return rows
 
 
 def drive_rows(seed: int, minutes: float = 12.0, faults: tuple[str, ...] = ()) -> list[list[str]]:
@@ -74,8 +48,8 @@ def drive_rows(seed: int, minutes: float = 12.0, faults: tuple[str, ...] = ()) -
         seed=seed + 1,
     )
     rows = [list(ENGINE_OFF_ROW) for _ in range(6)]
-    rows += _rows(idle, 0.0, 180.0)
-    rows += _rows(steps, 180.0, minutes * 60.0 - 180.0)
+    rows += polled_rows(idle, 180.0)
+    rows += polled_rows(steps, minutes * 60.0 - 180.0, 180.0)
     return rows
 
 
@@ -90,9 +64,8 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "idle": write_log(
             folder / "idle.csv",
             [list(ENGINE_OFF_ROW)] * 6
-            + _rows(
+            + polled_rows(
                 EngineSimulation(ENGINE, mode=OperatingMode(throttle=Constant(value=10.0)), seed=7),
-                0.0,
                 700.0,
             ),
         ),
@@ -157,7 +130,7 @@ def test_the_written_config_replays(logs, tmp_path):
     ("case", "message"),
     [
         ("short", "too short"),
-        ("idle", "cover too little"),
+        ("idle", "cover too little: 0 quasi-steady samples at part load"),
         ("drift", "do not look healthy"),
     ],
 )
@@ -178,3 +151,21 @@ def test_a_bad_log_is_refused_naming_the_file(logs, tmp_path, capsys):
     bad.write_text("a,b\n1,2\n")
     assert calibrate(tmp_path / "out", logs["config"], bad) == 2
     assert "bad.csv" in capsys.readouterr().err
+
+
+def test_a_can_log_calibrates_beside_a_pid_log_with_a_plot(logs, tmp_path):
+    engine_file = tmp_path / "engine.json"
+    engine_file.write_text(json.dumps(ENGINE.model_dump()))
+    can_log = tmp_path / "steps.blf"
+    argv = ["run", "-i", "virtual", "--speed", "max", "--duration", "420", "--noise", "0.01"]
+    argv += ["--mode", "random:11:45:15", "--engine", str(engine_file), "--seed", "2"]
+    assert sim_main([*argv, "--log", str(can_log)]) == 0
+    out = tmp_path / "out"
+    argv = ["calibrate", str(can_log), str(logs["short"]), "--config", str(logs["config"])]
+    assert service_main([*argv, "--out", str(out)]) == 0
+    report = json.loads((out / "calibration.json").read_text())
+    assert [Path(d["path"]).name for d in report["drives"]] == ["steps.blf", "short.csv"]
+    assert report["drives"][0]["steady_samples"] > 200
+    spread = report["fit"]["pressure"]
+    assert spread["p95_percent"] - spread["p5_percent"] < 10.0
+    assert (out / "calibration.png").read_bytes().startswith(b"\x89PNG")

@@ -62,7 +62,15 @@ def carobd_rows(faults: tuple[str, ...] = (), duration_s: float = 150.0) -> list
     simulation = EngineSimulation(
         faults=[parse_fault(f) for f in faults], noise_fraction=0.02, seed=4
     )
-    rows = [list(ENGINE_OFF_ROW) for _ in range(6)]
+    return [list(ENGINE_OFF_ROW) for _ in range(6)] + polled_rows(simulation, duration_s)
+
+
+def polled_rows(
+    simulation: EngineSimulation, duration_s: float, start_s: float = 0.0
+) -> list[list[str]]:
+    """Rows every 0.5 s of ``simulation`` from its time 0, each PID polled every 1.8 s and
+    held, in the carOBD units; the run time column counts from ``start_s``."""
+    rows: list[list[str]] = []
     held: list[float] | None = None
     polled = [-math.inf] * 5
     phase = (0.0, 0.45, 0.9, 1.35, 0.2)  # one PID after the other
@@ -71,7 +79,7 @@ def carobd_rows(faults: tuple[str, ...] = (), duration_s: float = 150.0) -> list
         simulation.advance_to(t)
         m = simulation.measure()
         fresh = [
-            float(math.floor(t)),
+            float(math.floor(start_s + t)),
             round(m.engine_speed_krpm * 4000.0) / 4.0,
             round(m.throttle_deg / 90.0 * 255.0) * 100.0 / 255.0,
             float(round(m.manifold_pressure_bar * 100.0)),
