@@ -8,19 +8,11 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from service.features.nominal_engine import NominalEngine
+from service.features.nominal_engine import CALIBRATION_FIELDS, NominalEngine
 
 __all__ = ["fitted_nominal_engine", "settings_toml"]
 
-_FITTED = (
-    "ambient_pressure_bar",
-    "ambient_temperature_k",
-    "throttle_table_deg",
-    "throttle_table_area",
-    "volumetric_efficiency_speed_krpm",
-    "volumetric_efficiency_pressure_bar",
-    "volumetric_efficiency",
-)
+_FITTED = ("ambient_pressure_bar", "ambient_temperature_k", *CALIBRATION_FIELDS)
 
 
 def fitted_nominal_engine(given: Mapping[str, Any], engine: NominalEngine) -> dict[str, Any]:

@@ -11,7 +11,8 @@ refreshes each PID only every 1-2 s and the four inputs are polled at different 
 the criterion looks at a window of :data:`STEADY_WINDOW_S` either side of the sample (at
 least two polls of each PID) and asks, over that window: the engine running above
 :data:`MIN_SPEED_KRPM`; the throttle signal within :data:`THROTTLE_SPREAD_DEG` (two counts of
-an 8-bit percentage of 90 deg); the speed within :data:`SPEED_SPREAD` of its value; the
+an 8-bit percentage of 90 deg); the speed within :data:`SPEED_SPREAD` of its value (at least
+:data:`SPEED_SPREAD_FLOOR_KRPM`: an idle wanders by tens of rpm); the
 manifold pressure within :data:`PRESSURE_SPREAD_BAR` (whole kPa, so 3 counts). This is a
 stricter cousin of the service's enable condition (``STEADY_LIMITS`` on the residuals' change
 from one sample to the next): it does not need a fitted engine.
@@ -35,6 +36,7 @@ __all__ = [
     "MIN_SPEED_KRPM",
     "PRESSURE_SPREAD_BAR",
     "SPEED_SPREAD",
+    "SPEED_SPREAD_FLOOR_KRPM",
     "STEADY_WINDOW_S",
     "THROTTLE_SPREAD_DEG",
     "Drive",
@@ -47,6 +49,7 @@ Array = NDArray[np.float64]
 STEADY_WINDOW_S = 3.0
 THROTTLE_SPREAD_DEG = 0.75
 SPEED_SPREAD = 0.06
+SPEED_SPREAD_FLOOR_KRPM = 0.08
 PRESSURE_SPREAD_BAR = 0.03
 MIN_SPEED_KRPM = 0.5
 
@@ -112,7 +115,7 @@ def quasi_steady(x_raw: Array, period_s: float) -> NDArray[np.bool_]:
             np.all(np.isfinite(low), axis=1)
             & (low[:, 3] >= MIN_SPEED_KRPM)
             & (high[:, 0] - low[:, 0] <= THROTTLE_SPREAD_DEG)
-            & (high[:, 3] - low[:, 3] <= SPEED_SPREAD * speed)
+            & (high[:, 3] - low[:, 3] <= np.maximum(SPEED_SPREAD * speed, SPEED_SPREAD_FLOOR_KRPM))
             & (high[:, 1] - low[:, 1] <= PRESSURE_SPREAD_BAR)
         )
     out[half : count - half] = ok

@@ -41,13 +41,23 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dbc import throttle
 
-__all__ = ["NominalEngine", "PressureMap", "bilinear"]
+__all__ = ["CALIBRATION_FIELDS", "NominalEngine", "PressureMap", "bilinear"]
 
 Array = NDArray[np.float64]
 Ambient = float | Array
 """An ambient value: the engine's own field (a float) or one value per sample or engine row."""
 
 _ETA_LAMBDA_STOICHIOMETRIC = -1.299 + 3.599 - 1.332  # lambda = 1, as the paper's engine
+
+CALIBRATION_FIELDS = (
+    "throttle_table_deg",
+    "throttle_table_area",
+    "volumetric_efficiency_speed_krpm",
+    "volumetric_efficiency_pressure_bar",
+    "volumetric_efficiency",
+)
+"""The optional tables of a calibrated engine (``fdi-service calibrate``): the service's own,
+not the simulator's ``EngineParameters`` (every other field is one of those)."""
 
 AMBIENT_NEWTON_STEPS = 2
 """Newton steps after the map's similarity guess where the ambient is not the engine's own."""

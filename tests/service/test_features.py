@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from service.features.baseline import BaselineConfig, BaselineTrims
-from service.features.nominal_engine import NominalEngine
+from service.features.nominal_engine import CALIBRATION_FIELDS, NominalEngine
 from service.features.residuals import ResidualFrontEnd
 from simulator import model
 from simulator.params import DEFAULT_PARAMETERS
@@ -41,8 +41,9 @@ def _settled(front_end: ResidualFrontEnd, x: np.ndarray, samples: int = 40) -> n
 
 def test_nominal_engine_defaults_are_the_simulators_engine() -> None:
     nominal = NominalEngine()
-    for name, value in nominal.model_dump().items():
+    for name, value in nominal.model_dump(exclude=set(CALIBRATION_FIELDS)).items():
         assert getattr(DEFAULT_PARAMETERS, name) == value, name
+    assert all(getattr(nominal, name) is None for name in CALIBRATION_FIELDS)
 
 
 @pytest.mark.parametrize("throttle_deg", ANGLES)
