@@ -10,10 +10,11 @@ What is fitted, and from what (docs/commissioning.md):
   quasi-steady samples; the spread around it (heat soak, weather) is reported, not modelled.
 - **The throttle's flow characteristic** over the throttle signal as logged: an effective
   area table (``throttle_table_deg`` / ``throttle_table_area``, in place of Hendricks'
-  beta1(alpha) of the inflow term of eq. 1), breakpoints at quantiles of the quasi-steady
-  throttle signal (the closed position is the first: no offset to guess), kept increasing
-  (each value the previous one plus a positive step), and one extrapolated breakpoint at
-  full travel that follows Hendricks' shape from the last one covered.
+  beta1(alpha) of the inflow term of eq. 1), breakpoints at the throttle levels the
+  quasi-steady samples hold (the closed position is the first: no offset to guess), kept
+  increasing (each value the previous one plus a positive step) and smooth in log area (a
+  prior on the change of its slope), and one extrapolated breakpoint at full travel that
+  follows Hendricks' shape from the last one covered.
 - **Volumetric efficiency**: a correction factor on the paper's linear port-flow law
   (s_i p - y_i of the speed-density flow in eq. 1), a table over speed and pressure.
 
@@ -53,8 +54,15 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-THROTTLE_BREAKPOINTS = 14
-"""Throttle table breakpoints covered by data (at quantiles of the throttle signal)."""
+THROTTLE_BREAKPOINTS = 24
+"""At most this many throttle table breakpoints covered by data."""
+BREAKPOINT_SUPPORT = 5
+"""Quasi-steady samples a throttle level needs to be a breakpoint."""
+BREAKPOINT_SPACING = 0.1
+"""Breakpoints at least this share of the opening apart (one count near closed)."""
+AREA_SMOOTHNESS = 0.3
+"""The prior spread of the change in log area slope from one throttle interval to the next:
+keeps a breakpoint with few samples between its neighbours."""
 THROTTLE_MIN_STEP_DEG = 0.35
 """No two breakpoints closer than one count of an 8-bit throttle percentage of 90 deg."""
 VE_SPEED_KRPM = (0.6, 0.8, 1.0, 1.3, 1.6, 2.0, 2.5, 3.0, 4.0, 5.5)
@@ -87,7 +95,7 @@ def fit_engine(
     quasi-steady samples ``steady_x_raw`` (rows ``[alpha_deg, p_bar, T_k, n_krpm]``);
     ``engine_off_pressure_bar``: the manifold pressure of engine-off samples (barometric)."""
     x = np.asarray(steady_x_raw, dtype=np.float64)
-    if len(x) < THROTTLE_BREAKPOINTS * 4:
+    if len(x) < 50:
         raise ValueError(f"{len(x)} quasi-steady samples are too few to fit")
     alpha, p, temp, n = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
     off = np.asarray(engine_off_pressure_bar, dtype=np.float64)
@@ -115,6 +123,7 @@ def fit_engine(
     theta0 = np.concatenate([_to_steps(seed), np.zeros(cells)])
     prior_weight = PRESSURE_SCALE / VE_PRIOR
     smooth_weight = PRESSURE_SCALE / VE_SMOOTHNESS
+    area_weight = PRESSURE_SCALE / AREA_SMOOTHNESS
     flow_scale = ambient.throttle_flow_coefficient * p_a / math.sqrt(t_a) * (1.0 + e)
     port_scale = ambient.displacement_l * 1e-3 * 1000.0 / (120.0 * ambient.gas_constant * t_mix)
     beta2_p = throttle.pressure_ratio_coefficients(p / p_a, ambient.critical_pressure_ratio)
@@ -134,7 +143,16 @@ def fit_engine(
         pressure_error = -f0 / slope / p
         c = ve - 1.0
         smooth = np.concatenate([np.diff(c, axis=0).ravel(), np.diff(c, axis=1).ravel()])
-        return np.concatenate([pressure_error, prior_weight * c.ravel(), smooth_weight * smooth])
+        log_area = np.log(_from_steps(theta[: len(breakpoints)]))
+        bend: Array = np.diff(np.diff(log_area) / np.diff(breakpoints))
+        return np.concatenate(
+            [
+                pressure_error,
+                prior_weight * c.ravel(),
+                smooth_weight * smooth,
+                area_weight * bend,
+            ]
+        )
 
     solution = least_squares(
         residuals, theta0, loss="soft_l1", f_scale=PRESSURE_SCALE, x_scale=1.0, max_nfev=200
@@ -156,13 +174,26 @@ def fit_engine(
 
 
 def _throttle_breakpoints(alpha: Array) -> Array:
-    quantiles = np.quantile(alpha, np.linspace(0.0, 1.0, THROTTLE_BREAKPOINTS) ** 1.5)
-    points = [float(quantiles[0])]
-    for value in quantiles[1:]:
-        if value - points[-1] >= THROTTLE_MIN_STEP_DEG:
-            points.append(float(value))
+    """Breakpoints where the data are: the distinct throttle levels (the signal comes in
+    counts) with at least :data:`BREAKPOINT_SUPPORT` samples, no closer to the previous
+    breakpoint than one count or :data:`BREAKPOINT_SPACING` of the opening, and the highest
+    level; at most :data:`THROTTLE_BREAKPOINTS`."""
+    levels, counts = np.unique(np.round(alpha, 3), return_counts=True)
+    closed = float(levels[0])
+    points = [closed]
+    for level, count in zip(levels[1:], counts[1:], strict=True):
+        spacing = max(THROTTLE_MIN_STEP_DEG, BREAKPOINT_SPACING * (level - closed))
+        if count >= BREAKPOINT_SUPPORT and level - points[-1] >= spacing:
+            points.append(float(level))
+    top = float(levels[-1])
+    if top - points[-1] >= THROTTLE_MIN_STEP_DEG:
+        points.append(top)
     if len(points) < 2:
-        points.append(points[0] + THROTTLE_MIN_STEP_DEG)
+        points.append(closed + THROTTLE_MIN_STEP_DEG)
+    while len(points) > THROTTLE_BREAKPOINTS:  # drop the inner point of the closest pair
+        gaps = np.diff(points)
+        k = int(np.argmin(gaps[1:])) + 1 if len(gaps) > 1 else 1
+        del points[k]
     return np.asarray(points)
 
 
