@@ -251,7 +251,9 @@ class Scenario:
                 lambda f: f["SensorCommLost"] == 0,
                 timeout_s=30 * self.time_scale,
             )
-            assert frame["ActiveDtc"] != 0x0106, frame
+            # No U0100 before the frames were seen in this cycle, so the frame may name the
+            # permanent P0106 (mode 04 keeps it), never a confirmed or pending one.
+            assert frame["ActiveDtc"] != 0x0106 or str(frame["DtcStatus"]) == "Permanent", frame
             # Twice the confirmation debounce (10 samples of 0.5 s) of healthy diagnosis.
             frames = watch.frames_for(10.0 * max(1.0, self.time_scale / 5))
         finally:
