@@ -47,7 +47,22 @@ __all__ = [
     "default_state_dir",
     "load_settings",
     "ENV_PREFIX",
+    "LIVE_ONLY_SETTINGS",
 ]
+
+LIVE_ONLY_SETTINGS: tuple[str, ...] = (
+    "state_dir",
+    "watchdog_timeout_s",
+    "save_interval_s",
+    "status_interval_s",
+    "fault_frame_cycle_s",
+    "vin",
+    "ecu_name",
+    "obd_request_id",
+    "obd_response_id",
+)
+"""The settings only the live service uses (state, OBD identity and IDs, the wall clock): a
+replay or a calibration of a log keeps no state, answers no OBD and has no wall clock."""
 
 ENV_PREFIX = "FDI_"
 

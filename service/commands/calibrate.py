@@ -30,22 +30,11 @@ from service.commands.run import add_settings_arguments, settings_from_args
 from service.replay.log_source import LogReadError
 from service.replay.plot import PlotUnavailable
 from service.replay.run import FORMATS
-from service.settings import SettingsError
+from service.settings import LIVE_ONLY_SETTINGS, SettingsError
 
 __all__ = ["add_parser", "run"]
 
 _SETTINGS = ("throttle_full_travel_deg", "nominal_engine", "sample_period_s", "pid_log")
-_LIVE_ONLY = (
-    "state_dir",
-    "watchdog_timeout_s",
-    "save_interval_s",
-    "status_interval_s",
-    "fault_frame_cycle_s",
-    "vin",
-    "ecu_name",
-    "obd_request_id",
-    "obd_response_id",
-)
 
 
 def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
@@ -67,7 +56,7 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser.add_argument("--format", choices=FORMATS, default="auto", dest="log_format")
     parser.add_argument("--no-plot", action="store_true", help="write no PNG")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_settings_arguments(parser, skip=_LIVE_ONLY)
+    add_settings_arguments(parser, skip=LIVE_ONLY_SETTINGS)
     parser.set_defaults(func=run)
     return parser
 

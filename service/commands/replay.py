@@ -15,22 +15,10 @@ from service.commands.run import add_settings_arguments, settings_from_args
 from service.replay.log_source import SUFFIXES, LogReadError
 from service.replay.plot import PlotUnavailable, plot_replay
 from service.replay.run import FORMATS, replay_log
-from service.settings import SettingsError
+from service.settings import LIVE_ONLY_SETTINGS, SettingsError
 
 __all__ = ["add_parser", "run"]
 
-# Live-only settings: replay keeps no state, answers no OBD and has no wall clock.
-_LIVE_ONLY = (
-    "state_dir",
-    "watchdog_timeout_s",
-    "save_interval_s",
-    "status_interval_s",
-    "fault_frame_cycle_s",
-    "vin",
-    "ecu_name",
-    "obd_request_id",
-    "obd_response_id",
-)
 
 
 def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
@@ -77,7 +65,7 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser.add_argument("--no-plot", action="store_true", help="write no plot")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_settings_arguments(parser, skip=_LIVE_ONLY)
+    add_settings_arguments(parser, skip=LIVE_ONLY_SETTINGS)
     add_fleet_arguments(parser)
     parser.set_defaults(func=run)
     return parser
