@@ -3,9 +3,11 @@ worker processes and on a Dask cluster, and clear errors when no cluster can be 
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -111,11 +113,39 @@ def test_without_dask_the_scheduler_option_says_how_to_install_it(tmp_path) -> N
     assert "Traceback" not in result.stderr
 
 
-def test_a_cluster_without_workers_is_an_error_naming_it() -> None:
-    distributed = pytest.importorskip("distributed")
-    with (
-        distributed.LocalCluster(n_workers=0, dashboard_address=":0") as cluster,
-        pytest.raises(SweepError, match="has no workers"),
-        open_sweep(scheduler=cluster.scheduler_address, connect_timeout_s=1.0),
-    ):
-        pass
+def test_a_cluster_without_workers_is_an_error_naming_it(tmp_path: Path) -> None:
+    # A scheduler of its own, in its own process: an in-process LocalCluster(n_workers=0)
+    # beside the session's cluster sometimes failed inside distributed's own start-up
+    # (LoopRunner's `assert loop is not None`), before any project code ran.
+    pytest.importorskip("distributed")
+    scheduler_file = tmp_path / "scheduler.json"
+    scheduler = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "distributed.cli.dask_scheduler",
+            "--no-dashboard",
+            "--port",
+            "0",
+            "--scheduler-file",
+            str(scheduler_file),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 60.0
+        while not scheduler_file.exists() or not scheduler_file.read_text().strip():
+            assert scheduler.poll() is None, "the dask scheduler exited at start-up"
+            assert time.monotonic() < deadline, "the dask scheduler did not start in 60 s"
+            time.sleep(0.1)
+        time.sleep(0.2)  # the file is written whole by then; json.loads checks it
+        address = json.loads(scheduler_file.read_text())["address"]
+        with (
+            pytest.raises(SweepError, match="has no workers"),
+            open_sweep(scheduler=address, connect_timeout_s=5.0),
+        ):
+            pass
+    finally:
+        scheduler.terminate()
+        scheduler.wait(timeout=30)
