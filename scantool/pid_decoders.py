@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dbc.j2012 import split_dtcs
+from dbc.obd_pids import supported_in_bitmap
 
 __all__ = [
     "DecodeError",
@@ -41,10 +42,8 @@ class DecodeError(ValueError):
 
 
 def supported_from_bitmap(base: int, bitmap: bytes) -> list[int]:
-    """PIDs marked in a 4-byte support bitmap: bit 7 of A is ``base + 1`` ... bit 0 of D is
-    ``base + 0x20`` (which also says the next bitmap is supported)."""
-    bits = int.from_bytes(bitmap[:4], "big")
-    return [base + 1 + i for i in range(32) if bits & (1 << (31 - i))]
+    """PIDs marked in a 4-byte support bitmap (the bus contract's reading, dbc/obd_pids.py)."""
+    return supported_in_bitmap(base, bitmap)
 
 
 def bitmap_of(base: int) -> Callable[[bytes], list[int]]:

@@ -59,8 +59,10 @@ __all__ = [
     "load_classifier",
     "load_sensor_database",
     "offline_recorder",
+    "live_poll_settings",
     "pid_map",
     "polled_log_settings",
+    "polled_settings",
     "prepare_state_dir",
     "sensor_codec_for",
 ]
@@ -195,14 +197,32 @@ def pid_map(settings: ServiceSettings, *, source: str = "the log") -> PidMap:
         raise SettingsError(f"invalid settings: setting pid_log.columns: {exc}") from None
 
 
-def polled_log_settings(settings: ServiceSettings, mapping: PidMap) -> ServiceSettings:
-    """The settings a PID log is diagnosed with: each period takes the latest polled value
-    (a logger repeats a value in every row until its next poll: a mean would count one poll
-    many times), and an input is stale after the log's own timeout, matched to its polling
-    (about 1-2 s per PID), not the frames' 0.25 s."""
+def polled_settings(settings: ServiceSettings, stale_timeout_s: float) -> ServiceSettings:
+    """The settings polled values are diagnosed with: each period takes the latest polled
+    value, and an input is stale after ``stale_timeout_s``, matched to the polling, not the
+    frames' 0.25 s."""
     return settings.model_copy(
-        update={"sample_mode": SampleMode.LATEST.value, "stale_timeout_s": mapping.stale_timeout_s}
+        update={"sample_mode": SampleMode.LATEST.value, "stale_timeout_s": stale_timeout_s}
     )
+
+
+def polled_log_settings(settings: ServiceSettings, mapping: PidMap) -> ServiceSettings:
+    """The settings a PID log is diagnosed with (:func:`polled_settings`): a logger repeats a
+    value in every row until its next poll (a mean would count one poll many times), and an
+    input is stale after the log's own timeout (a PID is polled about every 1-2 s)."""
+    return polled_settings(settings, mapping.stale_timeout_s)
+
+
+def live_poll_settings(settings: ServiceSettings) -> ServiceSettings:
+    """The settings of the live service polling a car's engine ECU (``poll`` set; unchanged
+    otherwise): an input is stale after ``poll_stale_timeout_s``; the latest polled value is
+    held until then (service/pipeline.py ``LatestValues``). Unlike a PID log's rows, every
+    answer is one fresh reading, so a period averages its answers as it does frames
+    (``sample_mode`` mean, the default): measured against the latest value in
+    docs/polling-bench.md."""
+    if settings.poll is None:
+        return settings
+    return settings.model_copy(update={"stale_timeout_s": settings.poll_stale_timeout_s})
 
 
 def prepare_state_dir(settings: ServiceSettings) -> Path:

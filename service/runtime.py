@@ -13,6 +13,9 @@ Threads, each with one job:
 - the parts (frame pipeline, classifier, diagnosis, DTC memory, the period recorder) are
   service/assembly.py's, built as for the replay of a recorded log; this module adds only the
   threads, the locks, the bus, the state files and the life cycle;
+- with ``poll`` set, the **poller** thread (service/bus/pid_poller.py, elm327_poller.py) asks
+  the car's engine ECU for the air path's PIDs instead of reading broadcast frames, and feeds
+  each answer to the pipeline as a PID log's row is fed (the sensor listener is then off);
 - two **OBD server** threads (service/bus/obd_server.py), answering from the DTC memory under the
   same lock as the diagnosis thread updates it.
 
@@ -31,9 +34,9 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import can
 
@@ -47,12 +50,14 @@ from service.assembly import (
     ambient_state,
     assemble,
     configure,
+    live_poll_settings,
     prepare_state_dir,
 )
 from service.bus.frame_time import stamp_text
 from service.bus.frames_rx import RateLimitedLog
 from service.bus.obd_server import ObdServer
 from service.bus.pending import DeferredAnswer
+from service.bus.pid_poller import CanPidPoller, PollCounters
 from service.bus.sampling import Outcome, Sample, WallClockWatchdog
 from service.classifier.model_io import save_model
 from service.classifier.online import Diagnosis
@@ -62,7 +67,7 @@ from service.diagnostics.memory import DtcEvent, DtcMemory
 from service.obd import handle as obd_handle
 from service.obd.ecu_view import EcuView
 from service.recorder import Period
-from service.settings import ServiceSettings
+from service.settings import POLL_ELM327, POLLED_ECU_REQUEST_ID, ServiceSettings
 from service.state_store import DTC_MEMORY_FILE, StateStore
 from service.uds import UdsActions, UdsView, is_uds_request
 from service.uds.endpoint import build_server, snapshot_view
@@ -91,6 +96,8 @@ class ServiceCounters:
     obd_answers: int = 0
     obd_negative: int = 0
     isotp_errors: int = 0
+    polls: int = 0
+    poll_timeouts: int = 0
     fault_frames: int = 0
     send_errors: int = 0
     bus_errors: int = 0
@@ -128,6 +135,21 @@ def sensor_filters(
     return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in ids]
 
 
+class Poller(Protocol):
+    """A source of polled inputs (service/bus/pid_poller.py, service/bus/elm327_poller.py)."""
+
+    counters: PollCounters
+
+    @property
+    def listened_ids(self) -> tuple[int, ...]: ...
+
+    def describe(self) -> str: ...
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+
 class _BusErrorListener(can.Listener):
     """Counts error frames and receive errors; handling them keeps the Notifier running."""
 
@@ -155,9 +177,14 @@ class Service:
         settings: ServiceSettings,
         *,
         codec: FrameCodec | None = None,
+        poll_clock: Callable[[], float] = time.time,
     ) -> None:
+        settings = live_poll_settings(settings)
         self.bus = bus
         self.settings = settings
+        self.poll_clock = poll_clock
+        """The stamp of a polled answer (the receiver's clock; a test may pass the simulated
+        engine's)."""
         self.codec = codec or FrameCodec(load_engine_database())
         self.config = configure(settings, self.codec.database)
         prepare_state_dir(settings)
@@ -200,6 +227,7 @@ class Service:
         self._fault_frame_counter = 0
         self.notifier: can.Notifier | None = None
         self.obd: ObdServer | None = None
+        self.poller: Poller | None = None
         self.uds = build_server(settings, self.store, self._uds_view, self._uds_actions())
 
     # --- life cycle ----------------------------------------------------------------------
@@ -222,11 +250,20 @@ class Service:
                 "sensor frames %s carry no CRC-8/alive counter: only length and decode checked",
                 ", ".join(f"0x{fid:03X}" for fid in unprotected),
             )
+        polling = self.settings.poll is not None
         self.notifier = can.Notifier(
             self.bus,
-            [self.listener, _BusErrorListener(self.counters, self._error_log)],
+            [
+                *(() if polling else (self.listener,)),
+                _BusErrorListener(self.counters, self._error_log),
+            ],
             timeout=0.1,
         )
+        sensor_ids = self.signal_map.frame_ids
+        if polling:
+            self.poller = self._make_poller(self.notifier)
+            sensor_ids = self.poller.listened_ids
+            log.info("inputs polled from the car's engine ECU: %s", self.poller.describe())
         request_id, response_id = self.config.request_id, self.config.response_id
         self.obd = ObdServer(
             self.send,
@@ -242,10 +279,12 @@ class Service:
             response_id,
         )
         try:
-            self.bus.set_filters(sensor_filters(self.obd.request_ids, self.signal_map.frame_ids))
+            self.bus.set_filters(sensor_filters(self.obd.request_ids, sensor_ids))
         except (can.CanError, NotImplementedError) as exc:
             log.warning("bus filters not set (%s); filtering in software", exc)
         self.obd.start()
+        if self.poller is not None:
+            self.poller.start()
         if self.watchdog is not None:
             self.watchdog.feed(time.monotonic())  # startup grace
         for target, name in (
@@ -258,6 +297,8 @@ class Service:
 
     def stop(self) -> None:
         """Stop receiving, finish the queued samples, end the operation cycle, save state."""
+        if self.poller is not None:
+            self.poller.stop()
         if self.obd is not None:
             self.obd.stop()
         if self.notifier is not None:
@@ -310,6 +351,40 @@ class Service:
     def bus_back(self, downtime_s: float, attempts: int) -> None:
         """The lost bus is open again: diagnosis and OBD answers go on by themselves."""
         log.info("bus back after %.1f s (%d attempts to reopen it)", downtime_s, attempts)
+
+    def _make_poller(self, notifier: can.Notifier) -> Poller:
+        settings = self.settings
+        kind, _, port = (settings.poll or "").partition(":")
+        if kind == POLL_ELM327:
+            from service.bus.elm327_poller import Elm327PidPoller  # python-OBD: an extra
+
+            return Elm327PidPoller(
+                port,
+                self._on_polled,
+                answer_timeout_s=settings.poll_answer_timeout_s,
+                interval_s=settings.poll_interval_s,
+                throttle_full_travel_deg=settings.throttle_full_travel_deg,
+                clock=self.poll_clock,
+            )
+        return CanPidPoller(
+            self.bus,
+            notifier,
+            self._on_polled,
+            request_id=POLLED_ECU_REQUEST_ID,
+            answer_timeout_s=settings.poll_answer_timeout_s,
+            interval_s=settings.poll_interval_s,
+            throttle_full_travel_deg=settings.throttle_full_travel_deg,
+            clock=self.poll_clock,
+        )
+
+    def _on_polled(self, t_s: float, inputs: Mapping[str, float]) -> None:
+        # The poller's thread: as the Notifier's for a frame, short and never raising.
+        try:
+            self._feed_watchdog()
+            self.pipeline.feed_inputs(t_s, inputs)
+        except Exception:
+            self.counters.internal_errors += 1
+            log.exception("failed to use a polled answer; carrying on")
 
     def _feed_watchdog(self) -> None:
         if self.watchdog is not None:
@@ -542,7 +617,12 @@ class Service:
                 if now >= next_status_s:
                     next_status_s = now + self.settings.status_interval_s
                     self._refresh_counters()
-                    log.info("status %s", self.counters.line())
+                    rate = (
+                        ""
+                        if self.poller is None
+                        else f" poll_rate_hz={self.poller.counters.rate_hz(now):.1f}"
+                    )
+                    log.info("status %s%s", self.counters.line(), rate)
             except Exception:
                 self.counters.internal_errors += 1
                 log.exception("housekeeping failed; carrying on")
@@ -561,6 +641,9 @@ class Service:
             counters.obd_answers = obd.answers
             counters.obd_negative = obd.negative_answers
             counters.isotp_errors = obd.isotp_errors
+        if self.poller is not None:
+            counters.polls = self.poller.counters.answers
+            counters.poll_timeouts = self.poller.counters.timeouts
 
     def status(self) -> ServiceCounters:
         """The counters as of now."""

@@ -47,6 +47,9 @@ __all__ = [
     "default_state_dir",
     "load_settings",
     "ENV_PREFIX",
+    "POLL_CAN",
+    "POLL_ELM327",
+    "POLLED_ECU_REQUEST_ID",
     "LIVE_ONLY_SETTINGS",
 ]
 
@@ -60,11 +63,20 @@ LIVE_ONLY_SETTINGS: tuple[str, ...] = (
     "ecu_name",
     "obd_request_id",
     "obd_response_id",
+    "poll",
+    "poll_answer_timeout_s",
+    "poll_interval_s",
+    "poll_stale_timeout_s",
 )
 """The settings only the live service uses (state, OBD identity and IDs, the wall clock): a
 replay or a calibration of a log keeps no state, answers no OBD and has no wall clock."""
 
 ENV_PREFIX = "FDI_"
+
+POLL_CAN = "can"
+POLL_ELM327 = "elm327"
+POLLED_ECU_REQUEST_ID = 0x7E0
+"""The engine ECU's physical request ID (ISO 15765-4), which ``poll`` asks."""
 
 SampleModeName = Literal["mean", "latest"]
 """The values of ``service.bus.sampling.SampleMode``."""
@@ -289,6 +301,27 @@ class ServiceSettings(BaseSettings):
     pid_log: PidLogSettings | None = Field(
         None, description="the columns of an OBD-II PID log (CSV) that replay reads"
     )
+    # Polling a car's engine ECU instead of reading broadcast frames (service/bus/
+    # pid_poller.py, docs/service.md "Polling a live car").
+    poll: str | None = Field(
+        None,
+        description="take the inputs from the car's engine ECU by OBD-II mode 01 polling: "
+        "'can' (ISO-TP on this bus, 0x7E0 -> 0x7E8; the service's own OBD/UDS answers move "
+        "to 0x7E1/0x7E9) or 'elm327:PORT' (an ELM327 adapter through python-OBD: a serial "
+        "port, rfcomm device or socket://HOST:PORT); default: the broadcast sensor frames",
+    )
+    poll_answer_timeout_s: float = Field(
+        0.1, gt=0, le=5, description="polling: a request without an answer this long is asked again"
+    )
+    poll_interval_s: float = Field(
+        0.0, ge=0, le=10, description="polling: pause between requests (0: as fast as it answers)"
+    )
+    poll_stale_timeout_s: float = Field(
+        1.0,
+        gt=0,
+        le=30,
+        description="polling: an input without a polled value this long makes a period stale",
+    )
     # UDS security access (service/uds/security.py, docs/uds.md); no secret ships: without
     # one, 0x27 is not supported and no protected routine runs.
     uds_security_secret: SecretStr | None = Field(
@@ -312,6 +345,19 @@ class ServiceSettings(BaseSettings):
             raise ValueError(f"0x{value:X} is not an ISO 15765-4 physical request ID (0x7E0-0x7E7)")
         return value
 
+    @field_validator("poll")
+    @classmethod
+    def _check_poll(cls, value: str | None) -> str | None:
+        if value is None or value == POLL_CAN:
+            return value
+        kind, _, port = value.partition(":")
+        if kind != POLL_ELM327 or not port.strip():
+            raise ValueError(
+                f"{value!r}: 'can', or 'elm327:PORT' (/dev/ttyUSB0, /dev/rfcomm0, "
+                "socket://192.168.0.10:35000)"
+            )
+        return value
+
     @field_validator("sensor_dbc")
     @classmethod
     def _check_sensor_dbc(cls, path: Path | None) -> Path | None:
@@ -325,6 +371,17 @@ class ServiceSettings(BaseSettings):
         if path is not None and not path.is_file():
             raise ValueError(f"model file {path} does not exist")
         return path
+
+    @model_validator(mode="before")
+    @classmethod
+    def _second_ecu_address_when_polling(cls, data: Any) -> Any:
+        # The polled engine ECU answers on 0x7E0/0x7E8: the service never does then, it takes
+        # the next physical address (0x7E1/0x7E9).
+        if isinstance(data, dict) and data.get("poll") is not None:
+            request_id = _can_id(data.get("obd_request_id", POLLED_ECU_REQUEST_ID))
+            if request_id == POLLED_ECU_REQUEST_ID:
+                data = {**data, "obd_request_id": POLLED_ECU_REQUEST_ID + 1}
+        return data
 
     @model_validator(mode="after")
     def _check_pairs(self) -> ServiceSettings:

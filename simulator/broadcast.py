@@ -244,6 +244,7 @@ class SensorBroadcaster:
         timestamp_origin_s: float = 0.0,
         clock: Callable[[], float] = time.monotonic,
         recorders: Sequence[can.Listener] = (),
+        send_frames: bool = True,
     ) -> None:
         if not (speed > 0):
             raise ValueError(f"speed {speed!r} must be > 0 (inf: as fast as possible)")
@@ -257,6 +258,11 @@ class SensorBroadcaster:
         self._clock = clock
         self.recorders = tuple(recorders)
         """Listeners (python-can's ``can.Logger``, say) handed every frame put on the bus."""
+        self.send_frames = send_frames
+        """False: the engine runs and is measured at every tick, but its frames stay off the
+        bus (a car whose values are only polled: simulator/obd_ecu.py reads :attr:`latest`)."""
+        self.latest: Measurement | None = None
+        """The measurement of the last tick (what the frames of that tick carry)."""
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -285,7 +291,11 @@ class SensorBroadcaster:
             t_s = t_ms / 1000.0
             self.simulation.advance_to(t_s)
             self._announce_faults()
-            signals = sensor_signals(self.simulation.measure())
+            self.latest = self.simulation.measure()
+            if not self.send_frames:
+                self._next_tick_ms = t_ms + self.schedule.tick_ms
+                return []
+            signals = sensor_signals(self.latest)
             messages = [
                 can.Message(
                     timestamp=self.timestamp_origin_s + t_s,

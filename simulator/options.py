@@ -16,6 +16,8 @@ from simulator.modes import parse_ambient_pressure, parse_ambient_temperature, p
 
 __all__ = [
     "aged",
+    "answer_time_ms",
+    "pid_list",
     "ambient_pressure",
     "ambient_temperature",
     "argument_type",
@@ -88,6 +90,34 @@ def aged(text: str) -> float:
     if value > 0.5:
         raise argparse.ArgumentTypeError(f"{text!r}: the ageing is a fraction <= 0.5, e.g. 0.03")
     return value
+
+
+def answer_time_ms(text: str) -> float:
+    """The OBD ECU's answer time in ms, within 0-1000."""
+    try:
+        value = float(text.strip().lower().removesuffix("ms"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of milliseconds") from None
+    if not 0.0 <= value <= 1000.0:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"{text!r}: the answer time is within 0-1000 ms")
+    return value
+
+
+def pid_list(text: str) -> tuple[int, ...]:
+    """Comma-separated hex PIDs (``0B,0C,0F,11``), each one the ECU can serve."""
+    from simulator.obd_ecu import ECU_PIDS
+
+    pids: list[int] = []
+    for part in text.split(","):
+        try:
+            pid = int(part.strip(), 16)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{part.strip()!r} is not a hex PID") from None
+        if pid not in ECU_PIDS:
+            served = ",".join(f"{p:02X}" for p in ECU_PIDS)
+            raise argparse.ArgumentTypeError(f"PID {pid:02X} is not served (served: {served})")
+        pids.append(pid)
+    return tuple(pids)
 
 
 mode = argument_type(parse_mode)

@@ -31,7 +31,13 @@ from service.assembly import ServiceConfig, configure
 from service.bus.obd_server import OBD_FUNCTIONAL_ID
 from service.classifier.model_io import ModelFileError
 from service.runtime import Service, sensor_filters
-from service.settings import ServiceSettings, SettingsError, load_settings
+from service.settings import (
+    POLL_CAN,
+    POLLED_ECU_REQUEST_ID,
+    ServiceSettings,
+    SettingsError,
+    load_settings,
+)
 from service.state_store import StateFileError
 
 __all__ = [
@@ -131,7 +137,15 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
         epilog="example: fdi-service run -i socketcan -c vcan0 --state-dir /var/lib/airpath-fdi",
     )
     can.cli.add_bus_arguments(parser)
-    add_settings_arguments(parser)
+    add_settings_arguments(parser, skip=("poll",))
+    parser.add_argument(
+        "--poll",
+        nargs="?",
+        const=POLL_CAN,
+        metavar="can|elm327:PORT",
+        help=str(ServiceSettings.model_fields["poll"].description)
+        + " (--poll alone: 'can'; also FDI_POLL or poll in --config)",
+    )
     parser.add_argument("--log-json", action="store_true", help="log one JSON object per line")
     parser.add_argument(
         "--relearn",
@@ -152,12 +166,21 @@ def _configure_logging(args: argparse.Namespace) -> None:
             handler.setFormatter(JsonFormatter())
 
 
-def acceptance_filters(config: ServiceConfig) -> list[can.typechecking.CanFilter]:
+def acceptance_filters(
+    config: ServiceConfig, settings: ServiceSettings | None = None
+) -> list[can.typechecking.CanFilter]:
     """The frames the service reads (its sensor frames, the OBD request IDs), given to the bus
     when it is opened: then the rest of the traffic never reaches this process (on SocketCAN
     the kernel drops it, on a python-can-remote bus the hub does, which ``set_filters`` on an
-    open remote bus cannot arrange)."""
-    return sensor_filters((OBD_FUNCTIONAL_ID, config.request_id), config.signal_map.frame_ids)
+    open remote bus cannot arrange). Polling the engine ECU on CAN, its answers' ID rather
+    than the sensor frames."""
+    poll = None if settings is None else settings.poll
+    sensor_ids: tuple[int, ...] = config.signal_map.frame_ids
+    if poll == POLL_CAN:
+        sensor_ids = (POLLED_ECU_REQUEST_ID + 8,)
+    elif poll is not None:
+        sensor_ids = ()  # an ELM327 adapter: the car is not on this bus
+    return sensor_filters((OBD_FUNCTIONAL_ID, config.request_id), sensor_ids)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -171,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         # Lost while running (adapter unplugged, interface deleted, hub restarted), the bus
         # is opened anew with the same options and filters: see infra/reopening_bus.py.
-        filters = acceptance_filters(config)
+        filters = acceptance_filters(config, settings)
         bus = ReopeningBus(lambda: can.cli.create_bus_from_namespace(args, can_filters=filters))
     except (can.CanError, ValueError, OSError, ImportError) as exc:
         print(f"fdi-service run: cannot open the CAN bus: {exc}", file=sys.stderr)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from dbc.obd_pids import THROTTLE_FULL_TRAVEL_DEG
 from dbc.states import FaultFamily
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcMemory
@@ -73,8 +74,6 @@ PID_AMBIENT_AIR_TEMPERATURE = 0x46
 PID_TIME_WITH_MIL_ON = 0x4D
 PID_TIME_SINCE_CLEAR = 0x4E
 
-THROTTLE_FULL_TRAVEL_DEG = 90.0
-"""Throttle angle of 100 % position: the DBC's ThrottleAngle range is 0-90 deg from closed."""
 
 _KELVIN_AT_0_DEGC = 273.15
 

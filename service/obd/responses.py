@@ -1,4 +1,5 @@
-"""What every OBD service handler shares: negative responses and supported-ID bitmaps.
+"""What every OBD service handler shares: negative responses and supported-ID bitmaps (the
+bitmaps are the bus contract's, dbc/obd_pids.py, which the simulated engine ECU answers too).
 
 A handler returns the positive response bytes (``SID + 0x40`` ...) or raises
 :class:`RequestRejected` with the negative response code (NRC) to send; the dispatcher turns that
@@ -7,7 +8,8 @@ into ``7F SID NRC`` on physical addressing and into silence on functional addres
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from dbc.obd_pids import is_bitmap_pid as is_bitmap_id
+from dbc.obd_pids import support_bitmap as supported_bitmap
 
 __all__ = [
     "POSITIVE_OFFSET",
@@ -43,24 +45,3 @@ class RequestRejected(Exception):
 
 def negative_response(sid: int, nrc: int) -> bytes:
     return bytes((NEGATIVE_RESPONSE_SID, sid & 0xFF, nrc & 0xFF))
-
-
-def is_bitmap_id(pid: int) -> bool:
-    """0x00, 0x20, ... 0xE0 ask which IDs of the next 32 are supported."""
-    return pid % 0x20 == 0
-
-
-def supported_bitmap(base: int, supported: Iterable[int]) -> bytes:
-    """The 4-byte bitmap answering ID ``base`` (0x00, 0x20, ...): A bit 7 = base + 1 ...
-
-    D bit 0 = base + 0x20, which is set whenever any ID above ``base + 0x20`` is supported,
-    telling the scan tool to ask the next range.
-    """
-    bits = 0
-    for pid in supported:
-        offset = pid - base
-        if 1 <= offset <= 0x20:
-            bits |= 1 << (0x20 - offset)
-        elif offset > 0x20:
-            bits |= 1  # the next bitmap ID (base + 0x20) is then supported too
-    return bits.to_bytes(4, "big")

@@ -32,6 +32,7 @@ from simulator.modes import (
     load_scenario,
     parse_load,
 )
+from simulator.obd_ecu import DEFAULT_ANSWER_TIME_S, ECU_PIDS, EngineEcu
 from simulator.params import AGED_DEFAULT, DEFAULT_PARAMETERS
 from simulator.simulation import EngineSimulation
 
@@ -155,6 +156,37 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
         type=options.duration,
         metavar="S",
         help="stop after S simulated seconds (default: run until SIGINT/SIGTERM)",
+    )
+    ecu = parser.add_argument_group(
+        "the car's engine ECU on OBD-II (simulator/obd_ecu.py)",
+        "A real car's engine ECU gives its values only when asked (mode 01 PIDs), as "
+        "'fdi-service run --poll' asks them.",
+    )
+    ecu.add_argument(
+        "--obd-ecu",
+        action="store_true",
+        help="also answer OBD-II mode 01 requests (PIDs 0x00/0x20/0x40, 0x0B, 0x0C, 0x0F, "
+        "0x11, 0x33, 0x46, up to 6 per request) on 0x7E0/0x7DF -> 0x7E8 over ISO-TP, from "
+        "the engine's state",
+    )
+    ecu.add_argument(
+        "--obd-answer-ms",
+        type=options.answer_time_ms,
+        default=DEFAULT_ANSWER_TIME_S * 1000.0,
+        metavar="MS",
+        help="the ECU's answer time (production ECUs: 5-50 ms; default %(default)g)",
+    )
+    ecu.add_argument(
+        "--obd-pids",
+        type=options.pid_list,
+        metavar="PID,PID",
+        help="the live PIDs served, hex (default all: 0B,0C,0F,11,33,46; leave out 33,46 "
+        "for a car without ambient sensors)",
+    )
+    ecu.add_argument(
+        "--no-frames",
+        action="store_true",
+        help="with --obd-ecu: send no broadcast sensor frames (the values only when polled)",
     )
     parser.add_argument(
         "--log",
@@ -301,8 +333,22 @@ def run(args: argparse.Namespace) -> int:
 def _broadcast(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     simulation = simulation_from_args(args, parser)
     recorders = _open_recorders(args.log, parser)
+    if args.no_frames and not args.obd_ecu:
+        parser.error("argument --no-frames: only with --obd-ecu (else nothing is on the bus)")
     bus = _open_bus(args, parser)
-    broadcaster = SensorBroadcaster(bus, simulation, speed=args.speed, recorders=recorders)
+    broadcaster = SensorBroadcaster(
+        bus, simulation, speed=args.speed, recorders=recorders, send_frames=not args.no_frames
+    )
+    ecu = (
+        EngineEcu(
+            bus,
+            lambda: broadcaster.latest,
+            answer_time_s=args.obd_answer_ms / 1000.0,
+            pids=tuple(ECU_PIDS) if args.obd_pids is None else args.obd_pids,
+        )
+        if args.obd_ecu
+        else None
+    )
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         log.info("%s: stopping", signal.Signals(signum).name)
@@ -313,8 +359,17 @@ def _broadcast(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
     signals = (signal.SIGINT, signal.SIGTERM) if in_main else ()
     previous = {sig: signal.signal(sig, on_signal) for sig in signals}
     try:
+        if ecu is not None:
+            ecu.start()
         broadcaster.run(args.duration)
     finally:
+        if ecu is not None:
+            ecu.stop()
+            log.info(
+                "engine ECU: %d requests, %d answered",
+                ecu.counters.requests,
+                ecu.counters.answers,
+            )
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         bus.shutdown()
