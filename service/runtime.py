@@ -58,6 +58,7 @@ from service.bus.frames_rx import RateLimitedLog
 from service.bus.obd_server import ObdServer
 from service.bus.pending import DeferredAnswer
 from service.bus.pid_poller import CanPidPoller, PollCounters
+from service.bus.polled_pids import PollPlan
 from service.bus.sampling import Outcome, Sample, WallClockWatchdog
 from service.classifier.model_io import save_model
 from service.classifier.online import Diagnosis
@@ -139,6 +140,8 @@ class Poller(Protocol):
     """A source of polled inputs (service/bus/pid_poller.py, service/bus/elm327_poller.py)."""
 
     counters: PollCounters
+    plan: PollPlan | None
+    """What is polled (None until the ECU's PIDs are known)."""
 
     @property
     def listened_ids(self) -> tuple[int, ...]: ...

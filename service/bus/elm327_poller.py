@@ -3,8 +3,10 @@ python-OBD (``fdi-service run --poll elm327:PORT``; PyPI ``obd``, the ``elm327``
 
 python-OBD connects (``ATZ``, protocol search), reads the support bitmaps itself, and asks one
 PID per request: the four input PIDs, and 0x33 / 0x46 where the car supports them
-(service/bus/polled_pids.py), one after the other and again, as fast as the adapter answers
-(an ELM327 takes 30-100 ms per request: a few polls per second). Each value goes to
+(service/bus/polled_pids.py), one after the other and again, as fast as the adapter answers.
+python-OBD runs in its ``fast`` mode: it appends the response count to each request
+(``010C1``), so that the adapter returns at the first answer rather than waiting out its
+timeout for more ECUs (without it, about 5 PIDs/s: docs/polling-bench.md). Each value goes to
 ``on_inputs`` stamped at its arrival. An adapter that cannot be opened, or a car that stops
 answering, is retried every few seconds: the service's watchdog makes the silence lost
 communication (U0100), and the answers bring it back.
@@ -108,7 +110,7 @@ class Elm327PidPoller:
     def _connect(self) -> bool:
         import obd
 
-        connection = obd.OBD(self.port, fast=False, timeout=max(0.1, self.answer_timeout_s))
+        connection = obd.OBD(self.port, fast=True, timeout=max(0.1, self.answer_timeout_s))
         if not connection.is_connected():
             log.warning(
                 "ELM327 at %s: no car connected (%s); trying again in %g s",

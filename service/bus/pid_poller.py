@@ -40,6 +40,11 @@ log = logging.getLogger(__name__)
 ENGINE_ECU_REQUEST_ID = 0x7E0
 ENGINE_ECU_RESPONSE_ID = 0x7E8
 
+_ISOTP_LOGGER = f"{__name__}.isotp"
+# can-isotp logs every protocol error as a warning itself; the poller reports them instead,
+# rate-limited (a car that stops answering in the middle of an answer is one of them).
+logging.getLogger(_ISOTP_LOGGER).setLevel(logging.ERROR)
+
 OnInputs = Callable[[float, Mapping[str, float]], None]
 """Called with (stamp, inputs in classifier units) for each answer."""
 
@@ -117,6 +122,7 @@ class CanPidPoller:
                 "stmin": 0,
                 "blocksize": 0,
                 "rx_consecutive_frame_timeout": max(100, int(self.answer_timeout_s * 1000)),
+                "logger_name": _ISOTP_LOGGER,
             },
         )
         self._stack.start()
