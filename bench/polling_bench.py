@@ -78,6 +78,20 @@ MODES = ("mean", "latest")
 # --- 1. the poll rate on CAN ------------------------------------------------------------------
 
 
+def measured_rate(service: Service, duration_s: float) -> tuple[float, int]:
+    """Answers per wall second over ``duration_s`` once the first answer is in, and the PIDs
+    each answer set has."""
+    poller = service.poller
+    assert poller is not None
+    deadline = time.monotonic() + 30.0
+    while poller.counters.answers == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    start_answers, start_s = poller.counters.answers, time.monotonic()
+    time.sleep(duration_s)
+    answers, elapsed = poller.counters.answers - start_answers, time.monotonic() - start_s
+    return answers / elapsed, len(poller.plan.pids) if poller.plan is not None else 1
+
+
 def can_rate(answer_ms: float, duration_s: float) -> dict[str, float]:
     """The service polling the simulated engine ECU for ``duration_s`` wall seconds."""
     channel = f"pollbench-{uuid.uuid4().hex[:8]}"
@@ -93,14 +107,7 @@ def can_rate(answer_ms: float, duration_s: float) -> dict[str, float]:
         broadcaster.start()
         service.start()
         try:
-            poller = service.poller
-            assert poller is not None
-            deadline = time.monotonic() + 10.0
-            while poller.plan is None and time.monotonic() < deadline:
-                time.sleep(0.01)
-            start_answers, start_s = poller.counters.answers, time.monotonic()
-            time.sleep(duration_s)
-            answers, elapsed = poller.counters.answers - start_answers, time.monotonic() - start_s
+            rate, _ = measured_rate(service, duration_s)
             status = service.status()
         finally:
             service.stop()
@@ -110,7 +117,7 @@ def can_rate(answer_ms: float, duration_s: float) -> dict[str, float]:
             service_bus.shutdown()
     return {
         "answer_ms": answer_ms,
-        "rate_hz": answers / elapsed,
+        "rate_hz": rate,
         "timeouts": float(status.poll_timeouts),
         "samples": float(status.samples),
         "diagnoses": float(status.diagnoses),
@@ -149,16 +156,7 @@ def elm327_rate(duration_s: float) -> dict[str, float] | str:
             )
             service.start()
             try:
-                poller = service.poller
-                assert poller is not None
-                deadline = time.monotonic() + 30.0
-                while poller.counters.answers == 0 and time.monotonic() < deadline:
-                    time.sleep(0.05)
-                plan = poller.plan
-                start_answers, start_s = poller.counters.answers, time.monotonic()
-                time.sleep(duration_s)
-                answers = poller.counters.answers - start_answers
-                elapsed = time.monotonic() - start_s
+                rate, pids = measured_rate(service, duration_s)
                 status = service.status()
             finally:
                 service.stop()
@@ -168,10 +166,9 @@ def elm327_rate(duration_s: float) -> dict[str, float] | str:
             process.stdin.close()
             process.terminate()
             process.wait(10)
-    pids = len(plan.pids) if plan is not None else 1
     return {
-        "pid_rate_hz": answers / elapsed,
-        "set_rate_hz": answers / elapsed / pids,
+        "pid_rate_hz": rate,
+        "set_rate_hz": rate / pids,
         "pids": float(pids),
         "samples": float(status.samples),
         "diagnoses": float(status.diagnoses),
@@ -205,15 +202,7 @@ def bridge_rate(duration_s: float, answer_ms: float = DEFAULT_ANSWER_MS) -> dict
         service = Service(service_bus, settings)
         service.start()
         try:
-            poller = service.poller
-            assert poller is not None
-            deadline = time.monotonic() + 30.0
-            while poller.counters.answers == 0 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            start_answers, start_s = poller.counters.answers, time.monotonic()
-            time.sleep(duration_s)
-            answers, elapsed = poller.counters.answers - start_answers, time.monotonic() - start_s
-            pids = len(poller.plan.pids) if poller.plan is not None else 1
+            rate, pids = measured_rate(service, duration_s)
         finally:
             service.stop()
             pty.stop()
@@ -222,7 +211,7 @@ def bridge_rate(duration_s: float, answer_ms: float = DEFAULT_ANSWER_MS) -> dict
             ecu.stop()
             for bus in (engine_bus, bridge_bus, service_bus):
                 bus.shutdown()
-    return {"pid_rate_hz": answers / elapsed, "set_rate_hz": answers / elapsed / pids}
+    return {"pid_rate_hz": rate, "set_rate_hz": rate / pids}
 
 
 # --- 3. the diagnosis from polled PIDs ----------------------------------------------------------
