@@ -307,6 +307,10 @@ def no_bus_config(monkeypatch, tmp_path):
         (["--interface", "nonsense"], "argument -i/--interface: invalid choice: 'nonsense'"),
         (["--scenario", "missing.json"], "argument --scenario: cannot read scenario file"),
         ([], "no CAN interface: give --interface"),
+        (["--obd-answer-ms", "2000"], "argument --obd-answer-ms: '2000': the answer time is"),
+        (["--obd-pids", "0C,99"], "argument --obd-pids: PID 99 is not served"),
+        (["--obd-pids", "0C,zz"], "argument --obd-pids: 'zz' is not a hex PID"),
+        (["-i", "virtual", "--no-frames"], "argument --no-frames: only with --obd-ecu"),
     ],
 )
 def test_cli_option_errors_name_the_option(options, message, capsys, no_bus_config):
