@@ -32,7 +32,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from dbc.obd_pids import THROTTLE_FULL_TRAVEL_DEG
+from dbc.obd_pids import (
+    PID_AMBIENT_AIR_TEMPERATURE,
+    PID_BAROMETRIC_PRESSURE,
+    PID_ENGINE_SPEED,
+    PID_INTAKE_AIR_TEMPERATURE,
+    PID_MANIFOLD_PRESSURE,
+    PID_THROTTLE_POSITION,
+    THROTTLE_FULL_TRAVEL_DEG,
+    encode_pid,
+)
 from dbc.states import FaultFamily
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcMemory
@@ -63,23 +72,13 @@ MAX_PIDS_PER_REQUEST = 6
 
 PID_MONITOR_STATUS = 0x01
 PID_FREEZE_FRAME_DTC = 0x02
-PID_MANIFOLD_PRESSURE = 0x0B
-PID_ENGINE_SPEED = 0x0C
-PID_INTAKE_AIR_TEMPERATURE = 0x0F
-PID_THROTTLE_POSITION = 0x11
 PID_OBD_STANDARD = 0x1C
-PID_BAROMETRIC_PRESSURE = 0x33
 PID_MONITOR_STATUS_THIS_CYCLE = 0x41
-PID_AMBIENT_AIR_TEMPERATURE = 0x46
 PID_TIME_WITH_MIL_ON = 0x4D
 PID_TIME_SINCE_CLEAR = 0x4E
 
 
 _KELVIN_AT_0_DEGC = 273.15
-
-
-def _byte(value: float) -> bytes:
-    return bytes((min(255, max(0, round(value))),))
 
 
 def _word(value: float) -> bytes:
@@ -89,38 +88,38 @@ def _word(value: float) -> bytes:
 def _manifold_pressure(live: LiveValues) -> bytes | None:
     if not live.intake_manifold_valid:
         return None
-    return _byte(live.manifold_pressure_bar * 100.0)  # 1 bar = 100 kPa; 0-255 kPa
+    return encode_pid(PID_MANIFOLD_PRESSURE, live.manifold_pressure_bar * 100.0)  # kPa
 
 
 def _intake_air_temperature(live: LiveValues) -> bytes | None:
     if not live.intake_manifold_valid:
         return None
     # J1979 reads A - 40 degC, so values clamp to -40..215 degC.
-    return _byte(live.manifold_temperature_k - _KELVIN_AT_0_DEGC + 40.0)
+    return encode_pid(PID_INTAKE_AIR_TEMPERATURE, live.manifold_temperature_k - _KELVIN_AT_0_DEGC)
 
 
 def _engine_speed(live: LiveValues) -> bytes | None:
     if not live.engine_speed_throttle_valid:
         return None
-    return _word(live.engine_speed_krpm * 1000.0 * 4.0)  # quarter rpm
+    return encode_pid(PID_ENGINE_SPEED, live.engine_speed_krpm * 1000.0)  # rpm
 
 
 def _throttle_position(live: LiveValues) -> bytes | None:
     if not live.engine_speed_throttle_valid:
         return None
-    return _byte(live.throttle_deg / THROTTLE_FULL_TRAVEL_DEG * 255.0)
+    return encode_pid(PID_THROTTLE_POSITION, live.throttle_deg / THROTTLE_FULL_TRAVEL_DEG * 100.0)
 
 
 def _barometric_pressure(live: LiveValues) -> bytes | None:
     if not math.isfinite(live.barometric_pressure_bar):
         return None
-    return _byte(live.barometric_pressure_bar * 100.0)  # kPa, 0-255
+    return encode_pid(PID_BAROMETRIC_PRESSURE, live.barometric_pressure_bar * 100.0)  # kPa
 
 
 def _ambient_air_temperature(live: LiveValues) -> bytes | None:
     if not math.isfinite(live.ambient_temperature_k):
         return None
-    return _byte(live.ambient_temperature_k - _KELVIN_AT_0_DEGC + 40.0)  # A - 40 degC
+    return encode_pid(PID_AMBIENT_AIR_TEMPERATURE, live.ambient_temperature_k - _KELVIN_AT_0_DEGC)
 
 
 LIVE_PIDS: dict[int, Callable[[LiveValues], bytes | None]] = {
