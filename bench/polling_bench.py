@@ -462,6 +462,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         lines.append(
             f"| {key} | {TARGETS.get(key, '')} | {tables['mean'][key]} | {tables['latest'][key]} |"
         )
+    lines += [
+        "",
+        "Why `latest` confirms nothing: the simulated baro sensor carries the same 2 % noise "
+        "per reading as every signal (about 0.02 bar), and one reading per period makes the "
+        "baro jump by more than the 0.05 bar the ambient check allows "
+        "(service/features/ambient_checks.py): P2230 (baro erratic) is set and the air-path "
+        "monitors wait for a plausible ambient, so no fault is diagnosed. The period mean of "
+        f"about {grid_rate * 0.5:.0f} answers cuts that noise by about "
+        f"{math.sqrt(grid_rate * 0.5):.0f} and the check passes. This is why the live poller "
+        "keeps `sample_mode` mean (docs/service.md), unlike the PID-log replay.",
+    ]
     for mode in MODES:
         missed = misses(cells, mode)
         lines += ["", f"Cells missing 'confirmed within 10 s' or with wrong DTCs, {mode}:", ""]
