@@ -24,6 +24,7 @@ _DTC_TEXT_RE = re.compile(r"^([PCBU])([0-3])([0-9A-F]{3})$")
 
 # SAE J2012 / ISO 15031-6 generic (ISO/SAE controlled) codes.
 DESCRIPTIONS: dict[str, str] = {
+    "P0068": "MAP/MAF - Throttle Position Correlation",
     "P0070": "Ambient Air Temperature Sensor Circuit",
     "P0071": "Ambient Air Temperature Sensor Range/Performance",
     "P0072": "Ambient Air Temperature Sensor Circuit Low",

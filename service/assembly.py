@@ -38,6 +38,7 @@ from service.features.ambient_monitor import AmbientMonitor, BaroSourceSetting
 from service.features.baseline import BaselineConfig, BaselineTrims
 from service.features.nominal_engine import NominalEngine
 from service.features.residuals import ResidualFrontEnd
+from service.features.vehicle_enable import VehicleEnableConditions, closed_throttle_deg
 from service.obd.ecu_view import EcuIdentity
 from service.pipeline import DiagnosisPipeline, PipelineCounts
 from service.recorder import PeriodRecorder, RecorderCounts
@@ -353,10 +354,19 @@ def engine_diagnosis(
     if settings is None:
         front_end, config = ResidualFrontEnd(), BaselineConfig()
     else:
-        front_end = ResidualFrontEnd(nominal_engine(settings), period_s=settings.sample_period_s)
+        front_end = ResidualFrontEnd(
+            nominal_engine(settings),
+            period_s=settings.sample_period_s,
+            engine_load=settings.engine_load,
+        )
         config = baseline_config(settings)
+    vehicle = None
+    if front_end.engine_load == "vehicle":
+        vehicle = VehicleEnableConditions(
+            closed_throttle_deg(front_end.engine), period_s=front_end.period_s
+        )
     if not trims:
-        return EngineDiagnosis(classifier, front_end)
+        return EngineDiagnosis(classifier, front_end, vehicle=vehicle)
 
     def parse(data: object) -> BaselineTrims:
         learnt = BaselineTrims(config=config)
@@ -364,7 +374,9 @@ def engine_diagnosis(
         return learnt
 
     stored = None if store is None else store.load(TRIMS_FILE, parse)
-    return EngineDiagnosis(classifier, front_end, stored or BaselineTrims(config=config))
+    return EngineDiagnosis(
+        classifier, front_end, stored or BaselineTrims(config=config), vehicle=vehicle
+    )
 
 
 def _parse_ambient_state(data: object) -> dict[str, float | None]:

@@ -25,6 +25,16 @@ stopped engine (no flow, no speed) are saturated, not small. The service recorde
 no trim learning (a service started with the key on would otherwise learn its trims from a
 stopped engine), and the speed model restarts when the engine runs.
 
+On a vehicle (``vehicle`` given: ``engine_load = "vehicle"``) the monitors run only under
+the enable conditions of service/features/vehicle_enable.py, per monitor: none in a
+closed-throttle deceleration or a transient (a gear shift, the clutch), the EGR monitor not
+at idle; neither the trims nor the network learn outside them. Where the classifier decides
+a leak or a pressure sensor with the pressure residual low, the two are not told apart (the
+speed residual that separates them is no evidence there): the verdict fails the
+MAP/throttle correlation monitor (P0068) with the pressure residual as its size, and
+neither P2279 nor P0106 runs on that sample. A MAP reading high (r_p > 0) is no leak's
+signature and stays P0106.
+
 Ambient (``step(..., ambient=AmbientInputs)``, service/features/ambient_monitor.py) only
 changes the residuals: p_a and T_a go to the front end, the classifier keeps its four
 inputs. Where ambient is not ready (baro not learnt, an implausible ambient sensor) the
@@ -36,7 +46,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,12 +54,14 @@ from numpy.typing import ArrayLike, NDArray
 from dbc.states import FaultFamily
 from service.classifier.normalisation import MEASUREMENTS
 from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
+from service.diagnostics.dtc_table import MAP_THROTTLE_CANDIDATES
 from service.diagnostics.memory import SampleVerdict
 from service.diagnostics.verdict import verdict_for
 from service.features.ambient import AmbientInputs
 from service.features.baseline import BaselineTrims
 from service.features.nominal_engine import NominalEngine
 from service.features.residuals import ResidualFrontEnd
+from service.features.vehicle_enable import OperatingState, VehicleEnableConditions
 
 __all__ = [
     "ENGINE_RUNNING_KRPM",
@@ -61,6 +73,7 @@ __all__ = [
     "check_raw",
     "engine_running",
     "residual_size_percent",
+    "vehicle_verdict",
 ]
 
 Array = NDArray[np.float64]
@@ -163,6 +176,9 @@ class DiagnosisStep:
     sample, or there is none (the verdict is then unknown)."""
     ambient: AmbientInputs | None = None
     """The p_a and T_a the front end was given (None: the nominal engine's, not told)."""
+    operating_state: OperatingState | None = None
+    """The vehicle operating state of the sample (None: not a vehicle, ``engine_load``
+    "paper")."""
 
 
 @dataclass
@@ -170,11 +186,14 @@ class EngineDiagnosis:
     """The per-sample diagnosis of one engine (see the module docstring).
 
     ``front_end`` None means raw features. ``trims`` None means none (a fixed front end).
+    ``vehicle``: the vehicle enable conditions (None: the paper's test bench, all monitors
+    run on every quasi-steady sample).
     """
 
     classifier: OnlineClassifier
     front_end: ResidualFrontEnd | None = None
     trims: BaselineTrims | None = None
+    vehicle: VehicleEnableConditions | None = None
     _size_family: FaultFamily = field(init=False, default=FaultFamily.NONE, repr=False)
     _sizes: deque[float] = field(init=False, default_factory=lambda: deque(maxlen=SIZE_WINDOW))
     _previous: Array | None = field(init=False, default=None, repr=False)
@@ -188,6 +207,8 @@ class EngineDiagnosis:
         """After a gap in the samples: restart the speed model and the size average."""
         if self.front_end is not None:
             self.front_end.reset()
+        if self.vehicle is not None:
+            self.vehicle.reset()
         self._size_family = FaultFamily.NONE
         self._sizes.clear()
         self._previous = None
@@ -230,12 +251,20 @@ class EngineDiagnosis:
         )
         self._steady_run = self._steady_run + 1 if quiet else 0
         steady = self._steady_run >= STEADY_SAMPLES
+        state = None
+        if self.vehicle is not None:
+            x = np.asarray(x_raw, dtype=np.float64)
+            state = self.vehicle.state(float(x[0]), float(x[1]), float(x[3]))
+            steady = steady and state in _LEARNING_STATES
         # The network adapts (Fig. 4) only on trimmed inputs (not in the learning phase) in
         # quasi-steady conditions.
         diagnosis = self.classifier.step(trimmed, learn=ready and steady)
         # The trims learn in their learning phase and on steady samples, never while
         # ambient is not ready (they would absorb what ambient explains).
-        if self.trims is not None and ambient_ready and (steady or not trims_ready):
+        # On a vehicle the learning phase too learns only under the enable conditions (not
+        # the start's flare, a deceleration or a shift).
+        learning = steady or (not trims_ready and self.vehicle is None)
+        if self.trims is not None and ambient_ready and learning:
             confident = (
                 diagnosis.family is FaultFamily.NONE
                 and not diagnosis.unknown
@@ -246,7 +275,9 @@ class EngineDiagnosis:
         size = self._size(diagnosis.family, trimmed, temperature)
         at_limit = None if self.trims is None or not ready else bool(self.trims.at_limit.any())
         verdict = verdict_for(diagnosis, size, ready=ready and steady, adaptation_at_limit=at_limit)
-        return DiagnosisStep(diagnosis, verdict, size, r, ready, steady, ambient)
+        if state is not None:
+            verdict = vehicle_verdict(verdict, state, trimmed)
+        return DiagnosisStep(diagnosis, verdict, size, r, ready, steady, ambient, state)
 
     def _size(
         self, family: FaultFamily, trimmed: Array, ambient_temperature_k: float | None = None
@@ -261,3 +292,31 @@ class EngineDiagnosis:
         if math.isfinite(size):
             self._sizes.append(size)
         return sum(self._sizes) / len(self._sizes) if self._sizes else 0.0
+
+
+_LEARNING_STATES = frozenset((OperatingState.IDLE, OperatingState.PART_LOAD))
+"""The vehicle states in which the monitors may run at all (and the trims and the network
+learn)."""
+
+
+def vehicle_verdict(verdict: SampleVerdict, state: OperatingState, trimmed: Array) -> SampleVerdict:
+    """A sample's verdict on a vehicle (module docstring): the monitors that ``state`` does
+    not enable do not run; a decided family whose monitor does not run leaves the sample
+    unknown; a leak or a pressure sensor with the (trimmed) pressure residual below zero
+    fails P0068 instead, its size the pressure residual in %."""
+    family = verdict.family
+    disabled = VehicleEnableConditions.disabled(state)
+    if family is None or family in disabled:
+        return replace(verdict, family=None, size_estimate_percent=0.0)
+    map_low = family in MAP_THROTTLE_CANDIDATES and float(trimmed[0]) < 0.0
+    if map_low:
+        return replace(
+            verdict,
+            disabled=disabled | frozenset(MAP_THROTTLE_CANDIDATES),
+            correlation_failing=True,
+            size_estimate_percent=100.0 * float(trimmed[0]),
+        )
+    correlation = None
+    if not frozenset(MAP_THROTTLE_CANDIDATES) & disabled:
+        correlation = False
+    return replace(verdict, disabled=disabled, correlation_failing=correlation)

@@ -38,6 +38,7 @@ from pydantic_settings import (
 
 __all__ = [
     "BaroSourceName",
+    "EngineLoadName",
     "PidColumn",
     "PidLogSettings",
     "SampleModeName",
@@ -71,6 +72,9 @@ SampleModeName = Literal["mean", "latest"]
 
 BaroSourceName = Literal["auto", "sensor", "learnt"]
 """The values of ``service.features.ambient_monitor.BaroSourceSetting``."""
+
+EngineLoadName = Literal["paper", "vehicle"]
+"""What sets the engine speed (``service.features.residuals.ResidualFrontEnd.engine_load``)."""
 
 _config_file: contextvars.ContextVar[Path | None] = contextvars.ContextVar(
     "fdi_config_file", default=None
@@ -210,6 +214,13 @@ class ServiceSettings(BaseSettings):
         None,
         description="classifier inputs: 'residual' (against the nominal engine, the default "
         "model) or 'raw' (the paper's four measurements); default: the model file's",
+    )
+    engine_load: EngineLoadName = Field(
+        "paper",
+        description="what sets the engine speed: 'paper' (the k_b n^3 load law of the speed "
+        "model, eq. 3: the speed residual is evidence) or 'vehicle' (the gear and the road: "
+        "the speed residual carries no fault evidence, and the vehicle enable conditions of "
+        "docs/diagnosis.md apply)",
     )
     nominal_engine: dict[str, float | list[float] | list[list[float]]] = Field(
         default_factory=dict,

@@ -12,6 +12,8 @@ egr                P0401  Exhaust Gas Recirculation Flow Insufficient Detected
 pressure-sensor    P0106  Manifold Absolute Pressure/Barometric Pressure Circuit
                           Range/Performance
 temp-sensor        P0111  Intake Air Temperature Sensor 1 Circuit Range/Performance
+(leak or MAP low)  P0068  MAP/MAF - Throttle Position Correlation (engine_load "vehicle":
+                          the two cannot be told apart without the speed residual)
 (stale frames)     U0100  Lost Communication With ECM/PCM "A"
 (trims at limit)   P1110  Air Path Adaptation At Limit (manufacturer-controlled code)
 (baro sensor)      P2226  Barometric Pressure Circuit (no value)
@@ -43,6 +45,8 @@ __all__ = [
     "BARO_DTCS",
     "FAMILY_DTC",
     "LOST_COMMUNICATION_DTC",
+    "MAP_THROTTLE_CORRELATION_DTC",
+    "MAP_THROTTLE_CANDIDATES",
     "dtc_for_family",
     "family_for_dtc",
 ]
@@ -66,6 +70,15 @@ LOST_COMMUNICATION_DTC = Dtc.parse("U0100")
 # limit". J2012 has no generic code for an air-path model adaptation; P1xxx codes are
 # manufacturer-controlled, so this ECU defines its own (docs/obd.md).
 ADAPTATION_LIMIT_DTC = Dtc.parse("P1110")
+
+# With engine_load = "vehicle" the speed residual carries no evidence, and a manifold leak
+# and a MAP sensor reading low then move the other residuals alike (docs/diagnosis.md): the
+# measured MAP is below what the throttle position predicts, which is what J2012's P0068
+# names. The ECU sets it rather than guess one of the two (docs/obd.md).
+MAP_THROTTLE_CORRELATION_DTC = Dtc.parse("P0068")
+
+MAP_THROTTLE_CANDIDATES: tuple[FaultFamily, ...] = (FaultFamily.LEAK, FaultFamily.PRESSURE_SENSOR)
+"""The fault families P0068 leaves open (the fault frame, mode 06 and docs/obd.md say so)."""
 
 
 BARO_DTCS: tuple[Dtc, ...] = tuple(

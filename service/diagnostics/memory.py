@@ -49,6 +49,7 @@ from service.diagnostics.dtc_table import (
     AMBIENT_DTCS,
     FAMILY_DTC,
     LOST_COMMUNICATION_DTC,
+    MAP_THROTTLE_CORRELATION_DTC,
     family_for_dtc,
 )
 from service.diagnostics.live_values import LiveValues
@@ -75,6 +76,7 @@ MONITORED_DTCS: tuple[Dtc, ...] = (
     LOST_COMMUNICATION_DTC,
     ADAPTATION_LIMIT_DTC,
     *AMBIENT_DTCS,
+    MAP_THROTTLE_CORRELATION_DTC,
 )
 
 # Mode 06 limits on the estimated fault size: half the smallest Table 1 fault of each family
@@ -145,6 +147,13 @@ class SampleVerdict:
     ``adaptation_at_limit``: some baseline trim is held at its bound (None: no trims, or not
     learnt yet). ``ambient_results``: (DTC, failing) of each ambient sensor check that ran on
     the sample (``AMBIENT_DTCS``; a code not listed did not run).
+
+    With ``engine_load = "vehicle"`` (service/features/vehicle_enable.py): ``disabled``, the
+    fault families whose monitors do not run on this sample (their enable conditions do not
+    hold, or P0068 stands in for them); ``correlation_failing``, the MAP/throttle
+    correlation monitor's result (P0068: a leak or a MAP sensor reading low, not told apart;
+    None: it did not run). Both left at their defaults, every monitor of a decided sample
+    runs, as before they existed.
     """
 
     family: FaultFamily | None
@@ -152,6 +161,8 @@ class SampleVerdict:
     communication_lost: bool = False
     adaptation_at_limit: bool | None = None
     ambient_results: tuple[tuple[Dtc, bool], ...] = ()
+    disabled: frozenset[FaultFamily] = frozenset()
+    correlation_failing: bool | None = None
 
     def __post_init__(self) -> None:
         if self.communication_lost and self.family is not None:
@@ -424,7 +435,12 @@ class DtcMemory:
                 failing = verdict.communication_lost if self.sensors_seen_this_cycle else None
             elif dtc == ADAPTATION_LIMIT_DTC:  # runs where the front end has trims
                 failing = verdict.adaptation_at_limit
-            elif verdict.family is None:
+            elif dtc == MAP_THROTTLE_CORRELATION_DTC:  # runs only with engine_load "vehicle"
+                failing = verdict.correlation_failing
+                if failing is not None:
+                    record.test_value_percent = verdict.size_estimate_percent if failing else 0.0
+                    record.has_result = True
+            elif verdict.family is None or family in verdict.disabled:
                 failing = None
             else:
                 failing = verdict.family is family
@@ -434,7 +450,8 @@ class DtcMemory:
                 continue
             record.ran_this_cycle = True
             if failing:
-                size = None if family is None else verdict.size_estimate_percent
+                correlation = dtc == MAP_THROTTLE_CORRELATION_DTC
+                size = None if family is None and not correlation else verdict.size_estimate_percent
                 self._fail_sample(record, live, size, events)
             else:
                 self._pass_sample(record, events)

@@ -17,6 +17,10 @@ nominal engine (``service.features.nominal_engine``):
   measured throttle from sample to sample: it separates a leak from a pressure sensor reading
   low, and is the one a load change moves.
 
+On a vehicle (``engine_load = "vehicle"``) the speed is set by the gear and the road, not by
+the k_b n^3 load law of eq. 3, so the speed residual means nothing there: the front end then
+gives 0 for it (a healthy speed, no evidence either way) and runs no speed model.
+
 All four are ratios; what stays of an engine's own offsets the baseline trims remove
 (docs/diagnosis.md has the derivations and figures). Each method takes one sample (shape
 ``(4,)``) or one row per engine (``(N, 4)``).
@@ -36,12 +40,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.features.nominal_engine import NominalEngine
 
-__all__ = ["RESIDUALS", "ResidualFrontEnd"]
+__all__ = ["ENGINE_LOADS", "RESIDUALS", "ResidualFrontEnd"]
 
 Array = NDArray[np.float64]
 
 RESIDUALS: tuple[str, ...] = ("pressure", "temperature", "air_flow", "speed")
 """The residual front end's outputs, in the classifier's input order."""
+
+ENGINE_LOADS: tuple[str, ...] = ("paper", "vehicle")
+"""What sets the engine speed: the paper's k_b n^3 load (eq. 3) or a vehicle's road."""
 
 _SPEED_RANGE_KRPM = (0.3, 9.0)
 _AIR_FLOW_BOUND = 1.0
@@ -53,15 +60,19 @@ class ResidualFrontEnd:
     inputs) against ``engine``; stateful only through the speed model, one per engine row.
 
     ``period_s`` is the sample period (the speed model advances by it at each call),
-    ``substeps`` the number of Heun steps per period.
+    ``substeps`` the number of Heun steps per period, ``engine_load`` what sets the speed
+    (:data:`ENGINE_LOADS`; "vehicle": the speed residual is 0, no speed model runs).
     """
 
     engine: NominalEngine = field(default_factory=NominalEngine)
     period_s: float = 0.5
     substeps: int = 5
+    engine_load: str = "paper"
     _model_speed_krpm: Array | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self) -> None:
+        if self.engine_load not in ENGINE_LOADS:
+            raise ValueError(f"engine_load={self.engine_load!r}: one of {', '.join(ENGINE_LOADS)}")
         if not self.period_s > 0:
             raise ValueError(f"period_s={self.period_s} must be > 0")
         if self.substeps < 1:
@@ -110,9 +121,12 @@ class ResidualFrontEnd:
     ) -> Array:
         """The four residuals of a sample (or of one sample per engine), advancing the speed
         model by one period with the sample's throttle and ambient (eq. 3's pumping loss and
-        the manifold's equilibrium at p_a, T_a; default the nominal engine's)."""
+        the manifold's equilibrium at p_a, T_a; default the nominal engine's). With
+        ``engine_load`` "vehicle" the speed residual is 0 and no speed model runs."""
         x = np.asarray(x_raw, dtype=np.float64)
         out = self.static_residuals(x, ambient_pressure_bar, ambient_temperature_k)
+        if self.engine_load == "vehicle":
+            return out
         ambient = _ambient(x, ambient_pressure_bar, ambient_temperature_k)
         out[..., 3] = x[..., 3] / self._advance_speed(x[..., 0], x[..., 3], ambient) - 1.0
         return out

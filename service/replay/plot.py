@@ -7,7 +7,8 @@ from __future__ import annotations
 import io
 import math
 
-from service.replay.report import ENGINE_OFF, NO_SAMPLE, UNKNOWN, ReplayReport
+from service.replay import report as replay_report
+from service.replay.report import ReplayReport
 
 __all__ = ["PlotUnavailable", "plot_replay"]
 
@@ -23,9 +24,11 @@ _STATES = (
     "egr",
     "temp-sensor",
     "pressure-sensor",
-    UNKNOWN,
-    ENGINE_OFF,
-    NO_SAMPLE,
+    replay_report.MAP_THROTTLE_STATE,
+    replay_report.NOT_ENABLED,
+    replay_report.UNKNOWN,
+    replay_report.ENGINE_OFF,
+    replay_report.NO_SAMPLE,
 )
 _EVENT_STYLE = {"pending": ("tab:orange", "--"), "confirmed": ("tab:red", "-")}
 _HEALED_STYLE = ("tab:green", ":")

@@ -27,6 +27,11 @@ ENGINE_OFF = "engine off"
 EPOCH_LIKE_S = 1e8
 """Stamps beyond this (1973 as Unix time) are wall-clock time: shown from the log's start."""
 UNKNOWN = "unknown"
+NOT_ENABLED = "not enabled"
+"""A sample the classifier decided but no monitor ran on (engine_load "vehicle": the enable
+conditions did not hold, service/features/vehicle_enable.py)."""
+MAP_THROTTLE_STATE = "leak|pressure-sensor"
+"""A sample that fails P0068 (engine_load "vehicle"): a leak or a MAP reading low."""
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,9 @@ from service.replay.log_source import LogCounters, file_size, read_log
 from service.replay.pid_log import looks_like_pid_log, read_pid_log
 from service.replay.report import (
     ENGINE_OFF,
+    MAP_THROTTLE_STATE,
     NO_SAMPLE,
+    NOT_ENABLED,
     UNKNOWN,
     ReplayReport,
     SamplePoint,
@@ -126,7 +128,12 @@ class _Replay:
         elif period.sample is None or diagnosis is None:
             state, size = NO_SAMPLE, None
         else:
+            vehicle = period.step is not None and period.step.operating_state is not None
             state = UNKNOWN if diagnosis.unknown else diagnosis.family.value
+            if period.verdict.correlation_failing:
+                state = MAP_THROTTLE_STATE  # leak or MAP low, not told apart (vehicle)
+            elif vehicle and period.verdict.family is None and not diagnosis.unknown:
+                state, size = NOT_ENABLED, None  # decided, but no monitor enabled
             size = None if diagnosis.unknown else period.size_percent
         self.samples.append(
             SamplePoint(

@@ -32,7 +32,7 @@ from typing import Any
 from infra.atomic_file import write_bytes_atomically, write_text_atomically
 from service.diagnostics.dtc_table import FAMILY_DTC
 from service.replay.fleet import LogOutcome
-from service.replay.report import ENGINE_OFF, EPOCH_LIKE_S, NO_SAMPLE, UNKNOWN
+from service.replay.report import ENGINE_OFF, EPOCH_LIKE_S, NO_SAMPLE, NOT_ENABLED, UNKNOWN
 
 __all__ = [
     "DTC_COLUMNS",
@@ -133,7 +133,8 @@ def _log_row(vehicle: str, path: str, report: dict[str, Any]) -> dict[str, Any]:
     info, counters = report["log"], report["counters"]
     states = Counter(s["state"] for s in report["samples"])
     unknown = states[UNKNOWN]
-    decided = sum(n for state, n in states.items() if state not in (UNKNOWN, NO_SAMPLE, ENGINE_OFF))
+    undecided = (UNKNOWN, NO_SAMPLE, ENGINE_OFF, NOT_ENABLED)
+    decided = sum(n for state, n in states.items() if state not in undecided)
     by_reason = counters.get("bad_frames_by_reason") or {}
     origin = _origin(report)
     timeline = []

@@ -348,6 +348,7 @@ def test_scapy_decodes_dtc_information(system: System, client: Client) -> None:
         "P0072": (0x16, 0x00),
         "P0073": (0x17, 0x00),
         "P0074": (0x2F, 0x00),
+        "P0068": (0x64, 0x50),  # runs only with engine_load "vehicle": never completed
     }
     snapshot = _scapy(client, "19 04 01 06 64 FF")[UDS_RDTCIPR].snapshotRecord[0]
     assert _code(snapshot.dtcAndStatus) == ("P0106", 0x64, 0xAF)
