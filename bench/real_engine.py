@@ -270,6 +270,7 @@ class SplitResult:
     held: list[HeldOut]
     injections: list[Injected]
     bounds: Bounds
+    trim_start: str
 
 
 def calibrate(logs: Sequence[Path], config: Path, out: Path) -> float:
@@ -314,7 +315,10 @@ def run_split(
         done = [i for i in injections if i.drive == drive]
         hits = sum(i.confirmed_after_s is not None for i in done)
         print(f"[{name}] {drive}: {hits}/{len(done)} injected faults confirmed", flush=True)
-    return SplitResult(name, cal, seconds, results, injections, bounds(settings, reports))
+    trim_start = str(getattr(settings, "trim_start", "learning"))
+    return SplitResult(
+        name, cal, seconds, results, injections, bounds(settings, reports), trim_start
+    )
 
 
 # --- the report ---------------------------------------------------------------------------
@@ -430,7 +434,8 @@ def markdown(splits: Sequence[SplitResult], command: str, elapsed_s: float) -> s
             f"## {split.name} split: calibrated on {', '.join(split.calibrated_on)} "
             f"({split.calibrate_s:.0f} s)",
             "",
-            f"Model: `{model}`.",
+            f"Model: `{model}`; baseline trims start: `{split.trim_start}` (cal20's "
+            '`trim_start = "commissioned"`, once `calibrate` writes it, starts them at 0).',
             "",
             "| held-out drive | min | confirmed | pending | monitors ran | classifier "
             "decided | readiness |",

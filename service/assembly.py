@@ -33,6 +33,7 @@ from service.bus.signal_map import SignalMap, SignalMapError, build_signal_map
 from service.classifier.model_io import ModelFileError, default_model_path, load_model
 from service.classifier.online import OnlineClassifier
 from service.diagnostics.memory import DebounceConfig, DtcMemory
+from service.diagnostics.vehicle_verdict import VEHICLE_SIZE_LIMITS_PERCENT
 from service.engine_monitor import EngineDiagnosis
 from service.features.ambient_monitor import AmbientMonitor, BaroSourceSetting
 from service.features.baseline import BaselineConfig, BaselineTrims
@@ -141,7 +142,11 @@ def baseline_config(settings: ServiceSettings) -> BaselineConfig:
 
 
 def debounce_config(settings: ServiceSettings) -> DebounceConfig:
-    """The DTC memory's debouncing, from the settings."""
+    """The DTC memory's debouncing, from the settings (on a vehicle, the size tests' limits
+    of service/diagnostics/vehicle_verdict.py)."""
+    limits = {}
+    if settings.engine_load == "vehicle":
+        limits["size_limits_percent"] = dict(VEHICLE_SIZE_LIMITS_PERCENT)
     return DebounceConfig(
         pending_after_samples=settings.pending_after_samples,
         confirmed_after_samples=settings.confirmed_after_samples,
@@ -149,6 +154,7 @@ def debounce_config(settings: ServiceSettings) -> DebounceConfig:
         mil_off_after_passes=settings.mil_off_after_passes,
         erase_after_passes=settings.erase_after_passes,
         sample_period_s=settings.sample_period_s,
+        **limits,
     )
 
 

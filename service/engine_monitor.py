@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -56,6 +56,7 @@ from service.classifier.normalisation import MEASUREMENTS
 from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
 from service.diagnostics.dtc_table import MAP_THROTTLE_CANDIDATES
 from service.diagnostics.memory import SampleVerdict
+from service.diagnostics.vehicle_verdict import AIR_PATH_STATES, vehicle_verdict
 from service.diagnostics.verdict import verdict_for
 from service.features.ambient import AmbientInputs
 from service.features.baseline import BaselineTrims
@@ -73,7 +74,6 @@ __all__ = [
     "check_raw",
     "engine_running",
     "residual_size_percent",
-    "vehicle_verdict",
 ]
 
 Array = NDArray[np.float64]
@@ -234,6 +234,10 @@ class EngineDiagnosis:
             diagnosis = self.classifier.step(x_raw)
             size = 0.0 if diagnosis.family is FaultFamily.NONE else diagnosis.size_estimate_percent
             return DiagnosisStep(diagnosis, verdict_for(diagnosis, size), size, None, True)
+        state = None
+        if self.vehicle is not None:
+            x = check_raw(x_raw)
+            state = self.vehicle.state(float(x[0]), float(x[1]), float(x[3]))
         if residuals is None:
             x = check_raw(x_raw)
             if ambient is None:
@@ -251,11 +255,8 @@ class EngineDiagnosis:
         )
         self._steady_run = self._steady_run + 1 if quiet else 0
         steady = self._steady_run >= STEADY_SAMPLES
-        state = None
-        if self.vehicle is not None:
-            x = np.asarray(x_raw, dtype=np.float64)
-            state = self.vehicle.state(float(x[0]), float(x[1]), float(x[3]))
-            steady = steady and state in _LEARNING_STATES
+        if state is not None:
+            steady = steady and state in AIR_PATH_STATES
         # The network adapts (Fig. 4) only on trimmed inputs (not in the learning phase) in
         # quasi-steady conditions.
         diagnosis = self.classifier.step(trimmed, learn=ready and steady)
@@ -272,11 +273,30 @@ class EngineDiagnosis:
             )
             self.trims.learn(r, confident)
         temperature = None if ambient is None else ambient.temperature_k
-        size = self._size(diagnosis.family, trimmed, temperature)
+        size_family = diagnosis.family
+        if state is not None and size_family in MAP_THROTTLE_CANDIDATES:
+            size_family = FaultFamily.PRESSURE_SENSOR  # P0068's size: the MAP deviation
+        size = self._size(size_family, trimmed, temperature)
         at_limit = None if self.trims is None or not ready else bool(self.trims.at_limit.any())
-        verdict = verdict_for(diagnosis, size, ready=ready and steady, adaptation_at_limit=at_limit)
-        if state is not None:
-            verdict = vehicle_verdict(verdict, state, trimmed)
+        if state is None:
+            verdict = verdict_for(
+                diagnosis, size, ready=ready and steady, adaptation_at_limit=at_limit
+            )
+        else:
+            assert self.vehicle is not None
+            reading_k = float(np.asarray(x_raw, dtype=np.float64)[2])
+            verdict = vehicle_verdict(
+                diagnosis,
+                state,
+                trimmed,
+                size,
+                self.vehicle.temperature.deviation(reading_k),
+                ready=ready,
+                steady=steady,
+                at_limit=at_limit,
+            )
+            failing = verdict.family is FaultFamily.TEMP_SENSOR
+            self.vehicle.temperature.track(reading_k, hold=failing)
         return DiagnosisStep(diagnosis, verdict, size, r, ready, steady, ambient, state)
 
     def _size(
@@ -292,31 +312,3 @@ class EngineDiagnosis:
         if math.isfinite(size):
             self._sizes.append(size)
         return sum(self._sizes) / len(self._sizes) if self._sizes else 0.0
-
-
-_LEARNING_STATES = frozenset((OperatingState.IDLE, OperatingState.PART_LOAD))
-"""The vehicle states in which the monitors may run at all (and the trims and the network
-learn)."""
-
-
-def vehicle_verdict(verdict: SampleVerdict, state: OperatingState, trimmed: Array) -> SampleVerdict:
-    """A sample's verdict on a vehicle (module docstring): the monitors that ``state`` does
-    not enable do not run; a decided family whose monitor does not run leaves the sample
-    unknown; a leak or a pressure sensor with the (trimmed) pressure residual below zero
-    fails P0068 instead, its size the pressure residual in %."""
-    family = verdict.family
-    disabled = VehicleEnableConditions.disabled(state)
-    if family is None or family in disabled:
-        return replace(verdict, family=None, size_estimate_percent=0.0)
-    map_low = family in MAP_THROTTLE_CANDIDATES and float(trimmed[0]) < 0.0
-    if map_low:
-        return replace(
-            verdict,
-            disabled=disabled | frozenset(MAP_THROTTLE_CANDIDATES),
-            correlation_failing=True,
-            size_estimate_percent=100.0 * float(trimmed[0]),
-        )
-    correlation = None
-    if not frozenset(MAP_THROTTLE_CANDIDATES) & disabled:
-        correlation = False
-    return replace(verdict, disabled=disabled, correlation_failing=correlation)

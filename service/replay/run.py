@@ -30,11 +30,12 @@ from pathlib import Path
 import can
 from tqdm import tqdm
 
+from dbc.states import FaultFamily
 from service.assembly import assemble, pid_map, polled_log_settings
 from service.bus.frame_time import stamp_text
 from service.bus.sampling import Outcome, Sample
 from service.diagnostics.dtc_table import FAMILY_DTC
-from service.diagnostics.memory import DtcEvent, DtcEventKind
+from service.diagnostics.memory import DtcEvent, DtcEventKind, SampleVerdict
 from service.recorder import Period
 from service.replay.log_source import LogCounters, file_size, read_log
 from service.replay.pid_log import looks_like_pid_log, read_pid_log
@@ -127,13 +128,10 @@ class _Replay:
             self.counters.engine_off_samples += 1
         elif period.sample is None or diagnosis is None:
             state, size = NO_SAMPLE, None
+        elif period.step is not None and period.step.operating_state is not None:
+            state, size = _vehicle_state(period.verdict, diagnosis.unknown)
         else:
-            vehicle = period.step is not None and period.step.operating_state is not None
             state = UNKNOWN if diagnosis.unknown else diagnosis.family.value
-            if period.verdict.correlation_failing:
-                state = MAP_THROTTLE_STATE  # leak or MAP low, not told apart (vehicle)
-            elif vehicle and period.verdict.family is None and not diagnosis.unknown:
-                state, size = NOT_ENABLED, None  # decided, but no monitor enabled
             size = None if diagnosis.unknown else period.size_percent
         self.samples.append(
             SamplePoint(
@@ -169,6 +167,22 @@ class _Replay:
         """The end of the log ends the operation cycle, as the service's stop does."""
         end_s = self.last_end_s if math.isfinite(self.last_end_s) else 0.0
         self._events(end_s, self.memory.end_operation_cycle())
+
+
+def _vehicle_state(verdict: SampleVerdict, unknown_input: bool) -> tuple[str, float | None]:
+    """A vehicle sample's state in the report, from what its monitors did (the verdict of
+    service/diagnostics/vehicle_verdict.py): the failing family, P0068's two candidates,
+    "none" where the air-path monitors ran and passed, else unknown (an input unlike any
+    trained) or not enabled."""
+    if verdict.correlation_failing:
+        return MAP_THROTTLE_STATE, verdict.size_estimate_percent
+    family = verdict.family
+    if family is FaultFamily.TEMP_SENSOR:
+        return family.value, verdict.size_estimate_percent
+    air_path_ran = family is not None and FaultFamily.PRESSURE_SENSOR not in verdict.disabled
+    if family is None or not (air_path_ran or verdict.correlation_failing is not None):
+        return (UNKNOWN if unknown_input else NOT_ENABLED), None
+    return family.value, (None if family is FaultFamily.NONE else verdict.size_estimate_percent)
 
 
 def log_format(path: Path, requested: str = "auto") -> str:
