@@ -47,7 +47,7 @@ DEFAULT_DURATION_S = 40.0
 DEFAULT_SPEED = 10.0
 DEFAULT_NOISE = 0.02
 RESPONSE_ID = 0x7E8
-_MID_OF_FAMILY = {monitor.family: mid for mid, monitor in MONITORS.items()}
+_MID_OF_FAMILY = {m.family: mid for mid, m in MONITORS.items() if m.dtc is None}
 
 
 def _fault_text(text: str) -> str:

@@ -397,7 +397,13 @@ class DtcMemory:
 
     def monitor_result(self, family: FaultFamily) -> MonitorResult:
         """Mode 06 result of a fault family's monitor (all zero before its first result)."""
-        record = self._records[FAMILY_DTC[family]]
+        return self.monitor_result_of(FAMILY_DTC[family])
+
+    def monitor_result_of(self, dtc: Dtc) -> MonitorResult:
+        """Mode 06 result of the monitor that sets ``dtc``, a family's or P0068 (the MAP
+        deviation against the pressure sensor's limits); all zero before its first result."""
+        family = family_for_dtc(dtc) or FaultFamily.PRESSURE_SENSOR
+        record = self._records[dtc]
         if not record.has_result:
             return MonitorResult(family, 0.0, 0.0, 0.0, completed=False)
         lo, hi = self.config.size_limits_percent[family]

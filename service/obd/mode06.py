@@ -15,6 +15,9 @@ MID   monitor                          why this MID
 0xE1  intake air system leak (P2279)   no J1979 MID; 0xE1-0xFF are manufacturer-defined
 0xE2  MAP sensor rationality (P0106)   no J1979 MID (comprehensive components)
 0xE3  IAT sensor rationality (P0111)   no J1979 MID (comprehensive components)
+0xE4  MAP/throttle correlation         no J1979 MID; engine_load "vehicle" only: a leak or a
+      (P0068)                          MAP reading low, not told apart (docs/obd.md); its
+                                       value the MAP deviation, the MAP sensor's limits
 ====  ===============================  =====================================================
 """
 
@@ -22,7 +25,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from dbc.j2012 import Dtc
 from dbc.states import FaultFamily
+from service.diagnostics.dtc_table import FAMILY_DTC, MAP_THROTTLE_CORRELATION_DTC
 from service.diagnostics.memory import MonitorResult
 from service.obd.ecu_view import EcuView
 from service.obd.responses import (
@@ -55,6 +60,12 @@ class OnBoardMonitor:
     mid: int
     family: FaultFamily
     name: str
+    dtc: Dtc | None = None
+    """The monitor's DTC where it is not its family's (P0068)."""
+
+    @property
+    def code(self) -> Dtc:
+        return self.dtc if self.dtc is not None else FAMILY_DTC[self.family]
 
 
 MONITORS: dict[int, OnBoardMonitor] = {
@@ -64,6 +75,12 @@ MONITORS: dict[int, OnBoardMonitor] = {
         OnBoardMonitor(0xE1, FaultFamily.LEAK, "Intake Air System Leak Monitor"),
         OnBoardMonitor(0xE2, FaultFamily.PRESSURE_SENSOR, "MAP Sensor Rationality Monitor"),
         OnBoardMonitor(0xE3, FaultFamily.TEMP_SENSOR, "IAT Sensor Rationality Monitor"),
+        OnBoardMonitor(
+            0xE4,
+            FaultFamily.PRESSURE_SENSOR,
+            "MAP/Throttle Correlation Monitor (leak or MAP low)",
+            MAP_THROTTLE_CORRELATION_DTC,
+        ),
     )
 }
 
@@ -95,7 +112,7 @@ def handle(request: bytes, ecu: EcuView) -> bytes:
         )
     if len(mids) == 1 and mids[0] in MONITORS:
         monitor = MONITORS[mids[0]]
-        record = test_record(monitor.mid, ecu.memory.monitor_result(monitor.family))
+        record = test_record(monitor.mid, ecu.memory.monitor_result_of(monitor.code))
         return bytes((SID + POSITIVE_OFFSET,)) + record
     if not all(is_bitmap_id(mid) for mid in mids):
         # J1979: only support-MID requests may ask for several MIDs at once.

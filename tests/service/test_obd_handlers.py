@@ -468,7 +468,7 @@ def test_monitor_support_bitmaps():
     assert hexes(ask("0620", ecu)) == "46 20 00 00 80 01"
     for mid in range(0x40, 0xE0, 0x20):
         assert hexes(ask(f"06{mid:02X}", ecu)) == f"46 {mid:02X} 00 00 00 01"
-    assert hexes(ask("06E0", ecu)) == "46 E0 E0 00 00 00"
+    assert hexes(ask("06E0", ecu)) == "46 E0 F0 00 00 00"  # E1-E4 (E4: P0068, vehicle mode)
     assert hexes(ask("060020", ecu)) == "46 00 00 00 00 01 20 00 00 80 01"
     listed = set()
     for base in range(0, 0x100, 0x20):
@@ -522,7 +522,7 @@ def test_monitor_results_are_zero_before_the_monitor_runs():
         assert hexes(ask(f"06{mid:02X}", ecu)) == f"46 {mid:02X} 80 AF 00 00 00 00 00 00"
 
 
-@pytest.mark.parametrize("request_hex", ["06", "0632", "063120", "0600" * 4, "06E4"])
+@pytest.mark.parametrize("request_hex", ["06", "0632", "063120", "0600" * 4, "06E5"])
 def test_bad_monitor_requests(request_hex):
     assert hexes(ask(request_hex, view())) == "7F 06 12"
     assert ask(request_hex, view(), functional=True) is None

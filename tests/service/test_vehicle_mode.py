@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from obd import decoders
 
 from dbc.states import FaultFamily
 from service.assembly import debounce_config, engine_diagnosis, load_classifier
@@ -20,7 +21,9 @@ from service.features.vehicle_enable import (
     TemperatureReference,
     VehicleEnableConditions,
 )
+from service.obd import EcuIdentity, EcuView, handle
 from service.settings import load_settings
+from tests.service.test_obd_handlers import messages
 from tests.service.test_pid_log import carobd_rows, replay, report_of, write_config, write_log
 
 IDLE = (15.0, 0.27, 0.75)
@@ -208,3 +211,33 @@ def test_vehicle_replay_finds_the_fault_and_never_the_wrong_one(
     assert confirmed, vehicle_replays[case]["events"]
     assert {c for _, c in confirmed} == {code}
     assert onset_s <= confirmed[0][0] < onset_s + 60.0
+
+
+def test_readiness_and_mode_06_on_a_vehicle_through_the_obd_responder() -> None:
+    """PID 01 readiness completes on a vehicle's normal driving (idle and part load, the
+    enable conditions' states), and mode 06 MID 0xE4 reports P0068's MAP deviation against
+    the vehicle limits, as python-OBD decodes them."""
+    config = debounce_config(load_settings(engine_load="vehicle"))
+    memory = DtcMemory(config)
+    ecu = EcuView(live=LiveValues(), memory=memory, identity=EcuIdentity(), clear_diagnostics=None)
+
+    def drive(family, r_p, state, n):
+        for _ in range(n):
+            memory.record(_verdict(family, r_p, state=state), LiveValues())
+
+    assert handle(bytes.fromhex("0101"), ecu, False).hex() == "410100448080"
+    drive(FaultFamily.NONE, 0.0, OperatingState.IDLE, 12)  # leak, MAP, IAT pass at idle
+    assert handle(bytes.fromhex("0101"), ecu, False).hex() == "410100048080"  # EGR not yet
+    drive(FaultFamily.NONE, 0.0, OperatingState.PART_LOAD, 12)
+    status = decoders.status(messages(handle(bytes.fromhex("0101"), ecu, False)))
+    assert status.COMPONENT_MONITORING.complete and status.EGR_VVT_SYSTEM_MONITORING.complete
+    drive(FaultFamily.LEAK, -0.121, OperatingState.PART_LOAD, 10)
+    assert memory.confirmed_dtcs() == [MAP_THROTTLE_CORRELATION_DTC]
+    answer = handle(bytes.fromhex("06E4"), ecu, False)
+    # -12.1 % = -1210 = 0xFB46; limits -9 % = 0xFC7C and +9 % = 0x0384
+    assert answer.hex(" ").upper() == "46 E4 80 AF FB 46 FC 7C 03 84"
+    (test,) = decoders.monitor(messages(answer)).tests
+    assert test.value.magnitude == pytest.approx(-12.1) and not test.passed
+    # the MAP and leak monitors did not run on those samples: no P0106, no P2279 result
+    (leak,) = decoders.monitor(messages(handle(bytes.fromhex("06E1"), ecu, False))).tests
+    assert leak.value.magnitude == 0.0 and leak.passed
