@@ -467,6 +467,20 @@ def markdown(splits: Sequence[SplitResult], command: str, elapsed_s: float) -> s
     return "\n".join(lines)
 
 
+BEGIN, END = "<!-- bench.real_engine: begin -->", "<!-- bench.real_engine: end -->"
+"""The figures the bench writes go between these; the text around them is kept."""
+
+
+def with_notes(figures: str, path: Path) -> str:
+    """``figures`` between the markers of the document at ``path``, its other text kept."""
+    block = f"{BEGIN}\n{figures}\n{END}"
+    old = path.read_text(encoding="utf-8") if path.exists() else ""
+    if BEGIN in old and END in old:
+        head, rest = old.split(BEGIN, 1)
+        return head + block + rest.split(END, 1)[1]
+    return block + "\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.real_engine", description=__doc__)
     parser.add_argument("--data", type=Path, default=DATA, help="the carOBD folder")
@@ -495,7 +509,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if image is not None:
         text += f"\n![confirmation times](img/{image.name})\n"
     print(text)
-    args.out.write_text(text, encoding="utf-8")
+    args.out.write_text(with_notes(text, args.out), encoding="utf-8")
     if args.json is not None:
         figures = {
             s.name: {
