@@ -44,6 +44,7 @@ from service import cli
 from service.assembly import nominal_engine
 from service.calibration.config_file import settings_toml
 from service.diagnostics.dtc_table import FAMILY_DTC, MAP_THROTTLE_CORRELATION_DTC
+from service.features import vehicle_enable
 from service.replay.report import MAP_THROTTLE_STATE, ReplayReport
 from service.replay.run import replay_log
 from service.settings import ServiceSettings, load_settings
@@ -271,6 +272,38 @@ class SplitResult:
     injections: list[Injected]
     bounds: Bounds
     trim_start: str
+    sweep: list[tuple[float, float, float, float]] = field(default_factory=list)
+
+
+def window_sweep(
+    settings: ServiceSettings, data: Path, drives: Sequence[str], windows: Sequence[float]
+) -> list[tuple[float, float, float, float]]:
+    """The enable window's trade-off, measured: for each span, the share of running samples
+    on which the monitors ran and the healthy pressure residual's p5/p95 there (the bench's
+    one setting of a design constant: ``vehicle_enable.WINDOW_S``, restored after)."""
+    engine = nominal_engine(settings)
+    kept = vehicle_enable.WINDOW_S
+    rows = []
+    try:
+        for window in windows:
+            vehicle_enable.WINDOW_S = window
+            running = ran = 0
+            rp = []
+            for drive in drives:
+                for s in replay_log(data / f"{drive}.csv", settings).samples:
+                    if s.inputs is None or s.state == "engine off":
+                        continue
+                    running += 1
+                    if s.state in _RAN_STATES:
+                        ran += 1
+                        alpha, p, _, n = s.inputs
+                        rp.append(p / float(engine.equilibrium_pressure_bar(alpha, n)) - 1.0)
+            r = 100.0 * np.asarray(rp)
+            p5, p95 = np.percentile(r, [5, 95]) if r.size else (math.nan, math.nan)
+            rows.append((window, ran / max(running, 1), float(p5), float(p95)))
+    finally:
+        vehicle_enable.WINDOW_S = kept
+    return rows
 
 
 def calibrate(logs: Sequence[Path], config: Path, out: Path) -> float:
@@ -284,7 +317,13 @@ def calibrate(logs: Sequence[Path], config: Path, out: Path) -> float:
 
 
 def run_split(
-    name: str, data: Path, work: Path, onsets_per_drive: int, seed: int, drives_only: bool
+    name: str,
+    data: Path,
+    work: Path,
+    onsets_per_drive: int,
+    seed: int,
+    drives_only: bool,
+    sweep_windows: bool = False,
 ) -> SplitResult:
     cal, held = SPLITS[name]
     config = work / "etios.toml"
@@ -316,8 +355,10 @@ def run_split(
         hits = sum(i.confirmed_after_s is not None for i in done)
         print(f"[{name}] {drive}: {hits}/{len(done)} injected faults confirmed", flush=True)
     trim_start = str(getattr(settings, "trim_start", "learning"))
+    drives = [d for d in held if d not in IDLES]
+    sweep = window_sweep(settings, data, drives, (6.0, 4.0, 3.0)) if sweep_windows else []
     return SplitResult(
-        name, cal, seconds, results, injections, bounds(settings, reports), trim_start
+        name, cal, seconds, results, injections, bounds(settings, reports), trim_start, sweep
     )
 
 
@@ -464,6 +505,19 @@ def markdown(splits: Sequence[SplitResult], command: str, elapsed_s: float) -> s
             f"({b.healthy_spread['samples']:.0f} samples).",
             "",
         ]
+        if split.sweep:
+            lines += [
+                "The enable window's trade-off on the held-out drives (the span over which "
+                "throttle, MAP and speed must hold still):",
+                "",
+                "| window | monitors ran | healthy r_p p5 | p95 |",
+                "| --- | --- | --- | --- |",
+                *(
+                    f"| {w:g} s | {100 * share:.0f} % | {p5:+.1f} % | {p95:+.1f} % |"
+                    for w, share, p5, p95 in split.sweep
+                ),
+                "",
+            ]
     return "\n".join(lines)
 
 
@@ -499,7 +553,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="real-engine-") as tmp:
         for k, name in enumerate(args.splits):
             splits.append(
-                run_split(name, args.data, Path(tmp), args.onsets, args.seed + k, args.drives_only)
+                run_split(
+                    name,
+                    args.data,
+                    Path(tmp),
+                    args.onsets,
+                    args.seed + k,
+                    args.drives_only,
+                    sweep_windows=k == 0,
+                )
             )
     command = "python -m bench.real_engine" + (
         "" if argv is None or not list(argv) else " " + " ".join(argv)

@@ -96,7 +96,7 @@ def test_monitors(system: LiveSystem, capsys) -> None:
     code, out = scan(system, capsys, "monitors", "--json")
     assert code == ExitCode.OK
     (ecu,) = json.loads(out)["ecus"]
-    assert sorted(t["mid"] for t in ecu["tests"]) == [0x31, 0xE1, 0xE2, 0xE3]
+    assert sorted(t["mid"] for t in ecu["tests"]) == [0x31, 0xE1, 0xE2, 0xE3, 0xE4]
     failed = [t["mid"] for t in ecu["tests"] if not t["passed"]]
     assert failed == [0xE2]
 
