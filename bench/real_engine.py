@@ -459,8 +459,6 @@ def plot(splits: Sequence[SplitResult], path: Path) -> Path | None:
 
 def markdown(splits: Sequence[SplitResult], command: str, elapsed_s: float) -> str:
     lines = [
-        "# A real engine: the Etios drives calibrated, held out, with injected sensor faults",
-        "",
         f"`{command}` ({elapsed_s / 60:.1f} min on this machine; bench/real_engine.py). "
         "Data: ../shared/data/carOBD (2014 Toyota Etios 1.5 L, Carloop PID logs at about 1 Hz, "
         'MIL off throughout). Settings: docs/hardware.md\'s, with `engine_load = "vehicle"` '
