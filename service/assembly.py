@@ -33,11 +33,13 @@ from service.bus.signal_map import SignalMap, SignalMapError, build_signal_map
 from service.classifier.model_io import ModelFileError, default_model_path, load_model
 from service.classifier.online import OnlineClassifier
 from service.diagnostics.memory import DebounceConfig, DtcMemory
+from service.diagnostics.vehicle_verdict import VEHICLE_SIZE_LIMITS_PERCENT
 from service.engine_monitor import EngineDiagnosis
 from service.features.ambient_monitor import AmbientMonitor, BaroSourceSetting
 from service.features.baseline import BaselineConfig, BaselineTrims
 from service.features.nominal_engine import NominalEngine
 from service.features.residuals import ResidualFrontEnd
+from service.features.vehicle_enable import VehicleEnableConditions, closed_throttle_deg
 from service.obd.ecu_view import EcuIdentity
 from service.pipeline import DiagnosisPipeline, PipelineCounts
 from service.recorder import PeriodRecorder, RecorderCounts
@@ -142,7 +144,11 @@ def baseline_config(settings: ServiceSettings) -> BaselineConfig:
 
 
 def debounce_config(settings: ServiceSettings) -> DebounceConfig:
-    """The DTC memory's debouncing, from the settings."""
+    """The DTC memory's debouncing, from the settings (on a vehicle, the size tests' limits
+    of service/diagnostics/vehicle_verdict.py)."""
+    limits = {}
+    if settings.engine_load == "vehicle":
+        limits["size_limits_percent"] = dict(VEHICLE_SIZE_LIMITS_PERCENT)
     return DebounceConfig(
         pending_after_samples=settings.pending_after_samples,
         confirmed_after_samples=settings.confirmed_after_samples,
@@ -150,6 +156,7 @@ def debounce_config(settings: ServiceSettings) -> DebounceConfig:
         mil_off_after_passes=settings.mil_off_after_passes,
         erase_after_passes=settings.erase_after_passes,
         sample_period_s=settings.sample_period_s,
+        **limits,
     )
 
 
@@ -373,10 +380,19 @@ def engine_diagnosis(
     if settings is None:
         front_end, config = ResidualFrontEnd(), BaselineConfig()
     else:
-        front_end = ResidualFrontEnd(nominal_engine(settings), period_s=settings.sample_period_s)
+        front_end = ResidualFrontEnd(
+            nominal_engine(settings),
+            period_s=settings.sample_period_s,
+            engine_load=settings.engine_load,
+        )
         config = baseline_config(settings)
+    vehicle = None
+    if front_end.engine_load == "vehicle":
+        vehicle = VehicleEnableConditions(
+            closed_throttle_deg(front_end.engine), period_s=front_end.period_s
+        )
     if not trims:
-        return EngineDiagnosis(classifier, front_end)
+        return EngineDiagnosis(classifier, front_end, vehicle=vehicle)
 
     def parse(data: object) -> BaselineTrims:
         learnt = BaselineTrims(config=config)
@@ -384,7 +400,9 @@ def engine_diagnosis(
         return learnt
 
     stored = None if store is None else store.load(TRIMS_FILE, parse)
-    return EngineDiagnosis(classifier, front_end, stored or BaselineTrims(config=config))
+    return EngineDiagnosis(
+        classifier, front_end, stored or BaselineTrims(config=config), vehicle=vehicle
+    )
 
 
 def _parse_ambient_state(data: object) -> dict[str, float | None]:
