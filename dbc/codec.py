@@ -23,6 +23,7 @@ __all__ = [
     "FrameChecksumError",
     "FrameDecodeError",
     "crc8_sae_j1850",
+    "crc8_table",
     "frame_checksum",
     "FrameCodec",
     "AliveCounterCheck",
@@ -59,6 +60,11 @@ def _crc8_table() -> tuple[int, ...]:
 
 
 _CRC8_TABLE = _crc8_table()
+
+
+def crc8_table() -> tuple[int, ...]:
+    """The CRC-8 SAE J1850 lookup table (poly 0x1D): entry b is the CRC step of byte b."""
+    return _CRC8_TABLE
 
 
 def crc8_sae_j1850(data: bytes) -> int:

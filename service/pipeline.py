@@ -78,6 +78,16 @@ class LatestValues:
             self._latest[frame_id] = (t_s, inputs)
             self._newest_stamp_s = max(self._newest_stamp_s, t_s)
 
+    def update_frames(
+        self, frames: Mapping[int, tuple[float, Mapping[str, float]]], newest_stamp_s: float
+    ) -> None:
+        """:meth:`update` of many frames at once (the fast replay's): ``frames`` the latest
+        (stamp, inputs) of each frame ID, ``newest_stamp_s`` the newest stamp among all the
+        frames given since the last update (NaN: none)."""
+        with self._lock:
+            self._latest.update(frames)
+            self._newest_stamp_s = max(self._newest_stamp_s, newest_stamp_s)
+
     def update_inputs(self, t_s: float, inputs: Mapping[str, float]) -> None:
         """Inputs that came without a frame (a PID log's row), kept as if their mapped frames
         had carried them; an input not in the row keeps its latest value."""
@@ -191,7 +201,7 @@ class DiagnosisPipeline:
             self.latest.update(frame_id, t_s, inputs)
             for outcome in self.sampler.add(t_s, inputs):
                 if isinstance(outcome, Sample):
-                    self._check_frame_rate(outcome)
+                    self.check_frame_rate(outcome)
                 self._emit(outcome)
         except Exception:
             self.counters.internal_errors += 1
@@ -199,7 +209,7 @@ class DiagnosisPipeline:
                 "failed to use frame 0x%03X of %s; carrying on", frame_id, stamp_text(t_s)
             )
 
-    def _check_frame_rate(self, sample: Sample) -> None:
+    def check_frame_rate(self, sample: Sample) -> None:
         """Warn once when frames arrive faster than their DBC cycle: each sample then
         averages more engine time than its period (the time base is the frames' stamps)."""
         if self._fast_frames_reported:

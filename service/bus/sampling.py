@@ -33,6 +33,9 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+from numpy.typing import NDArray
+
 __all__ = [
     "CLASSIFIER_SIGNALS",
     "SampleMode",
@@ -171,6 +174,75 @@ class SampleAssembler:
         """Account one frame's values at stamp ``t_s``; outcomes of the periods it closes."""
         if not math.isfinite(t_s):
             return []
+        outcomes = self._enter(t_s)
+        for name, value in values.items():
+            signal = self._acc.get(name)
+            if signal is None or not math.isfinite(value):
+                continue
+            signal.total += value
+            signal.count += 1
+            signal.latest = value
+            signal.last_valid_s = max(signal.last_valid_s, t_s)
+        return outcomes
+
+    def add_many(
+        self, times_s: NDArray[np.float64], values: Mapping[str, NDArray[np.float64]]
+    ) -> list[tuple[int, Sample | StaleSignals]]:
+        """:meth:`add` of many frames at once, in order: ``times_s[i]`` and ``values[name][i]``
+        are frame i's (NaN: the frame does not carry that signal). Returns each outcome with
+        the index of the frame that closed it; the state afterwards is the one :meth:`add`
+        leaves, so the two can be mixed. The same arithmetic in the same order (the sums are
+        added one value at a time): the same outcomes bit for bit, in a Python step per
+        period instead of per frame."""
+        times = np.asarray(times_s, dtype=np.float64)
+        columns = [
+            (self._acc[name], np.asarray(column, dtype=np.float64))
+            for name, column in values.items()
+            if name in self._acc
+        ]
+        finite_times = np.isfinite(times)
+        outcomes: list[tuple[int, Sample | StaleSignals]] = []
+        count = len(times)
+        index = int(np.argmax(finite_times)) if count and finite_times.any() else count
+        while index < count:
+            outcomes.extend((index, o) for o in self._enter(float(times[index])))
+            start = self._period_start_s
+            assert start is not None
+            following = _next_boundary(
+                times, index + 1, start - self.period_s, start + self.period_s
+            )
+            self._accumulate(
+                times[index:following], finite_times[index:following], columns, index, following
+            )
+            index = following
+        return outcomes
+
+    def _accumulate(
+        self,
+        times: NDArray[np.float64],
+        finite_times: NDArray[np.bool_],
+        columns: Sequence[tuple[_Accumulator, NDArray[np.float64]]],
+        first: int,
+        end: int,
+    ) -> None:
+        """Frames ``first .. end - 1`` of a period into the accumulators, value by value."""
+        for signal, column in columns:
+            part = column[first:end]
+            used = finite_times & np.isfinite(part)
+            if not used.any():
+                continue
+            chosen = part[used].tolist()
+            total = signal.total
+            for value in chosen:
+                total += value
+            signal.total = total
+            signal.count += len(chosen)
+            signal.latest = chosen[-1]
+            signal.last_valid_s = max(signal.last_valid_s, float(times[used].max()))
+
+    def _enter(self, t_s: float) -> list[Sample | StaleSignals]:
+        """A frame at the finite stamp ``t_s`` arrives: restart the clock if it went back,
+        start it, close the periods the stamp ends (its values not yet accounted)."""
         outcomes: list[Sample | StaleSignals] = []
         start = self._period_start_s
         if start is not None and t_s < start - self.period_s:
@@ -192,14 +264,6 @@ class SampleAssembler:
                 outcomes.append(self._close(start, gap_end))
                 start = gap_end
         self._period_start_s = start
-        for name, value in values.items():
-            signal = self._acc.get(name)
-            if signal is None or not math.isfinite(value):
-                continue
-            signal.total += value
-            signal.count += 1
-            signal.latest = value
-            signal.last_valid_s = max(signal.last_valid_s, t_s)
         return outcomes
 
     def _close(self, start_s: float, end_s: float) -> Sample | StaleSignals:
@@ -234,6 +298,23 @@ class SampleAssembler:
         if count > 0 or end_s - acc.last_valid_s <= self.optional_timeout_s:
             return acc.latest
         return math.nan
+
+
+_SEARCH_WINDOW = 128
+"""Frames looked at per step for the next period boundary (a period holds about 75)."""
+
+
+def _next_boundary(times: NDArray[np.float64], first: int, low_s: float, high_s: float) -> int:
+    """The first index from ``first`` whose stamp closes the period (>= ``high_s``) or
+    restarts the clock (< ``low_s``); ``len(times)`` if none. NaN stamps are neither."""
+    count = len(times)
+    while first < count:
+        window = times[first : first + _SEARCH_WINDOW]
+        hits = np.flatnonzero((window >= high_s) | (window < low_s))
+        if hits.size:
+            return first + int(hits[0])
+        first += _SEARCH_WINDOW
+    return count
 
 
 @dataclass

@@ -30,12 +30,16 @@ from pathlib import Path
 import can
 from tqdm import tqdm
 
+from dbc.bulk_decode import UnsupportedMessage
 from service.assembly import assemble, pid_map, polled_log_settings
+from service.bus.bulk_rx import BulkSensorFrames
 from service.bus.frame_time import stamp_text
+from service.bus.frames_rx import SensorFrameListener
 from service.bus.sampling import Outcome, Sample
 from service.diagnostics.dtc_table import FAMILY_DTC
 from service.diagnostics.memory import DtcEvent, DtcEventKind
 from service.recorder import Period
+from service.replay.fast import BATCH_FRAMES, FastFrameFeed
 from service.replay.log_source import LogCounters, file_size, read_log
 from service.replay.pid_log import looks_like_pid_log, read_pid_log
 from service.replay.report import (
@@ -107,10 +111,11 @@ class _Replay:
 
     def _flush(self) -> None:
         for outcome in self._outcomes:
-            self._period(outcome)
+            self.period(outcome)
         self._outcomes.clear()
 
-    def _period(self, outcome: Outcome) -> None:
+    def period(self, outcome: Outcome) -> None:
+        """One sampler outcome into the recorder and the report."""
         if not isinstance(outcome, Sample) and (
             not self.samples or self.samples[-1].inputs is not None
         ):
@@ -164,6 +169,16 @@ class _Replay:
         self._events(end_s, self.memory.end_operation_cycle())
 
 
+def _fast_feed(replay: _Replay, path: Path) -> FastFrameFeed | None:
+    """The fast path's feed, or None (with the reason logged) where it cannot decode a mapped
+    message in bulk: the per-frame path then."""
+    try:
+        return FastFrameFeed(replay.pipeline, replay.period)
+    except UnsupportedMessage as exc:
+        log.info("%s: the per-frame path (%s)", path, exc)
+        return None
+
+
 def log_format(path: Path, requested: str = "auto") -> str:
     """``can`` or ``pid-csv``: ``requested``, or for ``auto`` what the file looks like."""
     if requested != "auto":
@@ -172,10 +187,16 @@ def log_format(path: Path, requested: str = "auto") -> str:
 
 
 def replay_log(
-    path: Path, settings: ServiceSettings, *, progress: bool = False, log_format_name: str = "auto"
+    path: Path,
+    settings: ServiceSettings,
+    *,
+    progress: bool = False,
+    log_format_name: str = "auto",
+    fast: bool = False,
 ) -> ReplayReport:
     """Diagnose the log at ``path``; see the module docstring. ``log_format_name``: one of
-    :data:`FORMATS`.
+    :data:`FORMATS`. ``fast``: a CAN log through the fast path (service/replay/fast.py: the
+    same report).
 
     Raises :class:`service.replay.log_source.LogReadError` when it is not a readable log
     (:class:`~service.replay.pid_log.PidLogError` for a PID log),
@@ -184,11 +205,15 @@ def replay_log(
     """
     if log_format(path, log_format_name) == "pid-csv":
         return _replay_pid_log(path, settings, progress=progress)
-    return _replay_can_log(path, settings, progress=progress)
+    return _replay_can_log(path, settings, progress=progress, fast=fast)
 
 
-def _replay_can_log(path: Path, settings: ServiceSettings, *, progress: bool) -> ReplayReport:
+def _replay_can_log(
+    path: Path, settings: ServiceSettings, *, progress: bool, fast: bool
+) -> ReplayReport:
     replay = _Replay(settings)
+    feed = _fast_feed(replay, path) if fast else None
+    batch: list[can.Message] = []
     log_counters = LogCounters()
     first_s = last_s = math.nan
     with tqdm(
@@ -203,9 +228,19 @@ def _replay_can_log(path: Path, settings: ServiceSettings, *, progress: bool) ->
             if math.isnan(first_s):
                 first_s = msg.timestamp
             last_s = msg.timestamp
-            replay.feed(msg)
+            if feed is None:
+                replay.feed(msg)
+                continue
+            batch.append(msg)
+            if len(batch) >= BATCH_FRAMES:
+                feed.feed(batch)
+                batch = []
+    if feed is not None:
+        feed.feed(batch)
     replay.end()
-    listener = replay.pipeline.listener
+    listener: SensorFrameListener | BulkSensorFrames = (
+        replay.pipeline.listener if feed is None else feed.checks
+    )
     counters = replay.counters
     counters.records = log_counters.records
     counters.unreadable_records = log_counters.unreadable_records
