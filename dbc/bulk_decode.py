@@ -91,7 +91,8 @@ class SignalLayout:
         values: NDArray[np.float64]
         if self.is_float:
             if self.length == 32:
-                values = raw.astype(np.uint32).view(np.float32).astype(np.float64)
+                with np.errstate(invalid="ignore"):  # a signalling NaN stays a NaN
+                    values = raw.astype(np.uint32).view(np.float32).astype(np.float64)
             elif self.length == 64:
                 values = raw.view(np.float64).copy()
             else:

@@ -196,7 +196,7 @@ class SampleAssembler:
         period instead of per frame."""
         times = np.asarray(times_s, dtype=np.float64)
         columns = [
-            (self._acc[name], np.asarray(column, dtype=np.float64))
+            (name, np.asarray(column, dtype=np.float64))
             for name, column in values.items()
             if name in self._acc
         ]
@@ -221,12 +221,14 @@ class SampleAssembler:
         self,
         times: NDArray[np.float64],
         finite_times: NDArray[np.bool_],
-        columns: Sequence[tuple[_Accumulator, NDArray[np.float64]]],
+        columns: Sequence[tuple[str, NDArray[np.float64]]],
         first: int,
         end: int,
     ) -> None:
-        """Frames ``first .. end - 1`` of a period into the accumulators, value by value."""
-        for signal, column in columns:
+        """Frames ``first .. end - 1`` of a period into the accumulators, value by value
+        (looked up now: a restarted clock has new ones)."""
+        for name, column in columns:
+            signal = self._acc[name]
             part = column[first:end]
             used = finite_times & np.isfinite(part)
             if not used.any():

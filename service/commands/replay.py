@@ -64,6 +64,13 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser.add_argument("--no-plot", action="store_true", help="write no plot")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--per-frame",
+        action="store_true",
+        help="feed a CAN log frame by frame through the live service's listener and sampler "
+        "(the reference path) instead of the fast path's batches (the same report, slower; "
+        "docs/fleet.md)",
+    )
     add_settings_arguments(parser, skip=LIVE_ONLY_SETTINGS)
     add_fleet_arguments(parser)
     parser.set_defaults(func=run)
@@ -91,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
             settings,
             progress=not args.no_progress and sys.stderr.isatty(),
             log_format_name=args.log_format,
+            fast=not args.per_frame,
         )
     except (LogReadError, ModelFileError, SettingsError) as exc:
         print(f"{name}: {exc}", file=sys.stderr)

@@ -80,6 +80,7 @@ def run_fleet_command(args: argparse.Namespace, settings: ServiceSettings) -> in
             report_dir=args.report_dir,
             log_format=args.log_format,
             force=args.force,
+            fast=not args.per_frame,
         )
     except ModelFileError as exc:
         print(f"{name}: {exc}", file=sys.stderr)

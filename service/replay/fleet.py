@@ -70,6 +70,9 @@ class LogTask:
     log_format: str = "auto"
     force: bool = False
     name: str = ""
+    fast: bool = True
+    """The fast replay path (False: frame by frame; the same report, so not in the
+    fingerprint)."""
     """The log as given (the summary's ``log``); ``path`` and ``report`` are absolute, for
     workers in other folders or on other machines."""
 
@@ -178,6 +181,7 @@ def plan(
     report_dir: Path | None = None,
     log_format: str = "auto",
     force: bool = False,
+    fast: bool = True,
 ) -> list[LogTask]:
     """One task per log, in the logs' order."""
     provenance = fingerprint_inputs(settings, log_format)
@@ -193,6 +197,7 @@ def plan(
             log_format,
             force,
             name=str(p),
+            fast=fast,
         )
         for p in logs
     ]
@@ -228,7 +233,7 @@ def replay_one(task: LogTask) -> LogOutcome:
         ):
             return LogOutcome(task.shown, existing, reused=True)
     try:
-        report = replay_log(path, task.settings, log_format_name=task.log_format)
+        report = replay_log(path, task.settings, log_format_name=task.log_format, fast=task.fast)
     except (LogReadError, SettingsError, ModelFileError) as exc:
         return LogOutcome(task.shown, None, _error_text(path, exc))
     except Exception as exc:  # a reader or a part failing on a broken file: a row, not a stop

@@ -192,11 +192,12 @@ def replay_log(
     *,
     progress: bool = False,
     log_format_name: str = "auto",
-    fast: bool = False,
+    fast: bool = True,
 ) -> ReplayReport:
     """Diagnose the log at ``path``; see the module docstring. ``log_format_name``: one of
-    :data:`FORMATS`. ``fast``: a CAN log through the fast path (service/replay/fast.py: the
-    same report).
+    :data:`FORMATS`. ``fast``: a CAN log's frames through the fast path (service/replay/fast.py:
+    the same report, tested byte for byte); False: frame by frame through the live service's
+    listener and sampler (the reference; ``fdi-service replay --per-frame``).
 
     Raises :class:`service.replay.log_source.LogReadError` when it is not a readable log
     (:class:`~service.replay.pid_log.PidLogError` for a PID log),
