@@ -18,6 +18,7 @@ short one's: a log is streamed, not loaded whole.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import platform
@@ -46,12 +47,22 @@ class Result:
     size_bytes: int
     frames: int
     read_s: float
+    decode_s: float
+    """python-can reads the file and cantools decodes every frame of a known ID."""
+    per_frame_s: float
     replay_s: float
+    """The fast path (the default)."""
+    same_report: bool
     confirmed: tuple[str, ...]
 
     @property
     def frames_per_s(self) -> float:
         return self.frames / self.replay_s
+
+    @property
+    def over_decode(self) -> float:
+        """The fast replay's time over read + decode (the target: within 2x)."""
+        return self.replay_s / self.decode_s
 
 
 def record(folder: Path, duration_s: float) -> dict[str, Path]:
@@ -148,21 +159,125 @@ def write_fleet_logs(
     return paths
 
 
-def measure(path: Path) -> Result:
+def read_and_decode_s(path: Path) -> float:
+    """Seconds to read the file and decode every frame of an engine.dbc ID with cantools."""
+    from dbc import load_engine_database
+
+    database = load_engine_database()
+    known = {m.frame_id for m in database.messages}
+    start = time.perf_counter()
+    for msg in can.LogReader(path):
+        if msg.arbitration_id in known:
+            database.decode_message(msg.arbitration_id, bytes(msg.data), decode_choices=False)
+    return time.perf_counter() - start
+
+
+def _timed_report(path: Path, fast: bool) -> tuple[float, str, tuple[str, ...]]:
     settings = load_settings(state_dir=Path("."))
+    start = time.perf_counter()
+    report = replay_log(path, settings, fast=fast)
+    seconds = time.perf_counter() - start
+    text = json.dumps(report.to_dict(), indent=1, allow_nan=False)
+    return seconds, text, tuple(report.dtcs.get("confirmed", []))
+
+
+def measure(path: Path) -> Result:
+    """Read, read + decode, the per-frame and the fast replay of one file, in this order."""
     start = time.perf_counter()
     frames = sum(1 for _ in can.LogReader(path))
     read_s = time.perf_counter() - start
-    start = time.perf_counter()
-    report = replay_log(path, settings)
-    replay_s = time.perf_counter() - start
+    decode_s = read_and_decode_s(path)
+    per_frame_s, reference, _ = _timed_report(path, fast=False)
+    replay_s, report, confirmed = _timed_report(path, fast=True)
     return Result(
         path.suffix,
         path.stat().st_size,
         frames,
         read_s,
+        decode_s,
+        per_frame_s,
         replay_s,
-        tuple(report.dtcs.get("confirmed", [])),
+        report == reference,
+        confirmed,
+    )
+
+
+@dataclass(frozen=True)
+class FrontEndCost:
+    """The residual front end per sample, and its static part over many samples at once."""
+
+    samples: int
+    plain_ms: float
+    """One sample, the nominal engine's ambient (no p_a, T_a given)."""
+    ambient_ms: float
+    """One sample with p_a and T_a given (as the service's ambient monitor gives them)."""
+    static_row_ms: float
+    static_batch_ms: float
+    """``static_residuals`` of all samples in one call, per sample."""
+    batch_max_difference: float
+    """Between the two: 0 would be the same bits."""
+
+
+def front_end_cost(samples: int = 200, seed: int = 1) -> FrontEndCost:
+    """:class:`FrontEndCost` on random samples of the engine's range."""
+    import numpy as np
+
+    from service.features.residuals import ResidualFrontEnd
+
+    rng = np.random.default_rng(seed)
+    x = np.column_stack(
+        [
+            rng.uniform(5.0, 60.0, samples),
+            rng.uniform(0.3, 0.95, samples),
+            rng.uniform(290.0, 330.0, samples),
+            rng.uniform(0.8, 5.0, samples),
+        ]
+    )
+    p_a, t_a = rng.uniform(0.9, 1.05, samples), rng.uniform(260.0, 310.0, samples)
+
+    def per_sample_ms(step: object) -> float:
+        start = time.perf_counter()
+        for i in range(samples):
+            step(i)  # type: ignore[operator]
+        return (time.perf_counter() - start) / samples * 1e3
+
+    front_end = ResidualFrontEnd()
+    plain = per_sample_ms(lambda i: front_end(x[i]))
+    front_end.reset()
+    ambient = per_sample_ms(lambda i: front_end(x[i], p_a[i], t_a[i]))
+    rows = []
+    row_ms = per_sample_ms(lambda i: rows.append(front_end.static_residuals(x[i], p_a[i], t_a[i])))
+    start = time.perf_counter()
+    batch = front_end.static_residuals(x, p_a, t_a)
+    batch_ms = (time.perf_counter() - start) / samples * 1e3
+    difference = float(np.max(np.abs(batch - np.array(rows))))
+    return FrontEndCost(samples, plain, ambient, row_ms, batch_ms, difference)
+
+
+def write_front_end(cost: FrontEndCost) -> str:
+    c = cost
+    return "\n".join(
+        [
+            "## The residual front end per sample",
+            "",
+            f"{c.samples} random samples (2-60 deg, 0.3-0.95 bar, 290-330 K, 0.8-5 krpm; p_a "
+            "0.90-1.05 bar, T_a 260-310 K), `ResidualFrontEnd` one sample at a time, in the "
+            "same run:",
+            "",
+            "| front end, per sample | ms |",
+            "| --- | --- |",
+            f"| nominal ambient (no p_a, T_a) | {c.plain_ms:.2f} |",
+            f"| with p_a and T_a (as the service gives them) | {c.ambient_ms:.2f} |",
+            f"| `static_residuals` alone, sample by sample | {c.static_row_ms:.2f} |",
+            f"| `static_residuals` of all {c.samples} at once, per sample | "
+            f"{c.static_batch_ms:.2f} |",
+            "",
+            f"All at once against sample by sample: largest difference {c.batch_max_difference:.1e}"
+            f" ({'the same bits' if c.batch_max_difference == 0 else 'not the same bits'}). "
+            "A 0.5 s sample costs the front end this whatever path brought its frames "
+            "(docs/fleet.md, 'What was not vectorised').",
+            "",
+        ]
     )
 
 
@@ -174,24 +289,34 @@ def write(results: list[Result], duration_s: float) -> str:
         f"of {duration_s:g} s engine time (150 sensor frames per second, 2 % noise, an intake "
         "leak of 10 % from a third of the way in), recorded in each format by python-can's "
         "`can.Logger`, then diagnosed by `service.replay.run.replay_log` (the live service's "
-        "pipeline; no plot). 'read' is python-can's reader alone over the same file.",
+        "pipeline; no plot), frame by frame and by the fast path, in the same run. 'read' is "
+        "python-can's reader alone over the same file.",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores (shared with other work while "
         f"measured), Python {platform.python_version()}, python-can {can.__version__}.",
         "",
-        "| format | file size | frames | read s | replay s | frames/s | x real time | confirmed |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| format | file size | frames | read s | read + decode s | per-frame replay s | "
+        "fast replay s | fast / (read + decode) | frames/s | x real time | same report | "
+        "confirmed |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in results:
         lines.append(
             f"| {r.suffix} | {r.size_bytes / 1e6:.2f} MB | {r.frames:,} | {r.read_s:.2f} | "
-            f"{r.replay_s:.2f} | {r.frames_per_s:,.0f} | {duration_s / r.replay_s:.0f} | "
-            f"{', '.join(r.confirmed) or 'none'} |"
+            f"{r.decode_s:.2f} | {r.per_frame_s:.2f} | {r.replay_s:.2f} | "
+            f"{r.over_decode:.1f}x | {r.frames_per_s:,.0f} | {duration_s / r.replay_s:.0f} | "
+            f"{'yes' if r.same_report else 'NO'} | {', '.join(r.confirmed) or 'none'} |"
         )
     lines += [
         "",
-        "The replay's time beyond 'read' is the pipeline's: checks, decoding, sampling, the "
-        "classifier's step with on-line adaptation on every 0.5 s sample, the DTC memory.",
+        "'read + decode': python-can's reader and cantools' `decode_message` of every frame of "
+        "an engine.dbc ID, nothing else. 'per-frame replay': `replay_log(fast=False)`, each "
+        "frame through the live service's listener and sampler; 'fast replay': the default "
+        "(service/replay/fast.py: the frames checked, decoded and sampled a batch at a time, "
+        "then the service's recorder per sample); 'same report': the two reports' JSON are "
+        "the same bytes. The target is the fast replay within 2x of read + decode; the time "
+        "beyond it is the residual front end, the classifier's step with on-line adaptation "
+        "and the DTC memory on every 0.5 s sample, and the start (model, nominal engine).",
         "",
     ]
     return "\n".join(lines)
@@ -294,6 +419,30 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, report.counters["frame
 """
 
 
+def repeat_log(source: Path, target: Path, copies: int) -> Path:
+    """``copies`` times the frames of ``source`` one after the other, each copy's stamps
+    shifted past the previous one's (a long drive without simulating it: the batch simulator
+    takes about 0.15 s per engine second here), as .blf."""
+    frames = list(can.LogReader(source))
+    span_s = frames[-1].timestamp - frames[0].timestamp + 0.01
+    writer = can.BLFWriter(target)
+    try:
+        for copy in range(copies):
+            shift = copy * span_s
+            for msg in frames:
+                writer.on_message_received(
+                    can.Message(
+                        timestamp=msg.timestamp + shift,
+                        arbitration_id=msg.arbitration_id,
+                        is_extended_id=msg.is_extended_id,
+                        data=msg.data,
+                    )
+                )
+    finally:
+        writer.stop()
+    return target
+
+
 def peak_rss(path: Path) -> tuple[int, int]:
     """Peak RSS (kB) of a fresh process replaying ``path``, and the frames it used."""
     out = subprocess.run(
@@ -314,8 +463,8 @@ def write_fleet(result: FleetResult, rss: list[tuple[float, int, int, int]]) -> 
         f"{r.logs} drives of {r.duration_s:g} s of a production batch (engines within the "
         "tolerances; sound, an intake leak of 10 or 20 %, a manifold pressure sensor 20 % over "
         "or 15 % under, from a third of the way in; 2 % noise), simulated by the batch "
-        "simulator and written as .blf (`write_fleet_logs`), then replayed as `fdi-service "
-        "replay DIR` replays a fleet (a report per log, the summary; the workers' start "
+        "simulator and written as .blf (`write_fleet_logs`), then replayed (the fast path) as "
+        "`fdi-service replay DIR` replays a fleet (a report per log, the summary; the workers' start "
         "included), in this process and on two local worker processes, in the order 1, 2, 2, 1 "
         "workers in the same run (the seconds: the mean of the two runs of each).",
         "",
@@ -332,8 +481,10 @@ def write_fleet(result: FleetResult, rss: list[tuple[float, int, int, int]]) -> 
         "workers gave over one on a pure Python loop right after, i.e. what the machine's "
         "load left for the second worker.",
         "",
-        "Peak RSS of a fresh process replaying one drive (python, the pipeline, the model; "
-        "the frames streamed from the file, the report's samples kept):",
+        "Peak RSS of a fresh process replaying one drive by the fast path (python, the "
+        "pipeline, the model; the frames streamed from the file in batches, the report's "
+        "samples kept); the long drive is copies of the short one, one after the other "
+        "(`repeat_log`):",
         "",
         "| drive | frames | file size | peak RSS |",
         "| --- | --- | --- | --- |",
@@ -359,21 +510,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--long-duration",
         type=float,
-        default=3600.0,
-        help="engine seconds of the long drive whose peak RSS is measured (3600)",
+        default=36000.0,
+        help="engine seconds of the long drive whose peak RSS is measured (36000: 10 h), made "
+        "of copies of a --long-base drive",
+    )
+    parser.add_argument(
+        "--long-base",
+        type=float,
+        default=600.0,
+        help="engine seconds of the simulated drive the long one repeats (600)",
     )
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as folder:
         paths = record(Path(folder), args.duration)
         results = [measure(paths[suffix]) for suffix in FORMATS]
-    text = write(results, args.duration)
+    text = write(results, args.duration) + "\n" + write_front_end(front_end_cost())
     if args.fleet_logs > 0:
         with tempfile.TemporaryDirectory() as folder:
             fleet = measure_fleet(Path(folder), args.fleet_logs, args.fleet_duration)
             rss = []
-            for duration_s in (args.long_duration / 6, args.long_duration):
-                (log,) = write_fleet_logs(Path(folder) / f"long-{duration_s:g}", 1, duration_s)
+            (short,) = write_fleet_logs(Path(folder) / "short", 1, args.long_base)
+            copies = max(1, round(args.long_duration / args.long_base))
+            long = repeat_log(short, Path(folder) / "long.blf", copies)
+            for duration_s, log in ((args.long_base, short), (args.long_base * copies, long)):
                 rss_kb, frames = peak_rss(log)
                 rss.append((duration_s, frames, log.stat().st_size, rss_kb))
         text += "\n" + write_fleet(fleet, rss)
