@@ -463,9 +463,9 @@ def write_fleet(result: FleetResult, rss: list[tuple[float, int, int, int]]) -> 
         f"{r.logs} drives of {r.duration_s:g} s of a production batch (engines within the "
         "tolerances; sound, an intake leak of 10 or 20 %, a manifold pressure sensor 20 % over "
         "or 15 % under, from a third of the way in; 2 % noise), simulated by the batch "
-        "simulator and written as .blf (`write_fleet_logs`), then replayed (the fast path) as "
-        "`fdi-service replay DIR` replays a fleet (a report per log, the summary; the workers' start "
-        "included), in this process and on two local worker processes, in the order 1, 2, 2, 1 "
+        "simulator and written as .blf (`write_fleet_logs`), then replayed (the fast path) "
+        "as `fdi-service replay DIR` replays a fleet (a report per log, the summary; the "
+        "workers' start included), in this process and on two local worker processes, in the order 1, 2, 2, 1 "
         "workers in the same run (the seconds: the mean of the two runs of each).",
         "",
         "| logs | frames | 1 worker s | 2 workers s | speed-up | a CPU loop's speed-up | "
