@@ -465,8 +465,9 @@ def write_fleet(result: FleetResult, rss: list[tuple[float, int, int, int]]) -> 
         "or 15 % under, from a third of the way in; 2 % noise), simulated by the batch "
         "simulator and written as .blf (`write_fleet_logs`), then replayed (the fast path) "
         "as `fdi-service replay DIR` replays a fleet (a report per log, the summary; the "
-        "workers' start included), in this process and on two local worker processes, in the order 1, 2, 2, 1 "
-        "workers in the same run (the seconds: the mean of the two runs of each).",
+        "workers' start included), in this process and on two local worker processes, in "
+        "the order 1, 2, 2, 1 workers in the same run (the seconds: the mean of the two "
+        "runs of each).",
         "",
         "| logs | frames | 1 worker s | 2 workers s | speed-up | a CPU loop's speed-up | "
         "summary the same | load (1, 5, 15 min) before | after |",
