@@ -28,6 +28,7 @@ import service.replay.run as replay_run
 from dbc.bulk_decode import BulkMessageDecoder, UnsupportedMessage, bulk_checksums
 from dbc.codec import frame_checksum
 from service.bus.sampling import SampleAssembler, SampleMode
+from service.cli import main as service_main
 from service.replay.run import replay_log
 from service.settings import ServiceSettings, load_settings
 from simulator.broadcast import SensorBroadcaster
@@ -363,3 +364,15 @@ def test_add_many_is_add_frame_by_frame(mode: SampleMode) -> None:
         got.extend((first + i, o) for i, o in bulk.add_many(times, columns))
         first += len(part)
     assert len(expected) > 100 and repr(got) == repr(expected)  # NaN as NaN
+
+
+def test_replay_command_per_frame_writes_the_same_report(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    written = {}
+    for option in ([], ["--per-frame"]):
+        report = tmp_path / f"report{len(option)}.json"
+        argv = ["replay", str(logs["dirty"]), "--no-plot", "--report", str(report), *option]
+        assert service_main(argv) == 0, capsys.readouterr().err
+        written[len(option)] = report.read_bytes()
+    assert written[0] == written[1] and b'"U0100"' in written[0]
