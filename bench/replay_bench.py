@@ -415,7 +415,12 @@ from pathlib import Path
 from service.replay.run import replay_log
 from service.settings import load_settings
 report = replay_log(Path(sys.argv[1]), load_settings(state_dir=Path(".")))
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, report.counters["frames"])
+try:  # this process's own peak (ru_maxrss keeps the forking parent's across exec)
+    status = Path("/proc/self/status").read_text().split("VmHWM:")[1]
+    peak_kb = int(status.split()[0])
+except (OSError, IndexError, ValueError):
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(peak_kb, report.counters["frames"])
 """
 
 
