@@ -49,7 +49,7 @@ import copy
 import os
 import platform
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from dbc import load_engine_database
-from dbc.states import STATES, FaultFamily
+from dbc.states import STATES, AnyFault, FaultFamily
 from service.assembly import offline_recorder
 from service.bus.sampling import Sample, SampleAssembler
 from service.classifier.model_io import load_model
@@ -376,16 +376,8 @@ def run_engines(
     """Every configuration's trace for each run: the frames simulated in batches, sampled,
     the residuals computed for the whole batch (the front end's own code, one row per
     engine), then each engine through the pipeline (on ``sweep``'s workers if given)."""
-    quantise = _quantiser()
     out: list[dict[str, Trace]] = []
-    for first in range(0, len(runs), BATCH):
-        traces = simulate_frames(runs[first : first + BATCH], duration_s)
-        x, ends = period_samples(traces, quantise)
-        check_sampler(traces, quantise, x, 0)
-        check_sampler(traces, quantise, x, len(x) - 1)
-        front_end = ResidualFrontEnd()
-        residuals = np.stack([front_end(x[:, i, :]) for i in range(len(ends))], axis=1)
-        jobs = [(tuple(configs), x[k], residuals[k], ends) for k in range(len(x))]
+    for jobs in engine_jobs(runs, duration_s, configs):
         if sweep is None:
             out += [_engine_job(job) for job in jobs]
         else:
@@ -393,6 +385,22 @@ def run_engines(
         if progress is not None:
             progress(len(jobs))
     return out
+
+
+def engine_jobs(
+    runs: Sequence[EngineRun], duration_s: float, configs: Sequence[str] = CONFIGS
+) -> Iterator[list[tuple[Sequence[str], np.ndarray, np.ndarray, np.ndarray]]]:
+    """Per batch of :data:`BATCH` runs: the frames simulated, sampled and the residuals
+    computed for the whole batch, one job ``(configs, x, residuals, ends)`` per engine."""
+    quantise = _quantiser()
+    for first in range(0, len(runs), BATCH):
+        traces = simulate_frames(runs[first : first + BATCH], duration_s)
+        x, ends = period_samples(traces, quantise)
+        check_sampler(traces, quantise, x, 0)
+        check_sampler(traces, quantise, x, len(x) - 1)
+        front_end = ResidualFrontEnd()
+        residuals = np.stack([front_end(x[:, i, :]) for i in range(len(ends))], axis=1)
+        yield [(tuple(configs), x[k], residuals[k], ends) for k in range(len(x))]
 
 
 def _seed(*keys: int) -> int:
@@ -519,7 +527,7 @@ def _models() -> Models:
     return _MODELS
 
 
-def _run(condition: Condition, faults: tuple[Fault, ...], seed: int) -> EngineRun:
+def _run(condition: Condition, faults: tuple[AnyFault, ...], seed: int) -> EngineRun:
     return EngineRun(
         params=condition.params,
         mode=parse_mode(condition.mode, condition.load),

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,6 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from dbc.states import FaultFamily
 from service.classifier.normalisation import MEASUREMENTS
 from service.classifier.online import Diagnosis, NonFiniteInputError, OnlineClassifier
+from service.diagnostics.isolation import Isolation, IsolationConfig, isolate_sample
 from service.diagnostics.memory import SampleVerdict
 from service.diagnostics.verdict import verdict_for
 from service.features.ambient import AmbientInputs
@@ -163,6 +164,9 @@ class DiagnosisStep:
     sample, or there is none (the verdict is then unknown)."""
     ambient: AmbientInputs | None = None
     """The p_a and T_a the front end was given (None: the nominal engine's, not told)."""
+    isolation: Isolation | None = None
+    """The two-fault / unknown test after the classifier (None: it did not run: raw
+    features, isolation off, or the monitors not ready or not steady)."""
 
 
 @dataclass
@@ -175,7 +179,14 @@ class EngineDiagnosis:
     classifier: OnlineClassifier
     front_end: ResidualFrontEnd | None = None
     trims: BaselineTrims | None = None
+    isolation: IsolationConfig | None = field(default_factory=IsolationConfig)
+    """The thresholds of the two-fault / unknown test (service/diagnostics/isolation.py);
+    None: the classifier's decision alone, as before issue 21."""
     _size_family: FaultFamily = field(init=False, default=FaultFamily.NONE, repr=False)
+    _pair: frozenset[FaultFamily] | None = field(init=False, default=None, repr=False)
+    _fit_sizes: dict[FaultFamily, deque[float]] = field(
+        init=False, default_factory=dict, repr=False
+    )
     _sizes: deque[float] = field(init=False, default_factory=lambda: deque(maxlen=SIZE_WINDOW))
     _previous: Array | None = field(init=False, default=None, repr=False)
     _steady_run: int = field(init=False, default=0, repr=False)
@@ -192,6 +203,8 @@ class EngineDiagnosis:
         self._sizes.clear()
         self._previous = None
         self._steady_run = 0
+        self._pair = None
+        self._fit_sizes.clear()
 
     def step(
         self,
@@ -246,7 +259,79 @@ class EngineDiagnosis:
         size = self._size(diagnosis.family, trimmed, temperature)
         at_limit = None if self.trims is None or not ready else bool(self.trims.at_limit.any())
         verdict = verdict_for(diagnosis, size, ready=ready and steady, adaptation_at_limit=at_limit)
-        return DiagnosisStep(diagnosis, verdict, size, r, ready, steady, ambient)
+        isolation = None
+        if self.isolation is not None and ready and steady:
+            isolation = self._isolate(x_raw, trimmed, diagnosis, ambient)
+            verdict = self._isolated_verdict(verdict, diagnosis, size, isolation, trimmed)
+        else:
+            self._pair = None
+        return DiagnosisStep(diagnosis, verdict, size, r, ready, steady, ambient, isolation)
+
+    def _isolate(
+        self,
+        x_raw: ArrayLike,
+        trimmed: Array,
+        diagnosis: Diagnosis,
+        ambient: AmbientInputs | None,
+    ) -> Isolation:
+        """The two-fault / unknown test on a steady, ready sample (eq. 10-11's decision
+        first: ``diagnosis``)."""
+        assert self.isolation is not None and self.front_end is not None
+        isolation = isolate_sample(
+            self.front_end.engine,
+            check_raw(x_raw),
+            trimmed,
+            None if diagnosis.unknown else diagnosis.family,
+            self.isolation,
+            self._pair,
+            ambient_pressure_bar=None if ambient is None else ambient.pressure_bar,
+            ambient_temperature_k=None if ambient is None else ambient.temperature_k,
+        )
+        self._pair = frozenset(isolation.families) if len(isolation.faults) == 2 else None
+        return isolation
+
+    def _isolated_verdict(
+        self,
+        verdict: SampleVerdict,
+        diagnosis: Diagnosis,
+        size: float,
+        isolation: Isolation,
+        trimmed: Array,
+    ) -> SampleVerdict:
+        """The sample's verdict after the test: the classifier's own where the test agrees
+        with it (one family, or none), else every family found, or unidentified."""
+        residuals = tuple(float(v) for v in trimmed)
+        found = isolation.faults
+        if isolation.unidentified:
+            return replace(
+                verdict,
+                family=None,
+                size_estimate_percent=0.0,
+                unidentified=True,
+                residuals=residuals,
+            )
+        if not found or (
+            len(found) == 1 and found[0][0] is diagnosis.family and not diagnosis.unknown
+        ):
+            for fit_family in list(self._fit_sizes):
+                self._fit_sizes.pop(fit_family)
+            return replace(verdict, unidentified=False)
+        averaged = []
+        for family, fit_size in found:
+            window = self._fit_sizes.setdefault(family, deque(maxlen=SIZE_WINDOW))
+            window.append(fit_size)
+            averaged.append((family, sum(window) / len(window)))
+        for gone in set(self._fit_sizes) - {f for f, _ in found}:
+            self._fit_sizes.pop(gone)
+        first = next((a for a in averaged if a[0] is diagnosis.family), averaged[0])
+        also = tuple(a for a in averaged if a[0] is not first[0])
+        return replace(
+            verdict,
+            family=first[0],
+            size_estimate_percent=first[1],
+            also=also,
+            unidentified=False,
+        )
 
     def _size(
         self, family: FaultFamily, trimmed: Array, ambient_temperature_k: float | None = None

@@ -34,7 +34,7 @@ from service.bus.frames_rx import RateLimitedLog
 from service.bus.sampling import Outcome, Sample, StaleSignals
 from service.classifier.online import Diagnosis, NonFiniteInputError
 from service.diagnostics.dtc_table import AMBIENT_TEMPERATURE_DTCS, BARO_DTCS, FAMILY_DTC
-from service.diagnostics.fault_frame import FaultStatus, fault_status
+from service.diagnostics.fault_frame import FaultStatus, fault_status, fault_statuses
 from service.diagnostics.live_values import LiveValues
 from service.diagnostics.memory import DtcEvent, DtcMemory, SampleVerdict
 from service.diagnostics.verdict import live_values_of
@@ -303,6 +303,13 @@ class PeriodRecorder:
             steady=step is None or step.steady,
             engine_running=self.engine_running,
         )
+
+    def fault_statuses(self) -> tuple[FaultStatus, ...]:
+        """The fault frames as of the last recorded period: one per fault it shows (two
+        faults at once: two, sent in turn by the pacer)."""
+        step = self.last_step
+        verdict = None if step is None or self.communication_lost else step.verdict
+        return fault_statuses(self.fault_status(), verdict, self.memory)
 
     # --- the trims -------------------------------------------------------------------------
 

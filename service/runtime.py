@@ -362,12 +362,11 @@ class Service:
         with self._lock:
             events = self.recorder.record(period)
             snapshot = self.memory.to_dict() if events else None
-            status = self.recorder.fault_status()
-            send_frame = self.pacer.due(status, time.monotonic())
+            frame = self.pacer.due(self.recorder.fault_statuses(), time.monotonic())
         if snapshot is not None:
             self._persist_events(events, snapshot, period.end_s)
-        if send_frame:
-            self._send_fault_frame(status)
+        if frame is not None:
+            self._send_fault_frame(frame)
         self._publish(
             SampleReport(
                 period.end_s, period.sample, period.diagnosis, events, period.sample is None
@@ -450,13 +449,12 @@ class Service:
         with self._lock:
             events = self.memory.clear()
             snapshot = self.memory.to_dict()
-            status = self.recorder.fault_status()
-            send_frame = self.pacer.due(status, time.monotonic())
+            frame = self.pacer.due(self.recorder.fault_statuses(), time.monotonic())
         self.counters.dtc_events += len(events)
         log.info("service 04: DTCs, freeze frame and monitor results cleared")
         self._save_dtc_snapshot(snapshot)
-        if send_frame:
-            self._send_fault_frame(status)
+        if frame is not None:
+            self._send_fault_frame(frame)
 
     # --- UDS (service/uds/): the view a request reads, the actions it may take --------------
 
@@ -532,10 +530,9 @@ class Service:
                 else:
                     next_lost_s = now
                 with self._lock:
-                    status = self.recorder.fault_status()
-                    send_frame = self.pacer.due(status, now)
-                if send_frame:
-                    self._send_fault_frame(status)
+                    frame = self.pacer.due(self.recorder.fault_statuses(), now)
+                if frame is not None:
+                    self._send_fault_frame(frame)
                 if now >= next_save_s:
                     next_save_s = now + self.settings.save_interval_s
                     self.save_state()

@@ -14,6 +14,7 @@ pressure-sensor    P0106  Manifold Absolute Pressure/Barometric Pressure Circuit
 temp-sensor        P0111  Intake Air Temperature Sensor 1 Circuit Range/Performance
 (stale frames)     U0100  Lost Communication With ECM/PCM "A"
 (trims at limit)   P1110  Air Path Adaptation At Limit (manufacturer-controlled code)
+(unidentified)     P1111  Air Path Fault Unidentified (manufacturer-controlled code)
 (baro sensor)      P2226  Barometric Pressure Circuit (no value)
                    P2227  Barometric Pressure Circuit Range/Performance (MAP, stuck)
                    P2228  Barometric Pressure Circuit Low
@@ -43,6 +44,7 @@ __all__ = [
     "BARO_DTCS",
     "FAMILY_DTC",
     "LOST_COMMUNICATION_DTC",
+    "UNIDENTIFIED_FAULT_DTC",
     "dtc_for_family",
     "family_for_dtc",
 ]
@@ -66,6 +68,11 @@ LOST_COMMUNICATION_DTC = Dtc.parse("U0100")
 # limit". J2012 has no generic code for an air-path model adaptation; P1xxx codes are
 # manufacturer-controlled, so this ECU defines its own (docs/obd.md).
 ADAPTATION_LIMIT_DTC = Dtc.parse("P1110")
+
+# A sample unlike every known state, single or two at once (service/diagnostics/isolation.py):
+# an air-path fault the ECU cannot name. J2012 has no generic code for it; P1111, next to
+# P1110, is this ECU's own (docs/obd.md).
+UNIDENTIFIED_FAULT_DTC = Dtc.parse("P1111")
 
 
 BARO_DTCS: tuple[Dtc, ...] = tuple(

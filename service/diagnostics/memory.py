@@ -49,6 +49,7 @@ from service.diagnostics.dtc_table import (
     AMBIENT_DTCS,
     FAMILY_DTC,
     LOST_COMMUNICATION_DTC,
+    UNIDENTIFIED_FAULT_DTC,
     family_for_dtc,
 )
 from service.diagnostics.live_values import LiveValues
@@ -74,6 +75,7 @@ MONITORED_DTCS: tuple[Dtc, ...] = (
     *FAMILY_DTC.values(),
     LOST_COMMUNICATION_DTC,
     ADAPTATION_LIMIT_DTC,
+    UNIDENTIFIED_FAULT_DTC,
     *AMBIENT_DTCS,
 )
 
@@ -144,7 +146,11 @@ class SampleVerdict:
     or None when it cannot decide (unknown input) or no sample was classified.
     ``adaptation_at_limit``: some baseline trim is held at its bound (None: no trims, or not
     learnt yet). ``ambient_results``: (DTC, failing) of each ambient sensor check that ran on
-    the sample (``AMBIENT_DTCS``; a code not listed did not run).
+    the sample (``AMBIENT_DTCS``; a code not listed did not run). ``also``: further fault
+    families present at once (two faults, service/diagnostics/isolation.py), each with its
+    size. ``unidentified``: the sample is unlike every known state, single or combined (True
+    fails P1111, False passes it, None: the test did not run); ``residuals``: the trimmed
+    residuals of the sample, kept in the freeze frame of P1111.
     """
 
     family: FaultFamily | None
@@ -152,6 +158,9 @@ class SampleVerdict:
     communication_lost: bool = False
     adaptation_at_limit: bool | None = None
     ambient_results: tuple[tuple[Dtc, bool], ...] = ()
+    also: tuple[tuple[FaultFamily, float], ...] = ()
+    unidentified: bool | None = None
+    residuals: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.communication_lost and self.family is not None:
@@ -163,6 +172,19 @@ class SampleVerdict:
         for dtc, _ in self.ambient_results:
             if dtc not in AMBIENT_DTCS:
                 raise ValueError(f"{dtc} is not an ambient sensor DTC")
+        for family, size in self.also:
+            if family in (FaultFamily.NONE, self.family) or self.family in (None, FaultFamily.NONE):
+                raise ValueError(f"{family.value!r} cannot be a further fault of {self.family!r}")
+            if not math.isfinite(size):
+                raise ValueError(f"fault size estimate {size!r} not finite")
+        if self.unidentified and self.family is not None:
+            raise ValueError("an unidentified sample decides no fault family")
+
+    def size_of(self, family: FaultFamily) -> float | None:
+        """The size of ``family`` if the sample finds it (the decided one or a further one)."""
+        if family is self.family:
+            return self.size_estimate_percent
+        return dict(self.also).get(family)
 
     @classmethod
     def fault_free(cls) -> SampleVerdict:
@@ -189,23 +211,36 @@ class FreezeFrame:
     live: LiveValues
     fault_size_percent: float | None
     """Estimated fault size at that moment; None for U0100 (no classified sample)."""
+    residuals: tuple[float, ...] | None = None
+    """The trimmed residuals (pressure, temperature, air flow, speed) at that moment, kept
+    for P1111 (an unidentified fault: what it looked like is all there is to know)."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "dtc": self.dtc.code,
             "live": self.live.to_dict(),
             "fault_size_percent": self.fault_size_percent,
         }
+        if self.residuals is not None:
+            out["residuals"] = list(self.residuals)
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> FreezeFrame:
         size = data.get("fault_size_percent")
         if size is not None and (isinstance(size, bool) or not isinstance(size, int | float)):
             raise ValueError(f"freeze frame fault_size_percent must be a number, got {size!r}")
+        residuals = data.get("residuals")
+        if residuals is not None and (
+            not isinstance(residuals, list)
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in residuals)
+        ):
+            raise ValueError(f"freeze frame residuals must be a list of numbers, got {residuals!r}")
         return cls(
             dtc=Dtc.parse(_require(data, "dtc", str)),
             live=LiveValues.from_dict(_require(data, "live", dict)),
             fault_size_percent=None if size is None else float(size),
+            residuals=None if residuals is None else tuple(float(v) for v in residuals),
         )
 
 
@@ -346,6 +381,7 @@ class DtcMemory:
         self.config = config or DebounceConfig()
         self._records: dict[Dtc, DtcRecord] = {dtc: DtcRecord(dtc) for dtc in MONITORED_DTCS}
         self._freeze_frame: FreezeFrame | None = None
+        self._freeze_frames: dict[Dtc, FreezeFrame] = {}
         self._sequence = 0
         self.mil_on_s = 0.0
         """Time run with the MIL on since the last clear (PID 0x4D)."""
@@ -377,7 +413,18 @@ class DtcMemory:
 
     @property
     def freeze_frame(self) -> FreezeFrame | None:
+        """Mode 02 frame 0: the conditions when the first stored DTC was set."""
         return self._freeze_frame
+
+    def freeze_frame_of(self, dtc: Dtc) -> FreezeFrame | None:
+        """Each stored DTC's own freeze frame (two faults at once: each its own conditions,
+        UDS 0x19 0x04's snapshot per DTC); None when the DTC is not stored."""
+        return self._freeze_frames.get(dtc)
+
+    def freeze_frames(self) -> list[FreezeFrame]:
+        """Every stored DTC's freeze frame, oldest detection first."""
+        held = self._select(lambda r: r.dtc in self._freeze_frames)
+        return [self._freeze_frames[dtc] for dtc in held]
 
     def most_recent_stored(self) -> DtcRecord | None:
         """The most recently detected DTC still pending, confirmed or permanent."""
@@ -424,18 +471,22 @@ class DtcMemory:
                 failing = verdict.communication_lost if self.sensors_seen_this_cycle else None
             elif dtc == ADAPTATION_LIMIT_DTC:  # runs where the front end has trims
                 failing = verdict.adaptation_at_limit
-            elif verdict.family is None:
+            elif dtc == UNIDENTIFIED_FAULT_DTC:  # runs where the isolation test ran
+                failing = verdict.unidentified
+            elif verdict.family is None or family is None:
                 failing = None
             else:
-                failing = verdict.family is family
-                record.test_value_percent = verdict.size_estimate_percent if failing else 0.0
+                found = verdict.size_of(family)
+                failing = found is not None
+                record.test_value_percent = found if found is not None else 0.0
                 record.has_result = True
             if failing is None:
                 continue
             record.ran_this_cycle = True
             if failing:
-                size = None if family is None else verdict.size_estimate_percent
-                self._fail_sample(record, live, size, events)
+                size = None if family is None else verdict.size_of(family)
+                residuals = verdict.residuals if dtc == UNIDENTIFIED_FAULT_DTC else None
+                self._fail_sample(record, live, size, events, residuals)
             else:
                 self._pass_sample(record, events)
         # Time accrues after the sample's own MIL change, as the sample period that follows.
@@ -469,12 +520,18 @@ class DtcMemory:
                 record.dtc, permanent=keep_permanent, last_failure_sequence=sequence
             )
         self._freeze_frame = None
+        self._freeze_frames.clear()
         self.mil_on_s = 0.0
         self.since_clear_s = 0.0
         return [DtcEvent(DtcEventKind.CLEARED, None)]
 
     def _fail_sample(
-        self, record: DtcRecord, live: LiveValues, size: float | None, events: list[DtcEvent]
+        self,
+        record: DtcRecord,
+        live: LiveValues,
+        size: float | None,
+        events: list[DtcEvent],
+        residuals: tuple[float, ...] | None = None,
     ) -> None:
         record.pass_streak = 0
         record.fail_streak += 1
@@ -490,8 +547,10 @@ class DtcMemory:
             if not record.pending:
                 record.pending = True
                 events.append(DtcEvent(DtcEventKind.PENDING, record.dtc))
+            frame = FreezeFrame(record.dtc, live, size, residuals)
+            self._freeze_frames.setdefault(record.dtc, frame)
             if self._freeze_frame is None:
-                self._freeze_frame = FreezeFrame(record.dtc, live, size)
+                self._freeze_frame = frame
                 events.append(DtcEvent(DtcEventKind.FREEZE_FRAME_STORED, record.dtc))
         if record.fail_streak == config.confirmed_after_samples and not record.mil:
             record.confirmed = record.mil = record.permanent = True
@@ -527,6 +586,8 @@ class DtcMemory:
             events.append(DtcEvent(DtcEventKind.AGED_OUT, record.dtc))
         if self._freeze_frame is not None and not self._records[self._freeze_frame.dtc].stored:
             self._freeze_frame = None
+        if not record.stored:
+            self._freeze_frames.pop(record.dtc, None)
 
     # --- persistence ---------------------------------------------------------------------
 
@@ -540,6 +601,7 @@ class DtcMemory:
             "version": STATE_VERSION,
             "records": [r.to_dict() for r in self._records.values()],
             "freeze_frame": None if self._freeze_frame is None else self._freeze_frame.to_dict(),
+            "freeze_frames": [f.to_dict() for f in self._freeze_frames.values()],
             "sequence": self._sequence,
             "mil_on_s": self.mil_on_s,
             "since_clear_s": self.since_clear_s,
@@ -569,6 +631,18 @@ class DtcMemory:
             if not isinstance(frame, Mapping):
                 raise ValueError(f"freeze_frame must be an object or null, got {frame!r}")
             memory._freeze_frame = FreezeFrame.from_dict(frame)
+        # Added with issue 21 (one freeze frame per DTC): optional, the first frame's DTC
+        # gets it where an older file has none.
+        frames = data.get("freeze_frames")
+        if frames is None:
+            frames = [] if memory._freeze_frame is None else [memory._freeze_frame.to_dict()]
+        if not isinstance(frames, list) or not all(isinstance(f, Mapping) for f in frames):
+            raise ValueError(f"freeze_frames must be a list of objects, got {frames!r}")
+        for item in frames:
+            parsed = FreezeFrame.from_dict(item)
+            if parsed.dtc not in memory._records:
+                raise ValueError(f"freeze frame of {parsed.dtc}, a DTC this ECU does not monitor")
+            memory._freeze_frames[parsed.dtc] = parsed
         memory._sequence = _require(data, "sequence", int)
         memory.samples_recorded = _require(data, "samples_recorded", int)
         memory.mil_on_s = float(_require(data, "mil_on_s", (int, float)))

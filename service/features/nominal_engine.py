@@ -279,17 +279,23 @@ class NominalEngine(BaseModel):
         *,
         ambient_pressure_bar: ArrayLike | None = None,
         ambient_temperature_k: ArrayLike | None = None,
+        fuel_kg_s: ArrayLike | None = None,
     ) -> Array:
         """H_u eta_i m_f - (P_f + P_p + P_b) of eq. 3 at the nominal load, no torque delay.
 
         Ambient enters through the charge's temperature (T_mix of eq. 1-2 in the port flow,
-        hence the fuel) and the pumping loss P_p = V_d (p_a - p_i) n / 1.2.
+        hence the fuel) and the pumping loss P_p = V_d (p_a - p_i) n / 1.2. ``fuel_kg_s``:
+        the fuel flow m_f where it is not the healthy engine's (a fault's, for the fault
+        signatures of ``service.features.fault_signatures``).
         """
         p_a, t_a = self.ambient(ambient_pressure_bar, ambient_temperature_k)
         p = np.asarray(manifold_pressure_bar, dtype=np.float64)
         n = np.asarray(engine_speed_krpm, dtype=np.float64)
-        port = self.port_flow_kg_s(p, self.mixing_temperature(t_a), n)
-        fuel = port / (1.0 + self.egr_per_air) / self.stoichiometric_air_fuel_ratio
+        if fuel_kg_s is None:
+            port = self.port_flow_kg_s(p, self.mixing_temperature(t_a), n)
+            fuel = port / (1.0 + self.egr_per_air) / self.stoichiometric_air_fuel_ratio
+        else:
+            fuel = np.asarray(fuel_kg_s, dtype=np.float64)
         n_eff = np.maximum(n, 0.05)
         # Hendricks' eta_n eta_p eta_lambda, with eta_lambda(1) = -1.299 + 3.599 - 1.332.
         eta_p = 0.9301 + 0.2154 * p - 0.1657 * p * p
