@@ -17,8 +17,9 @@ errors leave on a healthy engine. The decision (docs/diagnosis.md, two faults an
   hysteresis, so that its DTCs' debouncing streaks do not restart on one noisy sample), with
   each size at least the family's :data:`MIN_SIZE_PERCENT`: both families of the pair;
 - else, where the classifier named A and A's chi2 is within ``novelty_limit``: A;
-- the classifier says no fault and the residuals are within ``novelty_limit`` of zero: no
-  fault; beyond it, a pair that fits as above: both;
+- the classifier says no fault: a pair that fits as above (and better than no fault by
+  ``pair_gain``): both; else no fault while the residuals are within ``novelty_limit`` of
+  zero;
 - otherwise the sample is *unidentified*: unlike every single and double fault; its DTC is
   the unidentified air-path fault's (service/diagnostics/dtc_table.py).
 """
@@ -215,7 +216,7 @@ def isolate(
                 continue
             best = min(candidates, key=lambda fit: fit.chi2)
             gain = config.pair_gain * (0.5 if best.families == previous_pair else 1.0)
-            if best.chi2 <= config.fit_limit and best.chi2 + gain <= best_single:
+            if best.chi2 <= config.fit_limit and best.chi2 + gain <= min(best_single, none_chi2):
                 return best
         return None
 
@@ -224,10 +225,12 @@ def isolate(
         return Isolation(faults, chi2=fit.chi2)
 
     if classified is FaultFamily.NONE:
+        pair = pair_found()
+        if pair is not None:
+            return report(pair)
         if none_chi2 <= config.novelty_limit:
             return Isolation((), chi2=none_chi2)
-        pair = pair_found()
-        return report(pair) if pair is not None else Isolation((), True, none_chi2)
+        return Isolation((), True, none_chi2)
     if classified is None:
         pair = pair_found()
         if pair is not None:
@@ -261,10 +264,11 @@ def isolate_sample(
     ambient_temperature_k: float | None = None,
 ) -> Isolation:
     """:func:`isolate` on one sample; the grid search (about 5 ms) is skipped where the
-    classifier says no fault and the residuals are within ``novelty_limit`` of zero."""
+    classifier says no fault and the residuals' chi2 is below ``pair_gain`` (no pair can then
+    beat no fault by that much)."""
     r = np.asarray(trimmed, dtype=np.float64)
     none_chi2 = float(np.sum((r / np.asarray(config.sigma)) ** 2))
-    if classified is FaultFamily.NONE and none_chi2 <= config.novelty_limit:
+    if classified is FaultFamily.NONE and none_chi2 < config.pair_gain:  # no pair can beat it
         return Isolation((), chi2=none_chi2)
     all_fits = fits(
         engine,

@@ -12,6 +12,7 @@ P0106  0x64  signal plausibility failure (the MAP reading disagrees with the mod
 P0111  0x64  signal plausibility failure (the IAT reading disagrees with the model)
 U0100  0x87  missing message (the ECM's sensor frames are stale)
 P1110  0x00  no sub-type information (adaptation at limit)
+P1111  0x00  no sub-type information (an air-path fault unlike every known one)
 P2226  0x29  signal invalid (the baro signal has no value)
 P2227  0x64  signal plausibility failure (the baro disagrees with MAP, or is stuck)
 P2228  0x16  circuit voltage below threshold (baro below 0.50 bar)
@@ -53,6 +54,7 @@ from service.diagnostics.dtc_table import (
     ADAPTATION_LIMIT_DTC,
     FAMILY_DTC,
     LOST_COMMUNICATION_DTC,
+    UNIDENTIFIED_FAULT_DTC,
 )
 from service.diagnostics.memory import MONITORED_DTCS, DtcMemory, DtcRecord
 
@@ -65,6 +67,7 @@ FAILURE_TYPE: dict[Dtc, int] = {
     FAMILY_DTC[FaultFamily.TEMP_SENSOR]: 0x64,
     LOST_COMMUNICATION_DTC: 0x87,
     ADAPTATION_LIMIT_DTC: 0x00,
+    UNIDENTIFIED_FAULT_DTC: 0x00,
     **{
         Dtc.parse(code): ftb
         for code, ftb in (
