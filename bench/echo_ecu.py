@@ -31,7 +31,7 @@ ANSWERS = {
     b"\x3e\x00": bytes.fromhex("7e00"),
     b"\x22\xf1\x90": bytes.fromhex("62f190") + b"WF0XXXGCDX1234567",
     b"\x22\x01\x00\x01\x02\x01\x30": bytes.fromhex("620100180601023390013000"),
-    b"\x19\x02\xff": bytes.fromhex("5902ff2227645000716450"),
+    b"\x19\x02\xff": bytes.fromhex("5902ff22276450007164" "50"),
     b"\x19\x0a": bytes.fromhex(
         "590aff22797a00040192000106640001116400c100870011100000"
         "222629002227645022281600222917002230"
