@@ -899,6 +899,14 @@ def report(
     return "\n".join(lines) + "\n"
 
 
+def _forwarded(argv: Sequence[str] | None) -> list[str]:
+    """The command line for ``bench.fault_pair_cells`` (its options are a subset of these)."""
+    import sys
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    return [a for a in args if a != "--only-fault-pairs"]
+
+
 def _train_models(
     workdir: Path, seed: int, residual_model: Path | None
 ) -> tuple[Path, Path, str, str]:
@@ -935,7 +943,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--save-results", type=Path, default=None, help="also pickle the scored cells here"
     )
+    parser.add_argument(
+        "--only-fault-pairs",
+        action="store_true",
+        help="run only the two-fault / untrained cells of issue 21 (bench/fault_pair_cells.py)"
+        " and rewrite their section of the report",
+    )
     args = parser.parse_args(argv)
+    if args.only_fault_pairs:
+        from bench import fault_pair_cells
+
+        return fault_pair_cells.main(_forwarded(argv))
     start = time.perf_counter()
     import tempfile
 
@@ -954,13 +972,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         ]
         + [c for c in grid if c.group in ("aged", "batch")][-3:]
     )
-    from bench import ambient_cells
+    from bench import ambient_cells, fault_pair_cells
 
+    pair_grid = fault_pair_cells.conditions(args.quick)
     ambient_grid = ambient_cells.ambient_grid(args.quick)
     ambient_drives, ambient_drive_s = (2, 180.0) if args.quick else (30, ambient_cells.DRIVE_S)
     total = len(grid) * len(fault_cases()) + len(drives) + len(slow)
     total += sum(len(c) for _, c in ambient_grid) * len(fault_cases())
     total += 2 * ambient_drives + (ambient_drives + 1) // 2  # sensor, learnt; auto every other
+    total += len(pair_grid) * len(fault_pair_cells.cases())
     with tempfile.TemporaryDirectory() as tmp:
         raw_path, residual_path, raw_origin, residual_origin = _train_models(
             Path(tmp), args.seed, args.residual_model
@@ -982,6 +1002,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 ambient_drives, ambient_drive_s, sweep=sweep, progress=bar.update
             )
             ambient_wall = time.perf_counter() - ambient_start
+            pairs_start = time.perf_counter()
+            pairs = fault_pair_cells.multi_cells(pair_grid, sweep=sweep, progress=bar.update)
+            pairs_wall = time.perf_counter() - pairs_start
     wall = time.perf_counter() - start
     if args.save_results is not None:
         import pickle
@@ -989,6 +1012,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         results = (cells, slow_results, at_altitude, ambient_free, wall, ambient_wall, where)
         args.save_results.write_bytes(pickle.dumps(results))
     ambient_lines = ambient_cells.report_lines(at_altitude, ambient_free, ambient_wall)
+    ambient_lines += ["", *fault_pair_cells.report_lines(pairs, pairs_wall, args.quick)]
     text = report(
         cells, slow_results, args, wall, where, raw_origin, residual_origin, ambient_lines
     )

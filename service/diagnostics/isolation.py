@@ -10,13 +10,13 @@ at most two of the four families, the sizes that fit best and the fit's error
 over the four residuals, with :data:`IsolationConfig.sigma` the spread that the model's own
 errors leave on a healthy engine. The decision (docs/diagnosis.md, two faults and unknown):
 
-- the classifier names family A and A alone fits (chi2 <= ``fit_limit``): A, as before;
-- else a pair fits (chi2 <= ``fit_limit``; the pairs with A are tried first, then the
+- a pair fits (chi2 <= ``fit_limit``; the pairs with A are tried first, then the
   others) and better than every single family by at least
   ``pair_gain`` (half that while the same pair was already found in the sample before:
   hysteresis, so that its DTCs' debouncing streaks do not restart on one noisy sample), with
-  each size at least the family's :data:`MIN_SIZE_PERCENT`: both families of the pair;
-- else, where the classifier named A and A's chi2 is within ``novelty_limit``: A;
+  each size at least the family's :data:`MIN_SIZE_PERCENT`: both families of the pair (on a
+  single fault the best pair never gains that much: its second size fits to about 0);
+- else, where the classifier named A and A's chi2 is within ``novelty_limit``: A, as before;
 - the classifier says no fault: a pair that fits as above (and better than no fault by
   ``pair_gain``): both; else no fault while the residuals are within ``novelty_limit`` of
   zero;
@@ -76,7 +76,7 @@ Table 1 fault), below which its monitor passes."""
 class IsolationConfig:
     """Thresholds of :func:`isolate` (docs/diagnosis.md gives the measurements behind them)."""
 
-    sigma: tuple[float, float, float, float] = (0.015, 0.015, 0.02, 0.03)
+    sigma: tuple[float, float, float, float] = (0.01, 0.01, 0.015, 0.02)
     """Pressure, temperature, air flow, speed: the residual spread a fit may leave."""
     fit_limit: float = 9.0
     """chi2 below which a hypothesis explains the sample."""
@@ -242,8 +242,6 @@ def isolate(
             return Isolation((), chi2=none_chi2)
         return Isolation((), True, min(best.chi2, none_chi2))
     own = all_fits[frozenset({classified})]
-    if own.chi2 <= config.fit_limit:
-        return report(own)
     pair = pair_found()
     if pair is not None:
         return report(pair)
