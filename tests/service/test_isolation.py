@@ -1,0 +1,74 @@
+"""The decision of the two-fault / unknown test on given fits (service/diagnostics/isolation.py):
+the classifier first, a pair only where it explains the sample much better, unidentified
+where nothing does."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from dbc.states import FaultFamily
+from service.diagnostics.isolation import FAMILIES, Fit, IsolationConfig, isolate
+
+L, E, P, T = FAMILIES
+CONFIG = IsolationConfig()
+SIZE = {L: 12.0, E: 60.0, P: 15.0, T: -15.0}
+
+
+def _fits(chi2: dict[frozenset[FaultFamily], float], default: float = 100.0):
+    out = {frozenset(): Fit(frozenset(), chi2.get(frozenset(), default), {})}
+    for n in (1, 2):
+        for combo in itertools.combinations(FAMILIES, n):
+            key = frozenset(combo)
+            out[key] = Fit(key, chi2.get(key, default), {f: SIZE[f] for f in combo})
+    return out
+
+
+def test_the_classifiers_family_stays_when_it_fits_and_no_pair_gains_enough() -> None:
+    fits = _fits({frozenset({L}): 1.0, frozenset({L, T}): 0.5})
+    assert isolate(L, fits, CONFIG).faults == ((L, 12.0),)
+
+
+def test_a_pair_that_explains_much_better_is_both_faults() -> None:
+    fits = _fits({frozenset({T}): 8.0, frozenset({E, P}): 0.1, frozenset(): 40.0})
+    found = isolate(T, fits, CONFIG)
+    assert found.faults == ((E, 60.0), (P, 15.0)) and not found.unidentified
+
+
+def test_pairs_are_found_where_the_classifier_saw_no_fault() -> None:
+    fits = _fits({frozenset(): 20.0, frozenset({L, P}): 0.2, frozenset({P}): 7.0})
+    assert isolate(FaultFamily.NONE, fits, CONFIG).families == (L, P)
+
+
+def test_a_pair_holds_with_half_the_gain_once_found() -> None:
+    fits = _fits({frozenset(): 20.0, frozenset({L, P}): 1.0, frozenset({P}): 5.0})
+    assert isolate(FaultFamily.NONE, fits, CONFIG).families == ()
+    held = isolate(FaultFamily.NONE, fits, CONFIG, previous_pair=frozenset({L, P}))
+    assert held.families == (L, P)
+
+
+def test_a_pair_with_a_size_below_its_mode_06_limit_is_not_two_faults() -> None:
+    fits = _fits({frozenset(): 20.0, frozenset({L, P}): 0.2, frozenset({P}): 7.0})
+    small = Fit(frozenset({L, P}), 0.2, {L: 1.0, P: 15.0})
+    fits[frozenset({L, P})] = small
+    assert isolate(FaultFamily.NONE, fits, CONFIG).families == ()
+
+
+@pytest.mark.parametrize("classified", [FaultFamily.NONE, L, None])
+def test_nothing_that_fits_is_unidentified(classified: FaultFamily | None) -> None:
+    found = isolate(classified, _fits({}, default=50.0), CONFIG)
+    assert found.unidentified and found.faults == ()
+
+
+def test_the_classifiers_decision_stands_up_to_the_novelty_limit() -> None:
+    fits = _fits({frozenset({L}): 20.0}, default=50.0)
+    assert isolate(L, fits, CONFIG).families == (L,)
+    assert isolate(FaultFamily.NONE, _fits({frozenset(): 30.0}), CONFIG).faults == ()
+
+
+def test_bad_thresholds_are_refused() -> None:
+    with pytest.raises(ValueError, match="sigma"):
+        IsolationConfig(sigma=(0.01, 0.0, 0.01, 0.01))
+    with pytest.raises(ValueError, match="fit_limit"):
+        IsolationConfig(fit_limit=40.0, novelty_limit=36.0)
