@@ -350,11 +350,11 @@ def test_clear_diagnostic_information_is_mode_04():
     assert ecu.ask("14 FF FF") == "7F 14 13"
     assert ecu.ask("14 FF FF FF") == "54"
     assert ecu.calls == ["clear"]
-    # every DTC of the table (P2279 P0401 P0106 P0111 U0100 P1110, then the ambient
+    # every DTC of the table (P2279 P0401 P0106 P0111 U0100 P1110 P1111, then the ambient
     # sensors' P2226-P2230 P0070-P0074) back to 0x50
     assert ecu.ask("19 02 FF") == (
         "59 02 FF 22 79 7A 50 04 01 92 50 01 06 64 50 01 11 64 50 C1 00 87 50 11 10 00 50"
-        " 22 26 29 50 22 27 64 50 22 28 16 50 22 29 17 50 22 30 2F 50"
+        " 11 11 00 50 22 26 29 50 22 27 64 50 22 28 16 50 22 29 17 50 22 30 2F 50"
         " 00 70 29 50 00 71 64 50 00 72 16 50 00 73 17 50 00 74 2F 50"
     )
     assert ecu.memory.permanent_dtcs() == [P0401]  # stays, as after mode 04

@@ -336,6 +336,7 @@ def test_scapy_decodes_dtc_information(system: System, client: Client) -> None:
         "P0111": (0x64, 0x00),
         "U0100": (0x87, 0x00),  # the frames came on every sample: passed
         "P1110": (0x00, codes["P1110"][1]),
+        "P1111": (0x00, 0x00),  # the two-fault / unknown test explained the samples: passed
         # the simulator's Ambient frame: its sensors' checks ran and passed, but the
         # cold-soak check (P0071), which needs 6 h off before the cycle
         "P2226": (0x29, 0x00),
