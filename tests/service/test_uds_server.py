@@ -471,3 +471,18 @@ def test_random_and_malformed_requests_never_run_a_routine_without_access():
     assert ran_without_access == []
     assert lockouts > 0  # brute-forced keys met the attempt limit
     assert {"relearn", "end-cycle"} <= set(ecu.calls)  # run, by the tester with the key
+
+
+def test_two_faults_at_once_each_have_their_own_snapshot():
+    ecu = Ecu()
+    two = SampleVerdict(FaultFamily.LEAK, 12.0, also=((FaultFamily.TEMP_SENSOR, -15.0),))
+    for _ in range(4):
+        ecu.memory.record(two, LIVE)
+    p2279 = f"{dtc_number(FAMILY_DTC[FaultFamily.LEAK]):06X}"
+    p0111 = f"{dtc_number(FAMILY_DTC[FaultFamily.TEMP_SENSOR]):06X}"
+    listed = ecu.ask("19 03").replace(" ", "")
+    assert listed[:4] == "5903" and {listed[4:12], listed[12:20]} == {p2279 + "01", p0111 + "01"}
+    for number, size in ((p2279, 1200), (p0111, -1500)):
+        snapshot = bytes.fromhex(ecu.ask(f"19 04 {number} FF"))
+        assert snapshot[6:8] == bytes.fromhex("01 05")  # the record, five DIDs
+        assert snapshot[-4:] == bytes.fromhex("0132") + size.to_bytes(2, "big", signed=True)

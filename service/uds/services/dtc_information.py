@@ -74,8 +74,11 @@ def _snapshot(request: bytes, view: UdsView) -> bytes:
     if record not in (SNAPSHOT_RECORD, ALL_RECORDS):
         raise Rejected(nrc.REQUEST_OUT_OF_RANGE, f"snapshot record 0x{record:02X}")
     out = bytearray(_dtc_and_status(number, status))
-    frame = view.memory.freeze_frame
-    if frame is not None and dtc_number(frame.dtc) == number:
+    dtc = dtc_of_number(number)
+    assert dtc is not None
+    # Each stored DTC's own snapshot (two faults at once: each its own conditions).
+    frame = view.memory.freeze_frame_of(dtc)
+    if frame is not None:
         frozen = UdsView(frame.live, view.memory, fault_size_percent=frame.fault_size_percent)
         out += bytes((SNAPSHOT_RECORD, len(SNAPSHOT_DIDS)))
         for did in SNAPSHOT_DIDS:
@@ -123,10 +126,10 @@ def read_dtc_information(request: bytes, server: ServerContext) -> bytes:
     if sub == 0x0A:
         return head + bytes((STATUS_AVAILABILITY_MASK,)) + _records(records)
     if sub == 0x03:
-        frame = view.memory.freeze_frame
-        if frame is None:
-            return head
-        return head + dtc_number(frame.dtc).to_bytes(3, "big") + bytes((SNAPSHOT_RECORD,))
+        frames = view.memory.freeze_frames()
+        return head + b"".join(
+            dtc_number(f.dtc).to_bytes(3, "big") + bytes((SNAPSHOT_RECORD,)) for f in frames
+        )
     if sub == 0x04:
         return head + _snapshot(request, view)
     if sub == 0x14:
