@@ -163,13 +163,16 @@ def run(
     duration_s: float,
     sweep: Sweep | None,
     progress: Callable[[int], object] | None = None,
-    task: Callable[..., MultiTrace] = engine_trace,
-) -> list[MultiTrace]:
-    out: list[MultiTrace] = []
+    tasks: Sequence[Callable[..., MultiTrace]] = (engine_trace,),
+) -> list[list[MultiTrace]]:
+    """Per task, every run's trace (the frames simulated once for all tasks)."""
+    out: list[list[MultiTrace]] = [[] for _ in tasks]
     for jobs in rb.engine_jobs(runs, duration_s, (rb.CONFIGS[-1],)):
-        out += (
-            [task(j) for j in jobs] if sweep is None else list(sweep.map(task, jobs, chunksize=8))
-        )
+        for traces, task in zip(out, tasks, strict=True):
+            if sweep is None:
+                traces += [task(j) for j in jobs]
+            else:
+                traces += list(sweep.map(task, jobs, chunksize=8))
         if progress is not None:
             progress(len(jobs))
     return out
@@ -243,7 +246,7 @@ def multi_cells(
         for i, c in enumerate(grid)
         for j, case in enumerate(all_cases)
     ]
-    traces = run([r for _, _, r in cells], rb.ONSET_S + rb.FAULT_S, sweep, progress)
+    (traces,) = run([r for _, _, r in cells], rb.ONSET_S + rb.FAULT_S, sweep, progress)
     return [score(c, case, t, rb.ONSET_S) for (c, case, _), t in zip(cells, traces, strict=True)]
 
 
@@ -367,38 +370,25 @@ def single_check(
     free_runs = [rb._run(d, (), rb._seed(2, j)) for j, d in enumerate(free)]
     lines = ["| | with the two-fault test | without |", "| --- | --- | --- |"]
     rows: dict[str, list[str]] = {}
-    for task in (engine_trace, _without_isolation):
-        traces = run([r for _, _, r in cells], rb.ONSET_S + rb.FAULT_S, sweep, task=task)
-        large = right = 0
-        wrong = 0
-        total_large = 0
+    tasks = (engine_trace, _without_isolation)
+    fault_traces = run([r for _, _, r in cells], rb.ONSET_S + rb.FAULT_S, sweep, tasks=tasks)
+    drive_traces = run(free_runs, drive_s, sweep, tasks=tasks)
+    for traces, free_traces in zip(fault_traces, drive_traces, strict=True):
+        large = right = wrong = total_large = 0
         for (c, case, _), t in zip(cells, traces, strict=True):
             if case.family is FaultFamily.NONE:
                 continue
             dtc = str(FAMILY_DTC[case.family])
-            confirmed = [
-                tt
-                for tt, k, code in t.events
-                if k == "confirmed" and code == dtc and tt > rb.ONSET_S
-            ]
-            others = {
-                code
-                for tt, k, code in t.events
-                if k == "confirmed" and code != dtc and tt > rb.ONSET_S
-            }
-            wrong += bool(others)
+            after = [(tt, k, code) for tt, k, code in t.events if tt > rb.ONSET_S]
+            confirmed = [tt for tt, k, code in after if k == "confirmed" and code == dtc]
+            wrong += any(k == "confirmed" and code != dtc for _, k, code in after)
             cell = rb.Cell(c.name, c.group, case.label, "", case.family.value, case.size_percent)
             if cell.large:
                 total_large += 1
                 large += bool(confirmed) and confirmed[0] - rb.ONSET_S <= 10.0
             right += bool(confirmed)
-        free_traces = run(free_runs, drive_s, sweep, task=task)
-        pending = sum(
-            1 for t in free_traces for tt, k, _ in t.events if k == "pending" and tt > rb.ONSET_S
-        )
-        conf = sum(
-            1 for t in free_traces for tt, k, _ in t.events if k == "confirmed" and tt > rb.ONSET_S
-        )
+        after_free = [k for t in free_traces for tt, k, _ in t.events if tt > rb.ONSET_S]
+        pending, conf = after_free.count("pending"), after_free.count("confirmed")
         hours = len(free_traces) * (drive_s - rb.ONSET_S) / 3600.0
         faults = sum(1 for _, case, _ in cells if case.family is not FaultFamily.NONE)
         rows.setdefault("large faults confirmed within 10 s", []).append(f"{large} / {total_large}")
