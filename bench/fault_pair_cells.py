@@ -413,7 +413,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="Table 1 cells and fault-free drives with and without the test",
     )
     parser.add_argument(
-        "--every", type=int, default=1, help="--single-check: every n-th condition (1)"
+        "--every", type=int, default=1, help="every n-th condition of the grid (1: all)"
     )
     parser.add_argument(
         "--drives", type=int, default=30, help="fault-free drives of 6 min for --single-check (30)"
@@ -433,7 +433,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print("\n".join(lines))
             print(f"{time.perf_counter() - start:.0f} s wall")
             return 0
-        cells = multi_cells(grid, sweep=sweep)
+        cells = multi_cells(grid[:: args.every], sweep=sweep)
     wall = time.perf_counter() - start
     section = report_lines(cells, wall, args.quick)
     print("\n".join(section))

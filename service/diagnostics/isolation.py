@@ -18,8 +18,9 @@ errors leave on a healthy engine. The decision (docs/diagnosis.md, two faults an
   single fault the best pair never gains that much: its second size fits to about 0);
 - else, where the classifier named A and A's chi2 is within ``novelty_limit``: A, as before;
 - the classifier says no fault: a pair that fits as above (and better than no fault by
-  ``pair_gain``): both; else no fault while the residuals are within ``novelty_limit`` of
-  zero;
+  ``pair_gain``), where the manifold's residuals alone (pressure, temperature, air flow) are
+  beyond ``fit_limit`` of zero: both; else no fault while the residuals are within
+  ``novelty_limit`` of zero;
 - otherwise the sample is *unidentified*: unlike every single and double fault; its DTC is
   the unidentified air-path fault's (service/diagnostics/dtc_table.py).
 """
@@ -200,9 +201,12 @@ def isolate(
     all_fits: dict[frozenset[FaultFamily], Fit],
     config: IsolationConfig,
     previous_pair: frozenset[FaultFamily] | None = None,
+    manifold_chi2: float | None = None,
 ) -> Isolation:
     """The decision of the module docstring; ``classified`` is the classifier's family (None:
-    its input was unknown), ``previous_pair`` the pair found in the sample before (if any)."""
+    its input was unknown), ``previous_pair`` the pair found in the sample before (if any),
+    ``manifold_chi2`` no fault's chi2 over the pressure, temperature and air-flow residuals
+    alone (None: not checked)."""
     singles = [all_fits[frozenset({f})] for f in FAMILIES]
     pairs = [fit for fit in all_fits.values() if len(fit.families) == 2 and _significant(fit)]
     best_single = min(fit.chi2 for fit in singles)
@@ -224,15 +228,19 @@ def isolate(
         faults = tuple((f, fit.sizes[f]) for f in FAMILIES if f in fit.families)
         return Isolation(faults, chi2=fit.chi2)
 
+    # Where the classifier saw no fault, a pair must show in the manifold's residuals: a load
+    # change moves the speed residual alone, and a leak with a pressure sensor reading high
+    # explains that too (measured on the fault-free drives of bench.fault_pair_cells).
+    quiet = manifold_chi2 is not None and manifold_chi2 < config.fit_limit
     if classified is FaultFamily.NONE:
-        pair = pair_found()
+        pair = None if quiet else pair_found()
         if pair is not None:
             return report(pair)
         if none_chi2 <= config.novelty_limit:
             return Isolation((), chi2=none_chi2)
         return Isolation((), True, none_chi2)
     if classified is None:
-        pair = pair_found()
+        pair = None if quiet else pair_found()
         if pair is not None:
             return report(pair)
         best = min(singles, key=lambda fit: fit.chi2)
@@ -265,7 +273,8 @@ def isolate_sample(
     classifier says no fault and the residuals' chi2 is below ``pair_gain`` (no pair can then
     beat no fault by that much)."""
     r = np.asarray(trimmed, dtype=np.float64)
-    none_chi2 = float(np.sum((r / np.asarray(config.sigma)) ** 2))
+    terms = (r / np.asarray(config.sigma)) ** 2
+    none_chi2 = float(np.sum(terms))
     if classified is FaultFamily.NONE and none_chi2 < config.pair_gain:  # no pair can beat it
         return Isolation((), chi2=none_chi2)
     all_fits = fits(
@@ -276,4 +285,4 @@ def isolate_sample(
         ambient_pressure_bar=ambient_pressure_bar,
         ambient_temperature_k=ambient_temperature_k,
     )
-    return isolate(classified, all_fits, config, previous_pair)
+    return isolate(classified, all_fits, config, previous_pair, float(np.sum(terms[:3])))
