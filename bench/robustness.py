@@ -29,7 +29,10 @@ engines, and a leak growing from 0 to 20 % over 10 minutes.
 Then the altitude and weather cells of issue 19 (``bench/ambient_cells.py``: the same cells
 and 20-minute fault-free drives at 0-2,500 m and -20..+45 degC, with climbs and descents, a
 key-on phase before each run, with and without a baro sensor) for the service's
-configuration only, in a section of their own.
+configuration only, in a section of their own. Then the cells of issue 21
+(``bench/fault_pair_cells.py``: every pair of the four families, each fault outside Table 1,
+three at once), in a section of their own; ``--only-fault-pairs`` runs only those (as
+``python -m bench.fault_pair_cells``) and rewrites just their section.
 
 Per cell: confirmed with the right DTC or not, time from onset to confirmation, the share of
 samples after it that name the right family and the right Table 1 size class (for a size
