@@ -195,6 +195,8 @@ def test_sniff_decodes_the_simulator_frames_with_the_dbc(channel, capsys) -> Non
             "UnknownInput": 0,
             "SensorCommLost": 0,
             "FaultSize": 50.0,
+            "FaultCount": 1,
+            "FaultIndex": 0,
         },
         counter=3,
     )
