@@ -10,13 +10,15 @@ at most two of the four families, the sizes that fit best and the fit's error
 over the four residuals, with :data:`IsolationConfig.sigma` the spread that the model's own
 errors leave on a healthy engine. The decision (docs/diagnosis.md, two faults and unknown):
 
-- a pair fits (chi2 <= ``fit_limit``; the pairs with A are tried first, then the
+- the classifier names family A and A's chi2 is within ``novelty_limit``: A, as before
+  (single faults stay the classifier's: a tighter limit let a pair replace a pressure sensor
+  fault of a PID log, tests/service/test_pid_log.py);
+- else a pair fits (chi2 <= ``fit_limit``; the pairs with A are tried first, then the
   others) and better than every single family by at least
   ``pair_gain`` (half that while the same pair was already found in the sample before:
   hysteresis, so that its DTCs' debouncing streaks do not restart on one noisy sample), with
   each size at least the family's :data:`MIN_SIZE_PERCENT`: both families of the pair (on a
   single fault the best pair never gains that much: its second size fits to about 0);
-- else, where the classifier named A and A's chi2 is within ``novelty_limit``: A, as before;
 - the classifier says no fault: a pair that fits as above (and better than no fault by
   ``pair_gain``), where the manifold's residuals alone (pressure, temperature, air flow) are
   beyond ``fit_limit`` of zero: both; else no fault while the residuals are within
@@ -250,6 +252,8 @@ def isolate(
             return Isolation((), chi2=none_chi2)
         return Isolation((), True, min(best.chi2, none_chi2))
     own = all_fits[frozenset({classified})]
+    if own.chi2 <= config.novelty_limit:
+        return report(own)
     pair = pair_found()
     if pair is not None:
         return report(pair)

@@ -30,10 +30,13 @@ def test_the_classifiers_family_stays_when_it_fits_and_no_pair_gains_enough() ->
     assert isolate(L, fits, CONFIG).faults == ((L, 12.0),)
 
 
-def test_a_pair_that_explains_much_better_is_both_faults() -> None:
-    fits = _fits({frozenset({T}): 8.0, frozenset({E, P}): 0.1, frozenset(): 40.0})
+def test_a_pair_replaces_the_classifiers_family_only_where_that_does_not_fit_at_all() -> None:
+    fits = _fits({frozenset({T}): 40.0, frozenset({E, P}): 0.1, frozenset(): 60.0})
     found = isolate(T, fits, CONFIG)
     assert found.faults == ((E, 60.0), (P, 15.0)) and not found.unidentified
+    # within the novelty limit the classifier's single decision stands (single faults as before)
+    fits[frozenset({T})] = Fit(frozenset({T}), 20.0, {T: -15.0})
+    assert isolate(T, fits, CONFIG).faults == ((T, -15.0),)
 
 
 def test_pairs_are_found_where_the_classifier_saw_no_fault() -> None:
