@@ -29,7 +29,10 @@ engines, and a leak growing from 0 to 20 % over 10 minutes.
 Then the altitude and weather cells of issue 19 (``bench/ambient_cells.py``: the same cells
 and 20-minute fault-free drives at 0-2,500 m and -20..+45 degC, with climbs and descents, a
 key-on phase before each run, with and without a baro sensor) for the service's
-configuration only, in a section of their own.
+configuration only, in a section of their own. Then the cells of issue 21
+(``bench/fault_pair_cells.py``: every pair of the four families, each fault outside Table 1,
+three at once), in a section of their own; ``--only-fault-pairs`` runs only those (as
+``python -m bench.fault_pair_cells``) and rewrites just their section.
 
 Per cell: confirmed with the right DTC or not, time from onset to confirmation, the share of
 samples after it that name the right family and the right Table 1 size class (for a size
@@ -49,7 +52,7 @@ import copy
 import os
 import platform
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
@@ -57,7 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from dbc import load_engine_database
-from dbc.states import STATES, FaultFamily
+from dbc.states import STATES, AnyFault, FaultFamily
 from service.assembly import offline_recorder
 from service.bus.sampling import Sample, SampleAssembler
 from service.classifier.model_io import load_model
@@ -376,16 +379,8 @@ def run_engines(
     """Every configuration's trace for each run: the frames simulated in batches, sampled,
     the residuals computed for the whole batch (the front end's own code, one row per
     engine), then each engine through the pipeline (on ``sweep``'s workers if given)."""
-    quantise = _quantiser()
     out: list[dict[str, Trace]] = []
-    for first in range(0, len(runs), BATCH):
-        traces = simulate_frames(runs[first : first + BATCH], duration_s)
-        x, ends = period_samples(traces, quantise)
-        check_sampler(traces, quantise, x, 0)
-        check_sampler(traces, quantise, x, len(x) - 1)
-        front_end = ResidualFrontEnd()
-        residuals = np.stack([front_end(x[:, i, :]) for i in range(len(ends))], axis=1)
-        jobs = [(tuple(configs), x[k], residuals[k], ends) for k in range(len(x))]
+    for jobs in engine_jobs(runs, duration_s, configs):
         if sweep is None:
             out += [_engine_job(job) for job in jobs]
         else:
@@ -393,6 +388,22 @@ def run_engines(
         if progress is not None:
             progress(len(jobs))
     return out
+
+
+def engine_jobs(
+    runs: Sequence[EngineRun], duration_s: float, configs: Sequence[str] = CONFIGS
+) -> Iterator[list[tuple[Sequence[str], np.ndarray, np.ndarray, np.ndarray]]]:
+    """Per batch of :data:`BATCH` runs: the frames simulated, sampled and the residuals
+    computed for the whole batch, one job ``(configs, x, residuals, ends)`` per engine."""
+    quantise = _quantiser()
+    for first in range(0, len(runs), BATCH):
+        traces = simulate_frames(runs[first : first + BATCH], duration_s)
+        x, ends = period_samples(traces, quantise)
+        check_sampler(traces, quantise, x, 0)
+        check_sampler(traces, quantise, x, len(x) - 1)
+        front_end = ResidualFrontEnd()
+        residuals = np.stack([front_end(x[:, i, :]) for i in range(len(ends))], axis=1)
+        yield [(tuple(configs), x[k], residuals[k], ends) for k in range(len(x))]
 
 
 def _seed(*keys: int) -> int:
@@ -519,7 +530,7 @@ def _models() -> Models:
     return _MODELS
 
 
-def _run(condition: Condition, faults: tuple[Fault, ...], seed: int) -> EngineRun:
+def _run(condition: Condition, faults: tuple[AnyFault, ...], seed: int) -> EngineRun:
     return EngineRun(
         params=condition.params,
         mode=parse_mode(condition.mode, condition.load),
@@ -891,6 +902,14 @@ def report(
     return "\n".join(lines) + "\n"
 
 
+def _forwarded(argv: Sequence[str] | None) -> list[str]:
+    """The command line for ``bench.fault_pair_cells`` (its options are a subset of these)."""
+    import sys
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    return [a for a in args if a != "--only-fault-pairs"]
+
+
 def _train_models(
     workdir: Path, seed: int, residual_model: Path | None
 ) -> tuple[Path, Path, str, str]:
@@ -927,7 +946,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--save-results", type=Path, default=None, help="also pickle the scored cells here"
     )
+    parser.add_argument(
+        "--only-fault-pairs",
+        action="store_true",
+        help="run only the two-fault / untrained cells of issue 21 (bench/fault_pair_cells.py)"
+        " and rewrite their section of the report",
+    )
     args = parser.parse_args(argv)
+    if args.only_fault_pairs:
+        from bench import fault_pair_cells
+
+        return fault_pair_cells.main(_forwarded(argv))
     start = time.perf_counter()
     import tempfile
 
@@ -946,13 +975,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         ]
         + [c for c in grid if c.group in ("aged", "batch")][-3:]
     )
-    from bench import ambient_cells
+    from bench import ambient_cells, fault_pair_cells
 
+    pair_grid = fault_pair_cells.conditions(args.quick)
     ambient_grid = ambient_cells.ambient_grid(args.quick)
     ambient_drives, ambient_drive_s = (2, 180.0) if args.quick else (30, ambient_cells.DRIVE_S)
     total = len(grid) * len(fault_cases()) + len(drives) + len(slow)
     total += sum(len(c) for _, c in ambient_grid) * len(fault_cases())
     total += 2 * ambient_drives + (ambient_drives + 1) // 2  # sensor, learnt; auto every other
+    total += len(pair_grid) * len(fault_pair_cells.cases())
     with tempfile.TemporaryDirectory() as tmp:
         raw_path, residual_path, raw_origin, residual_origin = _train_models(
             Path(tmp), args.seed, args.residual_model
@@ -974,6 +1005,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 ambient_drives, ambient_drive_s, sweep=sweep, progress=bar.update
             )
             ambient_wall = time.perf_counter() - ambient_start
+            pairs_start = time.perf_counter()
+            pairs = fault_pair_cells.multi_cells(pair_grid, sweep=sweep, progress=bar.update)
+            pairs_wall = time.perf_counter() - pairs_start
     wall = time.perf_counter() - start
     if args.save_results is not None:
         import pickle
@@ -981,6 +1015,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         results = (cells, slow_results, at_altitude, ambient_free, wall, ambient_wall, where)
         args.save_results.write_bytes(pickle.dumps(results))
     ambient_lines = ambient_cells.report_lines(at_altitude, ambient_free, ambient_wall)
+    ambient_lines += ["", *fault_pair_cells.report_lines(pairs, pairs_wall, args.quick)]
     text = report(
         cells, slow_results, args, wall, where, raw_origin, residual_origin, ambient_lines
     )

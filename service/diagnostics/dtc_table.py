@@ -16,6 +16,7 @@ temp-sensor        P0111  Intake Air Temperature Sensor 1 Circuit Range/Performa
                           the two cannot be told apart without the speed residual)
 (stale frames)     U0100  Lost Communication With ECM/PCM "A"
 (trims at limit)   P1110  Air Path Adaptation At Limit (manufacturer-controlled code)
+(unidentified)     P1111  Air Path Fault Unidentified (manufacturer-controlled code)
 (baro sensor)      P2226  Barometric Pressure Circuit (no value)
                    P2227  Barometric Pressure Circuit Range/Performance (MAP, stuck)
                    P2228  Barometric Pressure Circuit Low
@@ -47,6 +48,7 @@ __all__ = [
     "LOST_COMMUNICATION_DTC",
     "MAP_THROTTLE_CORRELATION_DTC",
     "MAP_THROTTLE_CANDIDATES",
+    "UNIDENTIFIED_FAULT_DTC",
     "dtc_for_family",
     "family_for_dtc",
 ]
@@ -79,6 +81,10 @@ MAP_THROTTLE_CORRELATION_DTC = Dtc.parse("P0068")
 
 MAP_THROTTLE_CANDIDATES: tuple[FaultFamily, ...] = (FaultFamily.LEAK, FaultFamily.PRESSURE_SENSOR)
 """The fault families P0068 leaves open (the fault frame, mode 06 and docs/obd.md say so)."""
+# A sample unlike every known state, single or two at once (service/diagnostics/isolation.py):
+# an air-path fault the ECU cannot name. J2012 has no generic code for it; P1111, next to
+# P1110, is this ECU's own (docs/obd.md).
+UNIDENTIFIED_FAULT_DTC = Dtc.parse("P1111")
 
 
 BARO_DTCS: tuple[Dtc, ...] = tuple(

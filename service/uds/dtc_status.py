@@ -13,6 +13,7 @@ P0111  0x64  signal plausibility failure (the IAT reading disagrees with the mod
 U0100  0x87  missing message (the ECM's sensor frames are stale)
 P1110  0x00  no sub-type information (adaptation at limit)
 P0068  0x64  signal plausibility failure (MAP below what the throttle predicts: leak or MAP)
+P1111  0x00  no sub-type information (an air-path fault unlike every known one)
 P2226  0x29  signal invalid (the baro signal has no value)
 P2227  0x64  signal plausibility failure (the baro disagrees with MAP, or is stuck)
 P2228  0x16  circuit voltage below threshold (baro below 0.50 bar)
@@ -55,6 +56,7 @@ from service.diagnostics.dtc_table import (
     FAMILY_DTC,
     LOST_COMMUNICATION_DTC,
     MAP_THROTTLE_CORRELATION_DTC,
+    UNIDENTIFIED_FAULT_DTC,
 )
 from service.diagnostics.memory import MONITORED_DTCS, DtcMemory, DtcRecord
 
@@ -68,6 +70,7 @@ FAILURE_TYPE: dict[Dtc, int] = {
     LOST_COMMUNICATION_DTC: 0x87,
     ADAPTATION_LIMIT_DTC: 0x00,
     MAP_THROTTLE_CORRELATION_DTC: 0x64,
+    UNIDENTIFIED_FAULT_DTC: 0x00,
     **{
         Dtc.parse(code): ftb
         for code, ftb in (

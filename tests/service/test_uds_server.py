@@ -350,11 +350,11 @@ def test_clear_diagnostic_information_is_mode_04():
     assert ecu.ask("14 FF FF") == "7F 14 13"
     assert ecu.ask("14 FF FF FF") == "54"
     assert ecu.calls == ["clear"]
-    # every DTC of the table (P2279 P0401 P0106 P0111 U0100 P1110, then the ambient
+    # every DTC of the table (P2279 P0401 P0106 P0111 U0100 P1110 P1111, then the ambient
     # sensors' P2226-P2230 P0070-P0074, then the vehicle mode's P0068) back to 0x50
     assert ecu.ask("19 02 FF") == (
         "59 02 FF 22 79 7A 50 04 01 92 50 01 06 64 50 01 11 64 50 C1 00 87 50 11 10 00 50"
-        " 22 26 29 50 22 27 64 50 22 28 16 50 22 29 17 50 22 30 2F 50"
+        " 11 11 00 50 22 26 29 50 22 27 64 50 22 28 16 50 22 29 17 50 22 30 2F 50"
         " 00 70 29 50 00 71 64 50 00 72 16 50 00 73 17 50 00 74 2F 50"
         " 00 68 64 50"
     )
@@ -472,3 +472,18 @@ def test_random_and_malformed_requests_never_run_a_routine_without_access():
     assert ran_without_access == []
     assert lockouts > 0  # brute-forced keys met the attempt limit
     assert {"relearn", "end-cycle"} <= set(ecu.calls)  # run, by the tester with the key
+
+
+def test_two_faults_at_once_each_have_their_own_snapshot():
+    ecu = Ecu()
+    two = SampleVerdict(FaultFamily.LEAK, 12.0, also=((FaultFamily.TEMP_SENSOR, -15.0),))
+    for _ in range(4):
+        ecu.memory.record(two, LIVE)
+    p2279 = f"{dtc_number(FAMILY_DTC[FaultFamily.LEAK]):06X}"
+    p0111 = f"{dtc_number(FAMILY_DTC[FaultFamily.TEMP_SENSOR]):06X}"
+    listed = ecu.ask("19 03").replace(" ", "")
+    assert listed[:4] == "5903" and {listed[4:12], listed[12:20]} == {p2279 + "01", p0111 + "01"}
+    for number, size in ((p2279, 1200), (p0111, -1500)):
+        snapshot = bytes.fromhex(ecu.ask(f"19 04 {number} FF"))
+        assert snapshot[6:8] == bytes.fromhex("01 05")  # the record, five DIDs
+        assert snapshot[-4:] == bytes.fromhex("0132") + size.to_bytes(2, "big", signed=True)
