@@ -6,7 +6,8 @@ another ambient (``simulator.modes.Ambient``: pressure and temperature profiles)
 service's configuration only (residual front end, trims and on-line adaptation:
 ``residual-adaptive``; the other three configurations are left out of these cells for run
 time). Every cell has the ambient sensors a vehicle would send (engine.dbc's Ambient frame
-0x122, 100 ms, 2 % noise per frame, quantised as cantools encodes it) and runs either
+0x122, 100 ms, the ambient sensors' own noise per frame, ``simulator.simulation.
+ambient_noise_std``: 0.05 kPa and 0.1 K; quantised as cantools encodes it) and runs either
 
 - **with the baro sensor**: barometric pressure and ambient temperature mapped, or
 - **without** (learnt baro): only the ambient temperature mapped; the service learns baro
@@ -17,9 +18,9 @@ The simulator has no engine-off state (``simulate_frames`` starts each engine at
 state), so every cell begins, as the service's integration tests do
 (tests/service/ambient_drive.py), with a **key-on phase** of :data:`KEY_ON_S` written here:
 the frames an ECU sends between key-on and cranking (speed 0, throttle closed, the manifold
-at the ambient pressure and temperature with the simulator's 2 % noise per frame, the
-Ambient frame as while driving). The simulated run follows it; times reported are the
-simulation's (the key-on phase is at -4..0 s).
+at the ambient pressure and temperature with the simulator's 2 % noise per frame on MAP
+and manifold temperature, the Ambient frame with its own noise as while driving). The
+simulated run follows it; times reported are the simulation's (the key-on phase is at -4..0 s).
 
 Each engine's samples go through the service's own ambient path, in two passes:
 
@@ -62,7 +63,7 @@ from simulator.batch import EngineRun
 from simulator.engines import production_batch
 from simulator.frame_traces import FrameTraces, simulate_frames
 from simulator.modes import Ambient, parse_ambient_pressure, parse_ambient_temperature
-from simulator.simulation import Measurement, reference_measurement
+from simulator.simulation import Measurement, ambient_noise_std, reference_measurement
 from simulator.sweep import Sweep
 
 CONFIG = "residual-adaptive"
@@ -222,8 +223,8 @@ def with_key_on(traces: FrameTraces, key_on_s: float = KEY_ON_S) -> FrameTraces:
     ``key_on_s``; the fault truth arrays stay on the simulation's clock): speed 0, throttle
     0, the manifold at the run's starting ambient pressure and temperature with the
     simulator's 2 % noise per frame (of its reference measurement, as for its own frames),
-    the Ambient frame as the simulator sends it. Each engine's key-on noise is its own
-    generator's, seeded by its run's seed."""
+    the Ambient frame as the simulator sends it (its sensors' own noise). Each engine's
+    key-on noise is its own generator's, seeded by its run's seed."""
     times_s: dict[str, np.ndarray] = {}
     values: dict[str, np.ndarray] = {}
     n = len(traces.runs)
@@ -252,9 +253,9 @@ def with_key_on(traces: FrameTraces, key_on_s: float = KEY_ON_S) -> FrameTraces:
             elif column == "manifold_temperature_k":
                 mean, std = t_a, abs(reference[k].manifold_temperature_k) * noise
             elif column == "barometric_pressure_bar":
-                mean, std = p_a, abs(run.params.ambient_pressure_bar) * noise
+                mean, std = p_a, float(ambient_noise_std(noise)[0])
             else:
-                mean, std = t_a, abs(run.params.ambient_temperature_k) * noise
+                mean, std = t_a, float(ambient_noise_std(noise)[1])
             on[k] = mean + std * rngs[k].standard_normal(ticks.size)
         times_s[column] = np.concatenate([ticks, traces.times_s[column] + key_on_s])
         values[column] = np.concatenate([on, traces.values[column]], axis=1)
@@ -638,7 +639,8 @@ def report_lines(
         f"only ({CONFIG}); each cell starts with a {KEY_ON_S:g} s key-on phase (engine "
         "stopped, written by the bench: the simulator has no engine-off state), then the "
         f"sea-level cells' {rb.ONSET_S:g} s healthy and {rb.FAULT_S:g} s of fault; the "
-        "Ambient frame (baro, ambient temperature, 100 ms, 2 % noise per frame) as the "
+        "Ambient frame (baro, ambient temperature, 100 ms, the ambient sensors' own noise: "
+        "0.05 kPa and 0.1 K per frame, docs/engine-model.md) as the "
         "vehicle's sensors; *baro sensor*: both signals mapped (`baro_source = auto`, the "
         "default); *learnt baro*: only the ambient temperature mapped, baro learnt from MAP "
         "with `baro_source = learnt` (docs/diagnosis.md's setting for such a vehicle: not "

@@ -43,7 +43,12 @@ from simulator.faults import check_faults
 from simulator.modes import NOMINAL_THROTTLE_DEG, Ambient, Constant, OperatingMode, PidGains
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.profile_arrays import ProfileArray, rows
-from simulator.simulation import DEFAULT_STEP_S, ambient_noise_seed, reference_measurement
+from simulator.simulation import (
+    DEFAULT_STEP_S,
+    ambient_noise_seed,
+    ambient_noise_std,
+    reference_measurement,
+)
 
 __all__ = [
     "EngineRun",
@@ -243,13 +248,7 @@ class BatchSimulation:
         std[:, 0] = 0.0
         noisy = [k for k, r in enumerate(self.runs) if r.noise_fraction > 0.0]
         self._noise = BatchNoise([r.seed for r in self.runs], std, noisy)
-        ambient_std = np.array(
-            [
-                np.abs([r.params.ambient_pressure_bar, r.params.ambient_temperature_k])
-                * r.noise_fraction
-                for r in self.runs
-            ]
-        )
+        ambient_std = np.array([ambient_noise_std(r.noise_fraction) for r in self.runs])
         self._ambient_noise = BatchNoise(
             [ambient_noise_seed(r.seed) for r in self.runs], ambient_std, noisy
         )

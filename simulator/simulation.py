@@ -48,7 +48,9 @@ __all__ = [
     "FaultMagnitudes",
     "EngineSimulation",
     "reference_measurement",
+    "AMBIENT_SENSOR_NOISE_STD",
     "ambient_noise_seed",
+    "ambient_noise_std",
     "DEFAULT_STEP_S",
 ]
 
@@ -141,6 +143,25 @@ class FaultMagnitudes:
         }
 
 
+AMBIENT_SENSOR_NOISE_STD = (0.0005, 0.1)
+"""The ambient sensors' noise (standard deviation per frame) at the paper's 2 % noise of the
+air-path sensors (Sec. 5.1): a production barometric sensor reads 0.05 kPa (accuracy about
++-1 kPa, noise well under 0.1 kPa), an ambient (inlet) temperature sensor, a thermal mass
+of 10-60 s, 0.1 K (noise under 0.2 K). Both scale with the run's noise fraction
+(:func:`ambient_noise_std`): docs/engine-model.md."""
+
+AMBIENT_NOISE_AT_FRACTION = 0.02
+"""The noise fraction at which the ambient sensors carry :data:`AMBIENT_SENSOR_NOISE_STD`."""
+
+
+def ambient_noise_std(noise_fraction: float) -> np.ndarray:
+    """The ambient sensors' noise standard deviations [bar, K] for a run of
+    ``noise_fraction``: :data:`AMBIENT_SENSOR_NOISE_STD` scaled by the fraction over
+    :data:`AMBIENT_NOISE_AT_FRACTION` (none without noise). The ambient sensors are not
+    air-path sensors: their noise is their own, not a fraction of the ambient."""
+    return np.array(AMBIENT_SENSOR_NOISE_STD) * (noise_fraction / AMBIENT_NOISE_AT_FRACTION)
+
+
 def ambient_noise_seed(seed: int | None) -> np.random.SeedSequence:
     """The seed of the ambient sensors' noise: a stream of its own, derived from ``seed``
     (the air-path sensors draw from ``default_rng(seed)`` as before the ambient sensors)."""
@@ -166,7 +187,7 @@ class EngineSimulation:
     already present, i.e. the engine has been running like that. Fault onsets are times on
     this simulation's clock. Measurement noise (Sec. 5.1) is zero-mean normal with a standard
     deviation of ``noise_fraction`` times each sensor signal's value at the 30 deg reference
-    (for the ambient sensors: the engine's ``ambient_pressure_bar`` / ``ambient_temperature_k``);
+    (the ambient sensors have noise of their own: :func:`ambient_noise_std`);
     the throttle is the known input and carries none. The PID acts on the true speed, so the
     noise seed never changes the engine's trajectory.
 
@@ -207,9 +228,7 @@ class EngineSimulation:
             self._temperature, Constant
         )
         self._ambient_rng = np.random.default_rng(ambient_noise_seed(seed))
-        self._ambient_noise_std = noise_fraction * np.abs(
-            [self.params.ambient_pressure_bar, self.params.ambient_temperature_k]
-        )
+        self._ambient_noise_std = ambient_noise_std(noise_fraction)
 
         start = FaultMagnitudes.at(self._faults, 0.0)
         conditions = {

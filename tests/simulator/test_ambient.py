@@ -184,10 +184,29 @@ def test_ambient_sensors_read_the_profiles_with_their_own_noise():
         before = plain.measure().as_array() - plain.true_measurement().as_array()
         assert drawn == pytest.approx(before, abs=1e-9)
     std = np.std(errors, axis=0)
-    # the noise fraction of the engine's own ambient (1.013 bar, 298 K), as the others'
-    assert std[0] == pytest.approx(0.02 * 1.013, rel=0.1)
-    assert std[1] == pytest.approx(0.02 * 298.0, rel=0.1)
+    # the ambient sensors' own noise (a production baro sensor, a thermal mass), not 2 % of
+    # the ambient as the air-path sensors'
+    assert std[0] == pytest.approx(0.0005, rel=0.1)
+    assert std[1] == pytest.approx(0.1, rel=0.1)
     assert abs(np.corrcoef(np.array(errors).T)[0, 1]) < 0.1
+
+
+def test_batch_ambient_sensor_noise_is_their_own_and_scales_with_the_noise_fraction():
+    ambient = Ambient(pressure=0.80, temperature=253.15)
+    fractions = (0.0, 0.02, 0.04)
+    runs = [EngineRun(noise_fraction=f, seed=3, ambient=ambient) for f in fractions]
+    traces = simulate_frames(runs, 20.0)
+    baro = traces.values["barometric_pressure_bar"]
+    temperature = traces.values["ambient_temperature_k"]
+    assert np.all(baro[0] == 0.80) and np.all(temperature[0] == 253.15)
+    # 0.05 kPa and 0.1 K at the paper's 2 %, twice that at 4 %; independent of the ambient
+    assert np.std(baro[1]) == pytest.approx(0.0005, rel=0.15)
+    assert np.std(temperature[1]) == pytest.approx(0.1, rel=0.15)
+    assert np.std(baro[2]) == pytest.approx(2 * np.std(baro[1]), rel=0.15)
+    assert np.std(temperature[2]) == pytest.approx(2 * np.std(temperature[1]), rel=0.15)
+    # the air-path sensors keep the paper's 2 % of their reference values
+    pressure = traces.values["manifold_pressure_bar"][1]
+    assert np.std(pressure) > 10 * np.std(baro[1])
 
 
 def test_true_measurement_carries_the_ambient():
