@@ -42,15 +42,19 @@ Each engine's samples go through the service's own ambient path, in two passes:
 
 from __future__ import annotations
 
+import argparse
 import copy
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from bench import robustness as rb
 from dbc.states import FaultFamily
+from infra.atomic_file import write_text_atomically
 from service.assembly import offline_recorder
 from service.bus.sampling import Sample
 from service.diagnostics.dtc_table import FAMILY_DTC
@@ -79,6 +83,16 @@ the monitors wait for a baro learnt in this drive cycle, and no longer than
 ``learnt_baro_max_age_s``, 150 s, after its last update); no baro sensor and the default
 ``auto`` (the learnt value however old)."""
 DRIVE_S = 1200.0  # each fault-free drive: 20 min (a 1,500 m climb takes 20 min)
+DRIVES = 32
+"""Fault-free drives (each with and without the baro sensor): 32 x 19 min counted after the
+learning phase, 10.1 h, the issue's "at least 10 h"."""
+SECTION = "## Altitude and weather (issue 19)"
+
+
+def drive_plan(quick: bool) -> tuple[int, float]:
+    """The fault-free drives' count and length (s): :data:`DRIVES` of :data:`DRIVE_S`, or
+    two of 3 min for ``--quick``."""
+    return (2, 180.0) if quick else (DRIVES, DRIVE_S)
 
 
 def standard_pressure_bar(altitude_m: float) -> float:
@@ -633,7 +647,7 @@ def report_lines(
         "off-grid checks": at(lambda x: x.off_grid),
     }
     lines = [
-        "## Altitude and weather (issue 19)",
+        SECTION,
         "",
         "What it runs: the docstring of `bench/ambient_cells.py`. The service's configuration "
         f"only ({CONFIG}); each cell starts with a {KEY_ON_S:g} s key-on phase (engine "
@@ -764,3 +778,54 @@ def report_lines(
             f"{d.cell.pending} | {d.cell.confirmed} | {d.not_ready_s:.0f} |"
         )
     return lines
+
+
+# --- python -m bench.robustness --only ambient ---------------------------------------------------
+
+
+def replace_section(text: str, lines: Sequence[str], path: Path) -> str:
+    """``text`` (a report file) with its altitude and weather section (from :data:`SECTION`
+    to the end) replaced by ``lines``; ValueError naming ``path`` if it has none."""
+    at = text.find(f"\n{SECTION}\n")
+    if at < 0:
+        raise ValueError(f"{path}: no '{SECTION}' section to replace (run without --only)")
+    return text[: at + 1] + "\n".join(lines) + "\n"
+
+
+def main_only(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """``python -m bench.robustness --only ambient``: the altitude and weather cells alone
+    (the shipped or ``--residual-model`` model), printed, and with ``--out`` or without
+    ``--quick`` written over that section of the report file."""
+    from functools import partial
+
+    from tqdm import tqdm
+
+    from service.classifier.model_io import default_model_path
+    from simulator.sweep import sweep_from_options
+
+    out = args.out or rb.OUT
+    if not args.quick or args.out:
+        try:
+            before = out.read_text()
+            replace_section(before, [], out)
+        except (OSError, ValueError) as error:
+            parser.error(f"--only ambient: {error}")
+    residual = args.residual_model or default_model_path("residual")
+    raw = default_model_path("raw")
+    setup = partial(rb.init_models_from_bytes, raw.read_bytes(), residual.read_bytes())
+    grid = ambient_grid(args.quick)
+    count, drive_s = drive_plan(args.quick)
+    total = sum(len(c) for _, c in grid) * len(rb.fault_cases()) + 2 * count + (count + 1) // 2
+    start = time.perf_counter()
+    with (
+        sweep_from_options(parser, args, setup) as sweep,
+        tqdm(total=total, desc="ambient", unit="engine") as bar,
+    ):
+        cells = ambient_fault_cells(grid, sweep=sweep, progress=bar.update)
+        drives = ambient_drive_cells(count, drive_s, sweep=sweep, progress=bar.update)
+    lines = report_lines(cells, drives, time.perf_counter() - start)
+    print("\n".join(lines))
+    if not args.quick or args.out:
+        write_text_atomically(out, replace_section(before, lines, out))
+        print(f"wrote {out}")
+    return 0

@@ -29,7 +29,8 @@ engines, and a leak growing from 0 to 20 % over 10 minutes.
 Then the altitude and weather cells of issue 19 (``bench/ambient_cells.py``: the same cells
 and 20-minute fault-free drives at 0-2,500 m and -20..+45 degC, with climbs and descents, a
 key-on phase before each run, with and without a baro sensor) for the service's
-configuration only, in a section of their own.
+configuration only, in a section of their own. ``--only ambient`` runs only those and
+replaces that section of the report file (everything before its heading is kept as it is).
 
 Per cell: confirmed with the right DTC or not, time from onset to confirmation, the share of
 samples after it that name the right family and the right Table 1 size class (for a size
@@ -927,7 +928,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--save-results", type=Path, default=None, help="also pickle the scored cells here"
     )
+    parser.add_argument(
+        "--only",
+        choices=("all", "ambient"),
+        default="all",
+        help="ambient: only the altitude and weather cells, replacing their section of the "
+        "report file (all)",
+    )
     args = parser.parse_args(argv)
+    if args.only == "ambient":
+        from bench import ambient_cells
+
+        return ambient_cells.main_only(parser, args)
     start = time.perf_counter()
     import tempfile
 
@@ -949,7 +961,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from bench import ambient_cells
 
     ambient_grid = ambient_cells.ambient_grid(args.quick)
-    ambient_drives, ambient_drive_s = (2, 180.0) if args.quick else (30, ambient_cells.DRIVE_S)
+    ambient_drives, ambient_drive_s = ambient_cells.drive_plan(args.quick)
     total = len(grid) * len(fault_cases()) + len(drives) + len(slow)
     total += sum(len(c) for _, c in ambient_grid) * len(fault_cases())
     total += 2 * ambient_drives + (ambient_drives + 1) // 2  # sensor, learnt; auto every other

@@ -41,7 +41,16 @@ import numpy as np
 from dbc.states import STATES, EngineState, Fault
 from infra.atomic_file import write_bytes_atomically, write_text_atomically
 from simulator.batch import BatchSimulation, EngineRun
-from simulator.modes import Constant, OperatingMode, Profile, RandomSteps, Sawtooth, Sine, Step
+from simulator.modes import (
+    Ambient,
+    Constant,
+    OperatingMode,
+    Profile,
+    RandomSteps,
+    Sawtooth,
+    Sine,
+    Step,
+)
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 from simulator.simulation import EngineSimulation, Measurement, reference_measurement
 from simulator.sweep import Sweep, split
@@ -90,6 +99,29 @@ class SetSpec:
     mode: OperatingMode
     sample_times_s: tuple[float, ...]
     aged: bool = False
+    ambient_pressure_bar: float | None = None
+    """The ambient pressure the set runs at (None: the engine's own, sea level)."""
+    ambient_temperature_k: float | None = None
+    """The ambient temperature the set runs at (None: the engine's own, 298 K)."""
+
+    def ambient(self) -> Ambient:
+        """The set's ambient for its runs (none given: the engine's constants, as before
+        ambient could change)."""
+        p, t = self.ambient_pressure_bar, self.ambient_temperature_k
+        return Ambient(
+            pressure=None if p is None else Constant(value=p),
+            temperature=None if t is None else Constant(value=t),
+        )
+
+    def ambient_meta(self) -> dict[str, float]:
+        """The set's ambient for the data set's metadata (nothing where it is the engine's:
+        the sea-level sets' metadata is what it was)."""
+        out = {}
+        if self.ambient_pressure_bar is not None:
+            out["ambient_pressure_bar"] = self.ambient_pressure_bar
+        if self.ambient_temperature_k is not None:
+            out["ambient_temperature_k"] = self.ambient_temperature_k
+        return out
 
 
 @dataclass(frozen=True)
@@ -163,12 +195,8 @@ ENVELOPE_SETTLE_S = 8.0
 model (started at the first sample's measured speed) has not yet settled there."""
 
 
-def _envelope() -> DatasetSpec:
-    """The operating envelope (issue: diagnosis that holds wherever the engine runs): throttle
-    20-40 deg held, stepped, swept and random, PID driving 2.0-3.8 krpm, load changes; each
-    state's run 40 s from its faulty steady state, sampled every 0.5 s. Each faulty run's size
-    is drawn within its state's size class (:func:`size_class`), so that the network learns
-    the sizes between Table 1's as well as Table 1's own."""
+def _envelope_modes() -> list[tuple[str, OperatingMode]]:
+    """The ``envelope`` data set's 22 operating modes, in its set order."""
     modes: list[tuple[str, OperatingMode]] = [
         (f"throttle {a:g} deg", OperatingMode.open_loop(Constant(value=a)))
         for a in (20.0, 22.5, 25.0, 27.5, 30.0, 32.5, 35.0, 37.5, 40.0)
@@ -223,7 +251,17 @@ def _envelope() -> DatasetSpec:
             ),
         ),
     ]
+    return modes
+
+
+def _envelope() -> DatasetSpec:
+    """The operating envelope (issue: diagnosis that holds wherever the engine runs): throttle
+    20-40 deg held, stepped, swept and random, PID driving 2.0-3.8 krpm, load changes; each
+    state's run 40 s from its faulty steady state, sampled every 0.5 s. Each faulty run's size
+    is drawn within its state's size class (:func:`size_class`), so that the network learns
+    the sizes between Table 1's as well as Table 1's own."""
     times = _times(0.5, 80)
+    modes = _envelope_modes()
     sets = tuple(SetSpec(k, text, mode, times) for k, (text, mode) in enumerate(modes))
     return DatasetSpec(
         "envelope",
@@ -231,6 +269,65 @@ def _envelope() -> DatasetSpec:
         "17 states x 40 s at 0.5 s, each fault's size drawn within its Table 1 size class",
         0.5,
         sets,
+        size_classes=True,
+    )
+
+
+ENVELOPE_AMBIENTS: tuple[tuple[str, float | None, float | None], ...] = (
+    ("0.85 bar (1,400 m)", 0.85, None),
+    ("0.73 bar (2,700 m)", 0.73, None),
+    ("248 K (-25 degC)", None, 248.15),
+    ("321 K (+48 degC)", None, 321.15),
+)
+"""The ambients of ``envelope-ambient``'s added sets (name, pressure bar, temperature K;
+None: the engine's own): beyond the issue's 0-2,500 m and -20..+45 degC on every side, and
+none of bench/ambient_cells.py's ambients, so that those cells stay independent checks."""
+
+ENVELOPE_AMBIENT_MODES = (
+    "throttle 25 deg",
+    "throttle 32.5 deg",
+    "throttle 40 deg",
+    "throttle sine 20-40 deg, 20 s",
+    "PID 2.0 krpm",
+    "PID 3.8 krpm",
+    "PID sine 2.0-3.8 krpm, 30 s",
+    "PID saw 2.0-3.8 krpm, 30 s",
+    "PID 3.0 krpm, load saw 0.8-1.2, 30 s",
+)
+"""The ``envelope`` modes that ``envelope-ambient`` runs again at each of its ambients."""
+
+
+def _envelope_ambient() -> DatasetSpec:
+    """``envelope`` (its 22 sets at sea level and 298 K, set ids 0-21) and nine of its modes
+    again at each of :data:`ENVELOPE_AMBIENTS` (issue 19): at altitude the same speed takes
+    more throttle (up to 45 deg at 2,000 m on the PID sine), where a leak moves the manifold
+    pressure less (r_p -0.03 against -0.057 at sea level for a 10 % leak at 3.5 krpm), a
+    pattern the sea-level envelope never shows; the residual front end is given each set's
+    ambient (``residual_rows``)."""
+    times = _times(0.5, 80)
+    modes = _envelope_modes()
+    sets = [SetSpec(k, text, mode, times) for k, (text, mode) in enumerate(modes)]
+    by_name = dict(modes)
+    for where, pressure, temperature in ENVELOPE_AMBIENTS:
+        for text in ENVELOPE_AMBIENT_MODES:
+            sets.append(
+                SetSpec(
+                    len(sets),
+                    f"{text}, {where}",
+                    by_name[text],
+                    times,
+                    False,
+                    pressure,
+                    temperature,
+                )
+            )
+    return DatasetSpec(
+        "envelope-ambient",
+        f"operating envelope at sea level and at {len(ENVELOPE_AMBIENTS)} other ambients: "
+        f"{len(sets)} sets, 17 states x 40 s at 0.5 s, each fault's size drawn within its "
+        "Table 1 size class",
+        0.5,
+        tuple(sets),
         size_classes=True,
     )
 
@@ -263,6 +360,7 @@ def _registry() -> dict[str, DatasetSpec]:
             aged=True,
         ),
         _envelope(),
+        _envelope_ambient(),
     ]
     return {s.name: s for s in specs}
 
@@ -621,6 +719,7 @@ def build_datasets(
                     ),
                     noise_fraction=noise,
                     seed=_run_seed(seed, name, set_spec.set_id, state.index),
+                    ambient=set_spec.ambient(),
                 )
                 for name, set_spec, state in part
             )
@@ -688,6 +787,7 @@ def _assemble(
                 "aged": s.aged,
                 "mode": s.mode.model_dump(),
                 "samples_per_state": len(s.sample_times_s),
+                **s.ambient_meta(),
             }
             for s in sets
         ],

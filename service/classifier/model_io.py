@@ -40,7 +40,7 @@ _ARRAYS = ("classes", "centres", "widths", "initial_widths", "weights", "covaria
 
 MODEL_NAMES = {"residual": "residual_model.npz", "raw": "raw_model.npz"}
 """The shipped models (docs/classifier.md, "The shipped models"): the residual front end's
-4:60:17 trained on the ``envelope`` data set (the service's default), and the paper's raw
+4:60:17 trained on the ``envelope-ambient`` data set (the service's default), and the paper's raw
 inputs' 4:300:17 trained on ``sec5`` as the service samples it."""
 
 

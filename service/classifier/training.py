@@ -120,6 +120,19 @@ def train_classifier(
     return classifier
 
 
+def _set_ambients(meta: Mapping[str, Any], engine: NominalEngine) -> dict[int, tuple[float, float]]:
+    """Each set's ambient (p_a bar, T_a K) where the data set's metadata gives one
+    (``simulator.datasets.SetSpec.ambient_meta``; the rest: the nominal engine's)."""
+    out = {}
+    for entry in meta.get("sets") or ():
+        if "ambient_pressure_bar" in entry or "ambient_temperature_k" in entry:
+            out[int(entry["set_id"])] = (
+                float(entry.get("ambient_pressure_bar", engine.ambient_pressure_bar)),
+                float(entry.get("ambient_temperature_k", engine.ambient_temperature_k)),
+            )
+    return out
+
+
 def residual_rows(
     dataset: TrainingData,
     engine: NominalEngine,
@@ -135,12 +148,19 @@ def residual_rows(
         np.r_[True, (state[1:] != state[:-1]) | (set_id[1:] != set_id[:-1]) | (t[1:] <= t[:-1])]
     )
     bounds = list(zip(starts.tolist(), [*starts[1:].tolist(), len(X)], strict=True))
+    ambient = _set_ambients(dataset.meta, engine)
     out_r, out_y, out_set = [], [], []
     for length in sorted({b - a for a, b in bounds}):
         group = [a for a, b in bounds if b - a == length]
         index = np.array(group)[:, None] + np.arange(length)[None, :]  # runs x rows
         front_end = ResidualFrontEnd(engine, period_s=period)
-        residuals = np.stack([front_end(X[index[:, k]]) for k in range(length)], axis=1)
+        if not ambient:  # every set at the engine's ambient: the front end as before
+            residuals = np.stack([front_end(X[index[:, k]]) for k in range(length)], axis=1)
+        else:
+            nominal = (engine.ambient_pressure_bar, engine.ambient_temperature_k)
+            at = [ambient.get(int(s), nominal) for s in set_id[index[:, 0]]]
+            pa, ta = np.array([a[0] for a in at]), np.array([a[1] for a in at])
+            residuals = np.stack([front_end(X[index[:, k]], pa, ta) for k in range(length)], axis=1)
         keep = t[index] - t[index[:, :1]] >= settle_s
         out_r.append(residuals[keep])
         out_y.append(state[index][keep])

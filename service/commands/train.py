@@ -1,6 +1,6 @@
 """``fdi-service train``: off-line training of the RBF classifier on a simulator data set.
 
-    fdi-service train --build envelope --period-mean 0.5 --features residual \
+    fdi-service train --build envelope-ambient --period-mean 0.5 --features residual \
         --test-sets none --out service/classifier/data/residual_model.npz
     fdi-service train --build sec5 --period-mean 0.5 --hidden 300 \
         --out service/classifier/data/raw_model.npz
@@ -54,7 +54,7 @@ def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
         description="Off-line training of Sec. 3.2/5.2: k-means centres, P-nearest widths, "
         "batch least-squares weights; then the fixed and adaptive classifiers are scored "
         "on the held-out sets.",
-        epilog="the shipped models: fdi-service train --build envelope --period-mean 0.5 "
+        epilog="the shipped models: fdi-service train --build envelope-ambient --period-mean 0.5 "
         "--features residual --test-sets none --out service/classifier/data/residual_model.npz"
         " and fdi-service train --build sec5 --period-mean 0.5 --hidden 300 "
         "--out service/classifier/data/raw_model.npz; from a file: "

@@ -174,14 +174,15 @@ def test_regenerating_the_raw_model_reproduces_it(shipped, tmp_path):
 
 def test_regenerating_the_residual_model_reproduces_it(shipped_residual, tmp_path):
     """The documented command for the service's default model, `fdi-service train --build
-    envelope --period-mean 0.5 --features residual --test-sets none --out ...`."""
+    envelope-ambient --period-mean 0.5 --features residual --test-sets none --out ...`."""
     assert shipped_residual.features == "residual"
-    assert shipped_residual.provenance["dataset"] == "envelope"
+    assert shipped_residual.provenance["dataset"] == "envelope-ambient"
     out = tmp_path / "regenerated.npz"
     parser = argparse.ArgumentParser()
     train_cli.add_parser(parser.add_subparsers(), "train")
-    argv = ["train", "--build", "envelope", "--period-mean", "0.5", "--features", "residual"]
-    argv += ["--test-sets", "none", "--no-score", "--quiet", "--out", str(out)]
+    argv = ["train", "--build", "envelope-ambient", "--period-mean", "0.5"]
+    argv += ["--features", "residual", "--test-sets", "none", "--no-score", "--quiet"]
+    argv += ["--out", str(out)]
     args = parser.parse_args(argv)
     assert args.func(args) == 0
     regenerated = load_model(out)

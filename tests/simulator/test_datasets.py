@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -41,7 +43,7 @@ def sec5_set0() -> Dataset:
 
 
 def test_registry_names_the_papers_sets():
-    assert list(DATASETS) == ["sec5", *SEC6, "envelope"]
+    assert list(DATASETS) == ["sec5", *SEC6, "envelope", "envelope-ambient"]
     sec5 = get_spec("sec5")
     assert len(sec5.sets) == 20 and sec5.sample_s == 0.3
     assert [s.mode.throttle.start_value for s in sec5.sets] == [a for a, _ in TABLE2_STEPS]
@@ -253,3 +255,26 @@ def test_several_data_sets_at_once_are_each_the_single_build():
     for a, b in zip(together, alone, strict=True):
         np.testing.assert_array_equal(a.X, b.X)
         assert a.meta == b.meta
+
+
+def test_envelope_ambient_runs_the_envelope_and_its_modes_at_other_ambients():
+    from service.classifier.training import residual_rows
+    from service.features.nominal_engine import NominalEngine
+
+    envelope, spec = get_spec("envelope"), get_spec("envelope-ambient")
+    assert [s.mode for s in spec.sets[:22]] == [s.mode for s in envelope.sets]
+    assert all(s.ambient_meta() == {} for s in spec.sets[:22])
+    high = next(s for s in spec.sets if s.ambient_pressure_bar == 0.73)
+    assert high.description.startswith("throttle 25 deg") and high.ambient_temperature_k is None
+    data = build_dataset("envelope-ambient", seed=1, set_ids=[high.set_id], states=[0])
+    assert data.meta["sets"][0]["ambient_pressure_bar"] == 0.73
+    # the engine ran at 0.73 bar (its manifold below it) ...
+    assert data.X[:, 1].max() < 0.73
+    # ... and the residual rows are the front end's at the set's ambient: a healthy engine's
+    # residuals stay near zero, where the sea-level front end's would not
+    rows, states, _ = residual_rows(data, NominalEngine(), 8.0)
+    assert set(states.tolist()) == {0} and len(rows) > 0
+    assert np.abs(np.median(rows, axis=0)).max() < 0.01
+    sea_level = {**data.meta, "sets": [{"set_id": high.set_id}]}
+    plain, _, _ = residual_rows(replace(data, meta=sea_level), NominalEngine(), 8.0)
+    assert np.abs(np.median(plain, axis=0)).max() > 0.05
