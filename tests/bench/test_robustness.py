@@ -130,3 +130,10 @@ def test_key_on_phase_is_an_engine_off_reading_of_the_ambient() -> None:
         traces.times_s["manifold_pressure_bar"] < ambient_cells.KEY_ON_S
     ]
     assert abs(float(np.mean(p)) - ambient_cells.standard_pressure_bar(2000.0)) < 0.005
+    # the Ambient frame in the key-on phase carries the ambient sensors' own noise (0.05 kPa
+    # per frame), not the air-path sensors' 2 %
+    baro = traces.values["barometric_pressure_bar"][0][
+        traces.times_s["barometric_pressure_bar"] < ambient_cells.KEY_ON_S
+    ]
+    assert 0.0 < float(np.std(baro)) < 0.002
+    assert abs(float(np.mean(baro)) - ambient_cells.standard_pressure_bar(2000.0)) < 0.001
