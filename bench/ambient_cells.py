@@ -6,7 +6,8 @@ another ambient (``simulator.modes.Ambient``: pressure and temperature profiles)
 service's configuration only (residual front end, trims and on-line adaptation:
 ``residual-adaptive``; the other three configurations are left out of these cells for run
 time). Every cell has the ambient sensors a vehicle would send (engine.dbc's Ambient frame
-0x122, 100 ms, 2 % noise per frame, quantised as cantools encodes it) and runs either
+0x122, 100 ms, the ambient sensors' own noise per frame, ``simulator.simulation.
+ambient_noise_std``: 0.05 kPa and 0.1 K; quantised as cantools encodes it) and runs either
 
 - **with the baro sensor**: barometric pressure and ambient temperature mapped, or
 - **without** (learnt baro): only the ambient temperature mapped; the service learns baro
@@ -17,9 +18,9 @@ The simulator has no engine-off state (``simulate_frames`` starts each engine at
 state), so every cell begins, as the service's integration tests do
 (tests/service/ambient_drive.py), with a **key-on phase** of :data:`KEY_ON_S` written here:
 the frames an ECU sends between key-on and cranking (speed 0, throttle closed, the manifold
-at the ambient pressure and temperature with the simulator's 2 % noise per frame, the
-Ambient frame as while driving). The simulated run follows it; times reported are the
-simulation's (the key-on phase is at -4..0 s).
+at the ambient pressure and temperature with the simulator's 2 % noise per frame on MAP
+and manifold temperature, the Ambient frame with its own noise as while driving). The
+simulated run follows it; times reported are the simulation's (the key-on phase is at -4..0 s).
 
 Each engine's samples go through the service's own ambient path, in two passes:
 
@@ -41,15 +42,19 @@ Each engine's samples go through the service's own ambient path, in two passes:
 
 from __future__ import annotations
 
+import argparse
 import copy
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
 from bench import robustness as rb
 from dbc.states import FaultFamily
+from infra.atomic_file import write_text_atomically
 from service.assembly import offline_recorder
 from service.bus.sampling import Sample
 from service.diagnostics.dtc_table import FAMILY_DTC
@@ -62,7 +67,7 @@ from simulator.batch import EngineRun
 from simulator.engines import production_batch
 from simulator.frame_traces import FrameTraces, simulate_frames
 from simulator.modes import Ambient, parse_ambient_pressure, parse_ambient_temperature
-from simulator.simulation import Measurement, reference_measurement
+from simulator.simulation import Measurement, ambient_noise_std, reference_measurement
 from simulator.sweep import Sweep
 
 CONFIG = "residual-adaptive"
@@ -78,6 +83,16 @@ the monitors wait for a baro learnt in this drive cycle, and no longer than
 ``learnt_baro_max_age_s``, 150 s, after its last update); no baro sensor and the default
 ``auto`` (the learnt value however old)."""
 DRIVE_S = 1200.0  # each fault-free drive: 20 min (a 1,500 m climb takes 20 min)
+DRIVES = 32
+"""Fault-free drives (each with and without the baro sensor): 32 x 19 min counted after the
+learning phase, 10.1 h, the issue's "at least 10 h"."""
+SECTION = "## Altitude and weather (issue 19)"
+
+
+def drive_plan(quick: bool) -> tuple[int, float]:
+    """The fault-free drives' count and length (s): :data:`DRIVES` of :data:`DRIVE_S`, or
+    two of 3 min for ``--quick``."""
+    return (2, 180.0) if quick else (DRIVES, DRIVE_S)
 
 
 def standard_pressure_bar(altitude_m: float) -> float:
@@ -222,8 +237,8 @@ def with_key_on(traces: FrameTraces, key_on_s: float = KEY_ON_S) -> FrameTraces:
     ``key_on_s``; the fault truth arrays stay on the simulation's clock): speed 0, throttle
     0, the manifold at the run's starting ambient pressure and temperature with the
     simulator's 2 % noise per frame (of its reference measurement, as for its own frames),
-    the Ambient frame as the simulator sends it. Each engine's key-on noise is its own
-    generator's, seeded by its run's seed."""
+    the Ambient frame as the simulator sends it (its sensors' own noise). Each engine's
+    key-on noise is its own generator's, seeded by its run's seed."""
     times_s: dict[str, np.ndarray] = {}
     values: dict[str, np.ndarray] = {}
     n = len(traces.runs)
@@ -252,9 +267,9 @@ def with_key_on(traces: FrameTraces, key_on_s: float = KEY_ON_S) -> FrameTraces:
             elif column == "manifold_temperature_k":
                 mean, std = t_a, abs(reference[k].manifold_temperature_k) * noise
             elif column == "barometric_pressure_bar":
-                mean, std = p_a, abs(run.params.ambient_pressure_bar) * noise
+                mean, std = p_a, float(ambient_noise_std(noise)[0])
             else:
-                mean, std = t_a, abs(run.params.ambient_temperature_k) * noise
+                mean, std = t_a, float(ambient_noise_std(noise)[1])
             on[k] = mean + std * rngs[k].standard_normal(ticks.size)
         times_s[column] = np.concatenate([ticks, traces.times_s[column] + key_on_s])
         values[column] = np.concatenate([on, traces.values[column]], axis=1)
@@ -632,13 +647,14 @@ def report_lines(
         "off-grid checks": at(lambda x: x.off_grid),
     }
     lines = [
-        "## Altitude and weather (issue 19)",
+        SECTION,
         "",
         "What it runs: the docstring of `bench/ambient_cells.py`. The service's configuration "
         f"only ({CONFIG}); each cell starts with a {KEY_ON_S:g} s key-on phase (engine "
         "stopped, written by the bench: the simulator has no engine-off state), then the "
         f"sea-level cells' {rb.ONSET_S:g} s healthy and {rb.FAULT_S:g} s of fault; the "
-        "Ambient frame (baro, ambient temperature, 100 ms, 2 % noise per frame) as the "
+        "Ambient frame (baro, ambient temperature, 100 ms, the ambient sensors' own noise: "
+        "0.05 kPa and 0.1 K per frame, docs/engine-model.md) as the "
         "vehicle's sensors; *baro sensor*: both signals mapped (`baro_source = auto`, the "
         "default); *learnt baro*: only the ambient temperature mapped, baro learnt from MAP "
         "with `baro_source = learnt` (docs/diagnosis.md's setting for such a vehicle: not "
@@ -762,3 +778,57 @@ def report_lines(
             f"{d.cell.pending} | {d.cell.confirmed} | {d.not_ready_s:.0f} |"
         )
     return lines
+
+
+# --- python -m bench.robustness --only ambient ---------------------------------------------------
+
+
+def replace_section(text: str, lines: Sequence[str], path: Path) -> str:
+    """``text`` (a report file) with its altitude and weather section (from :data:`SECTION`
+    to the next section of the same level, or the end) replaced by ``lines``; ValueError
+    naming ``path`` if it has none. The sections after it (issue 21's) are kept."""
+    at = text.find(f"\n{SECTION}\n")
+    if at < 0:
+        raise ValueError(f"{path}: no '{SECTION}' section to replace (run without --only)")
+    after = text.find("\n## ", at + len(SECTION) + 2)
+    tail = "" if after < 0 else "\n" + text[after + 1 :]
+    return text[: at + 1] + "\n".join(lines) + "\n" + tail
+
+
+def main_only(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """``python -m bench.robustness --only ambient``: the altitude and weather cells alone
+    (the shipped or ``--residual-model`` model), printed, and with ``--out`` or without
+    ``--quick`` written over that section of the report file."""
+    from functools import partial
+
+    from tqdm import tqdm
+
+    from service.classifier.model_io import default_model_path
+    from simulator.sweep import sweep_from_options
+
+    out = args.out or rb.OUT
+    if not args.quick or args.out:
+        try:
+            before = out.read_text()
+            replace_section(before, [], out)
+        except (OSError, ValueError) as error:
+            parser.error(f"--only ambient: {error}")
+    residual = args.residual_model or default_model_path("residual")
+    raw = default_model_path("raw")
+    setup = partial(rb.init_models_from_bytes, raw.read_bytes(), residual.read_bytes())
+    grid = ambient_grid(args.quick)
+    count, drive_s = drive_plan(args.quick)
+    total = sum(len(c) for _, c in grid) * len(rb.fault_cases()) + 2 * count + (count + 1) // 2
+    start = time.perf_counter()
+    with (
+        sweep_from_options(parser, args, setup) as sweep,
+        tqdm(total=total, desc="ambient", unit="engine") as bar,
+    ):
+        cells = ambient_fault_cells(grid, sweep=sweep, progress=bar.update)
+        drives = ambient_drive_cells(count, drive_s, sweep=sweep, progress=bar.update)
+    lines = report_lines(cells, drives, time.perf_counter() - start)
+    print("\n".join(lines))
+    if not args.quick or args.out:
+        write_text_atomically(out, replace_section(before, lines, out))
+        print(f"wrote {out}")
+    return 0

@@ -29,10 +29,12 @@ engines, and a leak growing from 0 to 20 % over 10 minutes.
 Then the altitude and weather cells of issue 19 (``bench/ambient_cells.py``: the same cells
 and 20-minute fault-free drives at 0-2,500 m and -20..+45 degC, with climbs and descents, a
 key-on phase before each run, with and without a baro sensor) for the service's
-configuration only, in a section of their own. Then the cells of issue 21
-(``bench/fault_pair_cells.py``: every pair of the four families, each fault outside Table 1,
-three at once), in a section of their own; ``--only-fault-pairs`` runs only those (as
-``python -m bench.fault_pair_cells``) and rewrites just their section.
+configuration only, in a section of their own; ``--only ambient`` runs only those and
+replaces that section of the report file (everything before its heading is kept as it is).
+Then the cells of issue 21 (``bench/fault_pair_cells.py``: every pair of the four families,
+each fault outside Table 1, three at once), in a section of their own;
+``--only-fault-pairs`` runs only those (as ``python -m bench.fault_pair_cells``) and
+rewrites just their section.
 
 Per cell: confirmed with the right DTC or not, time from onset to confirmation, the share of
 samples after it that name the right family and the right Table 1 size class (for a size
@@ -952,11 +954,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="run only the two-fault / untrained cells of issue 21 (bench/fault_pair_cells.py)"
         " and rewrite their section of the report",
     )
+    parser.add_argument(
+        "--only",
+        choices=("all", "ambient"),
+        default="all",
+        help="ambient: only the altitude and weather cells, replacing their section of the "
+        "report file (all)",
+    )
     args = parser.parse_args(argv)
     if args.only_fault_pairs:
         from bench import fault_pair_cells
 
         return fault_pair_cells.main(_forwarded(argv))
+    if args.only == "ambient":
+        from bench import ambient_cells
+
+        return ambient_cells.main_only(parser, args)
     start = time.perf_counter()
     import tempfile
 
@@ -979,7 +992,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     pair_grid = fault_pair_cells.conditions(args.quick)
     ambient_grid = ambient_cells.ambient_grid(args.quick)
-    ambient_drives, ambient_drive_s = (2, 180.0) if args.quick else (30, ambient_cells.DRIVE_S)
+    ambient_drives, ambient_drive_s = ambient_cells.drive_plan(args.quick)
     total = len(grid) * len(fault_cases()) + len(drives) + len(slow)
     total += sum(len(c) for _, c in ambient_grid) * len(fault_cases())
     total += 2 * ambient_drives + (ambient_drives + 1) // 2  # sensor, learnt; auto every other
