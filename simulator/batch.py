@@ -23,6 +23,10 @@ Faults outside Table 1 (:class:`~dbc.states.UntrainedFault`, issue 21) are array
 others: the EGR valve stuck open scales the EGR ratio e, the air filter's drop the throttle's
 upstream pressure (its c_t and pressure ratio), the TPS and speed sensor faults the readings of
 :meth:`BatchSimulation.measure`; an engine none of them touch runs the arithmetic it ran before.
+
+A calibrated engine's tables (:mod:`dbc.engine_tables`: the throttle's effective area in place
+of beta1, a volumetric efficiency factor on the port flow) are evaluated for the rows of the
+engines that carry them; a batch without tables runs the arithmetic it ran before.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from dbc import throttle
+from dbc import engine_tables, throttle
 from dbc.states import THROTTLE_TRAVEL_DEG, AnyFault, FaultFamily, UntrainedFamily
 from simulator import model
 from simulator.batch_noise import BatchNoise
@@ -622,6 +626,17 @@ class _Stage:
         self.cubic = np.empty(n)
         self.fuel_power = np.empty(n)
         self.fuel_coef = np.empty(n)
+        # calibrated engines' tables (dbc.engine_tables): the rows that carry each distinct one
+        params = [r.params for r in sim.runs]
+        self._throttle_tables = _table_rows(params, ("throttle_table_deg", "throttle_table_area"))
+        self._ve_tables = _table_rows(
+            params,
+            (
+                "volumetric_efficiency_speed_krpm",
+                "volumetric_efficiency_pressure_bar",
+                "volumetric_efficiency",
+            ),
+        )
 
     def set_ambient(self, pa: np.ndarray, ta: np.ndarray) -> None:
         """The ambient of this step (p_a [bar], T_a [K]) into what it sets: the throttle's
@@ -665,6 +680,8 @@ class _Stage:
         c = np.cos(np.radians(throttle_deg))
         beta1 = c * (throttle.ANGLE_COS2 * c - throttle.ANGLE_COS)
         beta1 += 1.0
+        for engines, engine in self._throttle_tables:
+            beta1[engines] = engine_tables.throttle_area(engine, throttle_deg[engines])
         np.multiply(beta1, self._throttle_k, out=self.throttle_coef)
 
     def set_load(self, load_factor: np.ndarray) -> None:
@@ -681,7 +698,12 @@ class _Stage:
         charge = np.multiply(self._charge_slope, y[0], out=out)
         charge -= self._charge_offset
         np.maximum(charge, 0.0, out=charge)
-        charge *= np.maximum(y[2], 0.0, out=self._w[4])
+        speed = np.maximum(y[2], 0.0, out=self._w[4])
+        for engines, engine in self._ve_tables:
+            charge[engines] *= engine_tables.volumetric_correction(
+                engine, speed[engines], y[0, engines]
+            )
+        charge *= speed
         return charge
 
     def port(self, y: np.ndarray, charge: np.ndarray) -> np.ndarray:
@@ -747,6 +769,19 @@ class _Stage:
         loss *= n
         eta -= loss
         np.divide(eta, slow, out=out[2])
+
+
+def _table_rows(
+    params: Sequence[EngineParameters], fields: tuple[str, ...]
+) -> list[tuple[np.ndarray, EngineParameters]]:
+    """(rows, one engine of them) for each distinct table (the ``fields``) the engines carry;
+    empty when none does, and the stage's arithmetic is then what it was without tables."""
+    members: dict[tuple[object, ...], list[int]] = {}
+    for k, p in enumerate(params):
+        key = tuple(getattr(p, name) for name in fields)
+        if key[-1] is not None:
+            members.setdefault(key, []).append(k)
+    return [(np.array(ks), params[ks[0]]) for ks in members.values()]
 
 
 def _input_kinds(mode: OperatingMode) -> tuple[bool, str, str]:

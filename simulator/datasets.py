@@ -678,7 +678,7 @@ def _assemble(
         "frame_cycles_ms": dict(zip(Measurement.COLUMNS, cycles, strict=True)) if cycles else None,
         "reference": reference,
         "reference_is": "healthy steady state of the nominal engine at 30 deg (Sec. 5.1)",
-        "parameters": nominal.model_dump(),
+        "parameters": nominal.model_dump(exclude_none=True),
         "aged_displacement_l": nominal.aged().displacement_l,
         "states": [s.slug for s in picked_states],
         "sets": [

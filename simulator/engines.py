@@ -101,8 +101,8 @@ def load_engine_file(path: str | Path) -> EngineParameters:
 
 
 def write_engine_file(params: EngineParameters, path: str | Path) -> None:
-    """Every field of ``params`` as JSON, written atomically."""
-    write_text_atomically(path, json.dumps(params.model_dump(), indent=2) + "\n")
+    """Every field of ``params`` as JSON (its tables only where it has them), atomically."""
+    write_text_atomically(path, json.dumps(params.model_dump(exclude_none=True), indent=2) + "\n")
 
 
 def production_batch(

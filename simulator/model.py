@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 from scipy.optimize import brentq
 
+from dbc import engine_tables
 from dbc.throttle import angle_coefficient as throttle_angle_coefficient
 from dbc.throttle import pressure_ratio_coefficient
 from simulator.params import EngineParameters
@@ -43,6 +44,7 @@ __all__ = [
     "throttle_angle_coefficient",
     "pressure_ratio_coefficient",
     "throttle_flow_kg_s",
+    "throttle_area",
     "port_flow_kg_s",
     "healthy_egr_ratio",
     "egr_flow_kg_s",
@@ -146,10 +148,18 @@ def throttle_flow_kg_s(
         params.throttle_flow_coefficient
         * pa
         / math.sqrt(ta)
-        * throttle_angle_coefficient(throttle_deg)
+        * throttle_area(params, throttle_deg)
         * pressure_ratio_coefficient(ratio, params.critical_pressure_ratio)
         + params.throttle_leakage_kg_s
     )
+
+
+def throttle_area(params: EngineParameters, throttle_deg: float) -> float:
+    """beta1(alpha) of the throttle flow (Hendricks), or the calibrated engine's effective-area
+    table at the throttle signal (:mod:`dbc.engine_tables`, docs/commissioning.md)."""
+    if params.throttle_table_deg is None:
+        return throttle_angle_coefficient(throttle_deg)
+    return float(engine_tables.throttle_area(params, throttle_deg))  # type: ignore[arg-type]
 
 
 def port_flow_kg_s(
@@ -158,10 +168,17 @@ def port_flow_kg_s(
     manifold_temperature_k: float,
     engine_speed_krpm: float,
 ) -> float:
-    """Speed-density port flow: V_d n 1000 / (120 R T_i) * (s_i p_i - y_i), never negative."""
+    """Speed-density port flow: V_d n 1000 / (120 R T_i) * (s_i p_i - y_i), never negative,
+    times the calibrated engine's volumetric efficiency correction where it has one."""
     charge_bar = max(
         params.port_flow_slope * manifold_pressure_bar - params.port_flow_offset_bar, 0.0
     )
+    if params.volumetric_efficiency is not None:
+        charge_bar *= float(
+            engine_tables.volumetric_correction(  # type: ignore[arg-type]
+                params, max(engine_speed_krpm, 0.0), manifold_pressure_bar
+            )
+        )
     return (
         params.displacement_m3
         * max(engine_speed_krpm, 0.0)

@@ -12,6 +12,8 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from dbc import engine_tables
+
 __all__ = ["EngineParameters", "DEFAULT_PARAMETERS", "AGED_DEFAULT", "aged"]
 
 AGED_DEFAULT = 0.01
@@ -78,12 +80,38 @@ class EngineParameters(BaseModel):
         default=0.236, ge=0, description="k_b in P_b = k_b n^3 [kW / krpm^3]"
     )
 
+    # --- optional calibration tables (``fdi-service calibrate``, docs/commissioning.md) ---
+    # Absent (None), the laws above hold and every number is bit for bit the paper's model's.
+    throttle_table_deg: tuple[float, ...] | None = Field(
+        default=None, description="breakpoints of the throttle signal [deg], increasing"
+    )
+    throttle_table_area: tuple[float, ...] | None = Field(
+        default=None,
+        description="the throttle's effective area at each breakpoint, in place of beta1(alpha)",
+    )
+    volumetric_efficiency_speed_krpm: tuple[float, ...] | None = Field(
+        default=None, description="the correction table's speed breakpoints [krpm]"
+    )
+    volumetric_efficiency_pressure_bar: tuple[float, ...] | None = Field(
+        default=None, description="the correction table's manifold pressure breakpoints [bar]"
+    )
+    volumetric_efficiency: tuple[tuple[float, ...], ...] | None = Field(
+        default=None,
+        description="factor on s_i p - y_i, one row per speed, one column per pressure",
+    )
+
     @model_validator(mode="after")
     def _finite(self) -> EngineParameters:
         for name, value in self:
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f"engine parameter {name} must be finite, got {value!r}")
+        engine_tables.check_tables(self)
         return self
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether the engine carries a throttle or volumetric efficiency table."""
+        return self.throttle_table_deg is not None or self.volumetric_efficiency is not None
 
     @property
     def inertia_kw_s_krpm2(self) -> float:

@@ -42,7 +42,8 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
 from dbc import throttle
-from service.features.nominal_engine import NominalEngine, bilinear
+from dbc.engine_tables import bilinear
+from service.features.nominal_engine import NominalEngine
 
 __all__ = [
     "THROTTLE_BREAKPOINTS",

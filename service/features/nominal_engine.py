@@ -39,9 +39,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from dbc import throttle
+from dbc import engine_tables, throttle
+from dbc.engine_tables import TABLE_FIELDS
 
-__all__ = ["CALIBRATION_FIELDS", "NominalEngine", "PressureMap", "bilinear"]
+__all__ = ["CALIBRATION_FIELDS", "NominalEngine", "PressureMap"]
 
 Array = NDArray[np.float64]
 Ambient = float | Array
@@ -49,15 +50,10 @@ Ambient = float | Array
 
 _ETA_LAMBDA_STOICHIOMETRIC = -1.299 + 3.599 - 1.332  # lambda = 1, as the paper's engine
 
-CALIBRATION_FIELDS = (
-    "throttle_table_deg",
-    "throttle_table_area",
-    "volumetric_efficiency_speed_krpm",
-    "volumetric_efficiency_pressure_bar",
-    "volumetric_efficiency",
-)
-"""The optional tables of a calibrated engine (``fdi-service calibrate``): the service's own,
-not the simulator's ``EngineParameters`` (every other field is one of those)."""
+CALIBRATION_FIELDS = TABLE_FIELDS
+"""The optional tables of a calibrated engine (``fdi-service calibrate``): the same fields
+as the simulator's ``EngineParameters`` has (:mod:`dbc.engine_tables`), so that a calibrated
+``nominal_engine`` table is an ``engine-sim run --engine`` file."""
 
 AMBIENT_NEWTON_STEPS = 2
 """Newton steps after the map's similarity guess where the ambient is not the engine's own."""
@@ -101,53 +97,19 @@ class NominalEngine(BaseModel):
 
     @model_validator(mode="after")
     def _check_tables(self) -> NominalEngine:
-        _check_table(
-            "throttle_table", self.throttle_table_deg, self.throttle_table_area, positive=True
-        )
-        speeds, pressures = (
-            self.volumetric_efficiency_speed_krpm,
-            self.volumetric_efficiency_pressure_bar,
-        )
-        table = self.volumetric_efficiency
-        given = [x is not None for x in (speeds, pressures, table)]
-        if any(given) and not all(given):
-            raise ValueError(
-                "volumetric_efficiency needs its _speed_krpm and _pressure_bar breakpoints"
-            )
-        if speeds is not None and pressures is not None and table is not None:
-            _check_table("volumetric_efficiency_speed_krpm", speeds, [0.0] * len(table))
-            _check_table("volumetric_efficiency_pressure_bar", pressures, table[0])
-            if any(len(row) != len(pressures) for row in table):
-                raise ValueError("volumetric_efficiency: each row needs one value per pressure")
-            if not all(v > 0 for row in table for v in row):
-                raise ValueError("volumetric_efficiency: the factors must be > 0")
+        engine_tables.check_tables(self)
         return self
 
     def throttle_area(self, throttle_deg: ArrayLike) -> Array:
         """The throttle's effective area: the table's, else Hendricks' beta1(alpha)."""
-        if self.throttle_table_deg is None or self.throttle_table_area is None:
-            return throttle.angle_coefficients(throttle_deg)
-        return np.interp(
-            np.asarray(throttle_deg, dtype=np.float64),
-            self.throttle_table_deg,
-            self.throttle_table_area,
-        )
+        area = engine_tables.throttle_area(self, throttle_deg)
+        return throttle.angle_coefficients(throttle_deg) if area is None else area
 
     def volumetric_correction(
         self, engine_speed_krpm: ArrayLike, manifold_pressure_bar: ArrayLike
     ) -> Array | None:
         """The volumetric efficiency table's factor (bilinear, edges held); None without one."""
-        speeds = self.volumetric_efficiency_speed_krpm
-        pressures = self.volumetric_efficiency_pressure_bar
-        if speeds is None or pressures is None or self.volumetric_efficiency is None:
-            return None
-        return bilinear(
-            np.asarray(speeds),
-            np.asarray(pressures),
-            np.asarray(self.volumetric_efficiency, dtype=np.float64),
-            engine_speed_krpm,
-            manifold_pressure_bar,
-        )
+        return engine_tables.volumetric_correction(self, engine_speed_krpm, manifold_pressure_bar)
 
     # --- the manifold ---
 
@@ -389,39 +351,6 @@ class NominalEngine(BaseModel):
         )
         power = self.net_power_kw(p, n, ambient_pressure_bar=p_a, ambient_temperature_k=t_a)
         return power / (self.inertia_kw_s_krpm2 * np.maximum(n, 0.05))
-
-
-def _check_table(name: str, breakpoints: object, values: object, *, positive: bool = False) -> None:
-    if breakpoints is None and values is None:
-        return
-    if breakpoints is None or values is None:
-        raise ValueError(f"{name}: needs both its breakpoints and its values")
-    points = list(breakpoints)  # type: ignore[call-overload]
-    numbers = list(values)  # type: ignore[call-overload]
-    if len(points) < 2 or len(points) != len(numbers):
-        raise ValueError(f"{name}: at least 2 breakpoints, one value each")
-    if any(b <= a for a, b in zip(points, points[1:], strict=False)):
-        raise ValueError(f"{name}: the breakpoints must increase")
-    if positive and not all(v > 0 for v in numbers):
-        raise ValueError(f"{name}: the values must be > 0")
-
-
-def bilinear(
-    rows: Array, columns: Array, table: Array, row_value: ArrayLike, column_value: ArrayLike
-) -> Array:
-    """``table`` (rows x columns) at the given points: bilinear, the edge values held."""
-    r = np.clip(np.asarray(row_value, dtype=np.float64), rows[0], rows[-1])
-    c = np.clip(np.asarray(column_value, dtype=np.float64), columns[0], columns[-1])
-    i = np.clip(np.searchsorted(rows, r, side="right") - 1, 0, len(rows) - 2)
-    j = np.clip(np.searchsorted(columns, c, side="right") - 1, 0, len(columns) - 2)
-    u = (r - rows[i]) / (rows[i + 1] - rows[i])
-    v = (c - columns[j]) / (columns[j + 1] - columns[j])
-    return (
-        table[i, j] * (1 - u) * (1 - v)
-        + table[i + 1, j] * u * (1 - v)
-        + table[i, j + 1] * (1 - u) * v
-        + table[i + 1, j + 1] * u * v
-    )
 
 
 @functools.lru_cache(maxsize=16)
