@@ -58,13 +58,14 @@ import numpy as np
 
 from dbc import load_engine_database
 from dbc.states import STATES, FaultFamily
-from service.assembly import offline_recorder
+from service.assembly import offline_recorder, residual_front_end
 from service.bus.sampling import Sample, SampleAssembler
 from service.classifier.model_io import load_model
 from service.classifier.online import OnlineClassifier
 from service.diagnostics.dtc_table import FAMILY_DTC
 from service.diagnostics.memory import DtcEventKind
 from service.features.residuals import ResidualFrontEnd
+from service.settings import ServiceSettings
 from simulator.batch import EngineRun
 from simulator.broadcast import SIGNAL_SOURCES
 from simulator.engines import production_batch
@@ -326,26 +327,38 @@ def check_sampler(
 
 
 def engine_traces(
-    configs: Sequence[str], x: np.ndarray, residuals: np.ndarray, ends: np.ndarray
+    configs: Sequence[str],
+    x: np.ndarray,
+    residuals: np.ndarray,
+    ends: np.ndarray,
+    settings: ServiceSettings | None = None,
 ) -> dict[str, Trace]:
     """One engine's samples through every configuration (in a worker: models loaded)."""
     models = _models()
-    return {c: _run_config(c, models, x, residuals, ends) for c in configs}
+    return {c: _run_config(c, models, x, residuals, ends, settings) for c in configs}
 
 
-def _engine_job(job: tuple[Sequence[str], np.ndarray, np.ndarray, np.ndarray]) -> dict[str, Trace]:
+def _engine_job(
+    job: tuple[Sequence[str], np.ndarray, np.ndarray, np.ndarray, ServiceSettings | None],
+) -> dict[str, Trace]:
     return engine_traces(*job)
 
 
 def _run_config(
-    config: str, models: Models, x: np.ndarray, residuals: np.ndarray, ends: np.ndarray
+    config: str,
+    models: Models,
+    x: np.ndarray,
+    residuals: np.ndarray,
+    ends: np.ndarray,
+    settings: ServiceSettings | None = None,
 ) -> Trace:
     adaptive = config.endswith("adaptive")
     raw = config.startswith("raw")
     classifier = copy.deepcopy(models.raw if raw else models.residual)
-    # The service's own diagnosis, DTC memory and record step (default settings), fed the
-    # samples and residuals computed for the whole batch: no frames.
-    recorder = offline_recorder(classifier, trims=adaptive)
+    # The service's own diagnosis, DTC memory and record step (default settings, or the
+    # given ones: a commissioned engine's), fed the samples and residuals computed for the
+    # whole batch: no frames.
+    recorder = offline_recorder(classifier, trims=adaptive, settings=settings)
     classifier.adapt = adaptive
     classifier.reset()
     n = len(ends)
@@ -372,10 +385,12 @@ def run_engines(
     configs: Sequence[str] = CONFIGS,
     sweep: Sweep | None = None,
     progress: Callable[[int], object] | None = None,
+    settings: ServiceSettings | None = None,
 ) -> list[dict[str, Trace]]:
     """Every configuration's trace for each run: the frames simulated in batches, sampled,
     the residuals computed for the whole batch (the front end's own code, one row per
-    engine), then each engine through the pipeline (on ``sweep``'s workers if given)."""
+    engine; the one ``settings`` give if given), then each engine through the pipeline (on
+    ``sweep``'s workers if given)."""
     quantise = _quantiser()
     out: list[dict[str, Trace]] = []
     for first in range(0, len(runs), BATCH):
@@ -383,9 +398,9 @@ def run_engines(
         x, ends = period_samples(traces, quantise)
         check_sampler(traces, quantise, x, 0)
         check_sampler(traces, quantise, x, len(x) - 1)
-        front_end = ResidualFrontEnd()
+        front_end = ResidualFrontEnd() if settings is None else residual_front_end(settings)
         residuals = np.stack([front_end(x[:, i, :]) for i in range(len(ends))], axis=1)
-        jobs = [(tuple(configs), x[k], residuals[k], ends) for k in range(len(x))]
+        jobs = [(tuple(configs), x[k], residuals[k], ends, settings) for k in range(len(x))]
         if sweep is None:
             out += [_engine_job(job) for job in jobs]
         else:
@@ -530,16 +545,16 @@ def _run(condition: Condition, faults: tuple[Fault, ...], seed: int) -> EngineRu
 
 
 def grid_runs(
-    grid: Sequence[Condition], cases: Sequence[FaultCase]
+    grid: Sequence[Condition], cases: Sequence[FaultCase], onset_s: float = ONSET_S
 ) -> list[tuple[Condition, FaultCase, EngineRun]]:
-    """Every (condition, case) cell: the fault at ``ONSET_S``, seeded by its place."""
+    """Every (condition, case) cell: the fault at ``onset_s``, seeded by its place."""
     return [
         (
             condition,
             case,
             _run(
                 condition,
-                () if case.family is FaultFamily.NONE else (case.fault(ONSET_S),),
+                () if case.family is FaultFamily.NONE else (case.fault(onset_s),),
                 _seed(1, i, j),
             ),
         )
@@ -554,13 +569,18 @@ def grid_cells(
     configs: Sequence[str] = CONFIGS,
     sweep: Sweep | None = None,
     progress: Callable[[int], object] | None = None,
+    *,
+    settings: ServiceSettings | None = None,
+    onset_s: float = ONSET_S,
 ) -> list[Cell]:
-    """Every fault case (default: all) on every condition, in every configuration."""
-    cells = grid_runs(grid, fault_cases() if cases is None else cases)
-    end_s = ONSET_S + FAULT_S
-    traces = run_engines([r for _, _, r in cells], end_s, configs, sweep, progress)
+    """Every fault case (default: all) on every condition, in every configuration; the
+    diagnosis of ``settings`` if given, the fault at ``onset_s`` (0: present at first
+    start), scored over the ``FAULT_S`` after it (fault-free cases: after the onset)."""
+    cells = grid_runs(grid, fault_cases() if cases is None else cases, onset_s)
+    end_s = onset_s + FAULT_S
+    traces = run_engines([r for _, _, r in cells], end_s, configs, sweep, progress, settings)
     return [
-        score(condition, case, config, per_config[config], ONSET_S, end_s)
+        score(condition, case, config, per_config[config], onset_s, end_s)
         for (condition, case, _), per_config in zip(cells, traces, strict=True)
         for config in configs
     ]

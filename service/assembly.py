@@ -56,6 +56,7 @@ __all__ = [
     "assemble",
     "configure",
     "engine_diagnosis",
+    "residual_front_end",
     "load_classifier",
     "load_sensor_database",
     "offline_recorder",
@@ -136,6 +137,7 @@ def baseline_config(settings: ServiceSettings) -> BaselineConfig:
         warmup_samples=max(1, round(settings.trim_learning_s / period)),
         time_constant_samples=max(1.0, settings.trim_time_constant_s / period),
         bound=settings.trim_bound,
+        learning_phase=settings.trim_start == "learning",
     )
 
 
@@ -337,6 +339,12 @@ def load_classifier(
     return classifier, origin
 
 
+def residual_front_end(settings: ServiceSettings) -> ResidualFrontEnd:
+    """The residual front end the settings give (their nominal engine and sample period):
+    the one the service diagnoses with and ``fdi-service calibrate`` trains through."""
+    return ResidualFrontEnd(nominal_engine(settings), period_s=settings.sample_period_s)
+
+
 def engine_diagnosis(
     classifier: OnlineClassifier,
     settings: ServiceSettings | None = None,
@@ -353,7 +361,7 @@ def engine_diagnosis(
     if settings is None:
         front_end, config = ResidualFrontEnd(), BaselineConfig()
     else:
-        front_end = ResidualFrontEnd(nominal_engine(settings), period_s=settings.sample_period_s)
+        front_end = residual_front_end(settings)
         config = baseline_config(settings)
     if not trims:
         return EngineDiagnosis(classifier, front_end)
@@ -419,12 +427,18 @@ def ambient_monitor(
 
 
 def offline_recorder(
-    classifier: OnlineClassifier, *, trims: bool = True, ambient: AmbientMonitor | None = None
+    classifier: OnlineClassifier,
+    *,
+    trims: bool = True,
+    ambient: AmbientMonitor | None = None,
+    settings: ServiceSettings | None = None,
 ) -> PeriodRecorder:
-    """The diagnosis, a fresh DTC memory and the record step with the default settings, for
-    a caller that computes its samples (and residuals) itself: no frames, no state files.
+    """The diagnosis, a fresh DTC memory and the record step with the default settings (or
+    the diagnosis of ``settings``: their nominal engine and trims), for a caller that
+    computes its samples (and residuals) itself: no frames, no state files.
     ``ambient``: the vehicle's ambient monitor (None: the nominal engine's ambient)."""
-    return PeriodRecorder(engine_diagnosis(classifier, trims=trims), DtcMemory(), ambient=ambient)
+    diagnosis = engine_diagnosis(classifier, settings, trims=trims)
+    return PeriodRecorder(diagnosis, DtcMemory(), ambient=ambient)
 
 
 # --- the whole --------------------------------------------------------------------------------

@@ -66,8 +66,15 @@ replay or a calibration of a log keeps no state, answers no OBD and has no wall 
 
 ENV_PREFIX = "FDI_"
 
+FILE_SETTINGS = ("model", "sensor_dbc")
+"""The settings naming a file: given relative in a settings file, relative to that file's
+folder (on the command line or in the environment, to the working directory)."""
+
 SampleModeName = Literal["mean", "latest"]
 """The values of ``service.bus.sampling.SampleMode``."""
+
+TrimStartName = Literal["learning", "commissioned"]
+"""How the baseline trims start (``service.features.baseline.BaselineConfig.learning_phase``)."""
 
 BaroSourceName = Literal["auto", "sensor", "learnt"]
 """The values of ``service.features.ambient_monitor.BaroSourceSetting``."""
@@ -100,7 +107,13 @@ def _read_config_file(path: Path) -> dict[str, Any]:
         raise SettingsError(f"settings file {path}: expected a table of settings")
     # A TOML file may put the settings at the top or under [fdi-service].
     section = data.get("fdi-service", data)
-    return dict(section) if isinstance(section, dict) else {}
+    settings = dict(section) if isinstance(section, dict) else {}
+    # The files a settings file names are where it says, relative to its own folder.
+    for name in FILE_SETTINGS:
+        value = settings.get(name)
+        if isinstance(value, str) and value and not Path(value).expanduser().is_absolute():
+            settings[name] = str(path.parent / value)
+    return settings
 
 
 class _ConfigFileSource(PydanticBaseSettingsSource):
@@ -218,6 +231,14 @@ class ServiceSettings(BaseSettings):
     )
     trim_learning_s: float = Field(
         10.0, gt=0, description="baseline trims: seconds of the unconditional learning phase"
+    )
+    trim_start: TrimStartName = Field(
+        "learning",
+        description="baseline trims: 'learning' (default: the first trim_learning_s learnt "
+        "unconditionally, for an engine the nominal one only stands in for) or "
+        "'commissioned' (the nominal engine is calibrated to this one, fdi-service calibrate "
+        "writes it: the trims start at 0 and track only confident no-fault samples, so a "
+        "fault present at first start is diagnosed as any other)",
     )
     trim_time_constant_s: float = Field(
         3600.0, gt=0, description="baseline trims: time constant after the learning phase"

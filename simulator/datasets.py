@@ -563,7 +563,7 @@ def build_dataset(
 
 
 def build_datasets(
-    names: Sequence[str],
+    names: Sequence[str | DatasetSpec],
     seed: int = 0,
     noise: float = DEFAULT_NOISE,
     progress: Callable[[int], object] | None = None,
@@ -578,8 +578,9 @@ def build_datasets(
     than one of them. Each data set is the one :func:`build_dataset` builds with the same
     arguments; ``selection`` maps a name to its (set_ids, states) restriction. With a
     ``sweep``, each grid's runs are split into up to ``sweep.workers`` tasks of at least
-    ``MIN_RUNS_PER_TASK`` runs."""
-    specs = [get_spec(n) for n in names]
+    ``MIN_RUNS_PER_TASK`` runs. A name may be a :class:`DatasetSpec` of its own (the
+    training sets ``fdi-service calibrate`` builds for a calibrated engine)."""
+    specs = [n if isinstance(n, DatasetSpec) else get_spec(n) for n in names]
     if not (np.isfinite(noise) and 0.0 <= noise <= 0.5):
         raise ValueError(f"noise {noise!r} must be a fraction in [0, 0.5]")
     period_ms = 0

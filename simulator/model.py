@@ -539,6 +539,20 @@ def steady_throttle_for_speed(
 
     low, high = throttle_range_deg
     if speed_error(low) > 0.0 or speed_error(high) < 0.0:
+        held = _throttle_holding_speed(
+            params,
+            engine_speed_krpm,
+            leak_fraction=leak_fraction,
+            egr_closed_fraction=egr_closed_fraction,
+            load_factor=load_factor,
+            throttle_range_deg=throttle_range_deg,
+            ambient_pressure_bar=ambient_pressure_bar,
+            ambient_temperature_k=ambient_temperature_k,
+            egr_open_factor=egr_open_factor,
+            air_filter_drop=air_filter_drop,
+        )
+        if held is not None:
+            return held
         pa, ta = ambient_or_engine(params, ambient_pressure_bar, ambient_temperature_k)
         raise ValueError(
             f"engine speed {engine_speed_krpm} krpm is not reachable with the throttle "
@@ -554,4 +568,83 @@ def steady_throttle_for_speed(
         **ambient,
         egr_open_factor=egr_open_factor,
         air_filter_drop=air_filter_drop,
+    )
+
+
+def _throttle_holding_speed(
+    params: EngineParameters,
+    engine_speed_krpm: float,
+    *,
+    leak_fraction: float,
+    egr_closed_fraction: float,
+    load_factor: float,
+    throttle_range_deg: tuple[float, float],
+    ambient_pressure_bar: float | None,
+    ambient_temperature_k: float | None,
+    egr_open_factor: float,
+    air_filter_drop: float,
+) -> SteadyState | None:
+    """The equilibrium of eq. 1-3 at ``engine_speed_krpm`` found at that speed directly: the
+    throttle at which the power balance of eq. 3 closes with the manifold at its balance
+    (None if none in the range). It holds where :func:`steady_throttle_for_speed`'s search
+    over the open-loop steady states finds none: an equilibrium that is unstable without the
+    speed controller, as under a motoring load (a negative load factor: the road driving the
+    engine, a calibrated car engine idling on less air than the model's friction needs)."""
+    pa, ta = ambient_or_engine(params, ambient_pressure_bar, ambient_temperature_k)
+    conditions = {
+        "ambient_pressure_bar": pa,
+        "ambient_temperature_k": ta,
+        "egr_open_factor": egr_open_factor,
+        "air_filter_drop": air_filter_drop,
+    }
+    temp = mixing_temperature_k(
+        params, egr_closed_fraction, ambient_temperature_k=ta, egr_open_factor=egr_open_factor
+    )
+    n = engine_speed_krpm
+
+    def state_at(throttle: float) -> AirPathState:
+        p = _steady_pressure(
+            params,
+            throttle,
+            temp,
+            n,
+            leak_fraction,
+            egr_closed_fraction,
+            pa,
+            ta,
+            egr_open_factor,
+            air_filter_drop,
+        )
+        return AirPathState(p, temp, n)
+
+    def speed_rate(throttle: float) -> float:
+        return derivatives(
+            params,
+            state_at(throttle),
+            throttle,
+            leak_fraction=leak_fraction,
+            egr_closed_fraction=egr_closed_fraction,
+            load_factor=load_factor,
+            **conditions,
+        ).engine_speed_krpm_s
+
+    low, high = throttle_range_deg
+    try:
+        if speed_rate(low) > 0.0 or speed_rate(high) < 0.0:
+            return None
+    except ValueError:  # no manifold balance at an end of the range
+        return None
+    throttle = float(brentq(speed_rate, low, high, xtol=1e-10))
+    state = state_at(throttle)
+    return SteadyState(
+        state,
+        throttle,
+        flows(
+            params,
+            state,
+            throttle,
+            leak_fraction=leak_fraction,
+            egr_closed_fraction=egr_closed_fraction,
+            **conditions,
+        ),
     )

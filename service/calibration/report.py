@@ -120,9 +120,11 @@ class CalibrationReport:
     speed_bands: dict[str, dict[str, Any]]
     covered: dict[str, Any]
     residuals: dict[str, list[float]] = field(default_factory=dict, repr=False)
+    training: dict[str, Any] | None = None
+    """The classifier's training on the calibrated engine (``fdi-service calibrate``)."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "engine": self.engine,
             "fit": self.fit,
             "drives": self.drives,
@@ -130,6 +132,9 @@ class CalibrationReport:
             "speed_bands": self.speed_bands,
             "covered": self.covered,
         }
+        if self.training is not None:
+            out["training"] = self.training
+        return out
 
 
 def _spread(values: Array) -> dict[str, Any]:

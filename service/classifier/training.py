@@ -15,7 +15,7 @@ the run's first sample, are left out.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -31,7 +31,10 @@ from service.classifier.rbf import RBFClassifier
 from service.features.nominal_engine import NominalEngine
 from service.features.residuals import ResidualFrontEnd
 
-__all__ = ["TrainingData", "residual_rows", "train_classifier"]
+__all__ = ["FrontEndFactory", "TrainingData", "residual_rows", "train_classifier"]
+
+FrontEndFactory = Callable[[], ResidualFrontEnd]
+"""Makes a fresh residual front end (for the runs of one length)."""
 
 
 class TrainingData(Protocol):
@@ -75,9 +78,12 @@ def train_classifier(
     features: str = "raw",
     engine: NominalEngine | None = None,
     settle_s: float = 8.0,
+    front_end: FrontEndFactory | None = None,
 ) -> OnlineClassifier:
     """Fit the network on the sets of ``dataset`` not in ``test_sets`` (pure: no I/O), on
-    the raw measurements or on their residuals against ``engine`` (module docstring)."""
+    the raw measurements or on their residuals against ``engine`` (module docstring), each
+    run through a fresh ``front_end()`` if given (the one the service builds from its
+    settings, ``service.assembly.residual_front_end``)."""
     if features not in FEATURES:
         raise ValueError(f"features {features!r} is neither 'raw' nor 'residual'")
     present = set(np.unique(dataset.set_id).tolist())
@@ -93,7 +99,9 @@ def train_classifier(
         inputs, labels = train.X, train.state
     else:
         normaliser = ResidualScaler()
-        inputs, labels, _ = residual_rows(train, engine or NominalEngine(), settle_s)
+        inputs, labels, _ = residual_rows(
+            train, engine or NominalEngine(), settle_s, front_end=front_end
+        )
     network = RBFClassifier(n_hidden=n_hidden, p_nearest=p_nearest, random_state=seed)
     network.fit(normaliser.normalise(inputs), labels)
     classifier = OnlineClassifier(
@@ -125,10 +133,13 @@ def residual_rows(
     engine: NominalEngine,
     settle_s: float = 8.0,
     period_s: float | None = None,
+    *,
+    front_end: FrontEndFactory | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The residual rows of every run of ``dataset`` after its first ``settle_s`` seconds,
     their states and set ids. A run is a block of rows of one set and state in time order;
-    runs of equal length go through one front end together (one row per run)."""
+    runs of equal length go through one front end together (one row per run): a fresh
+    ``front_end()`` if given, else one on ``engine`` at the period."""
     period = float(period_s or dataset.meta.get("sample_s") or 0.5)
     X, state, set_id, t = dataset.X, dataset.state, dataset.set_id, dataset.t_s
     starts = np.flatnonzero(
@@ -139,8 +150,8 @@ def residual_rows(
     for length in sorted({b - a for a, b in bounds}):
         group = [a for a, b in bounds if b - a == length]
         index = np.array(group)[:, None] + np.arange(length)[None, :]  # runs x rows
-        front_end = ResidualFrontEnd(engine, period_s=period)
-        residuals = np.stack([front_end(X[index[:, k]]) for k in range(length)], axis=1)
+        runs = ResidualFrontEnd(engine, period_s=period) if front_end is None else front_end()
+        residuals = np.stack([runs(X[index[:, k]]) for k in range(length)], axis=1)
         keep = t[index] - t[index[:, :1]] >= settle_s
         out_r.append(residuals[keep])
         out_y.append(state[index][keep])

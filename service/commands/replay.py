@@ -20,7 +20,6 @@ from service.settings import LIVE_ONLY_SETTINGS, SettingsError
 __all__ = ["add_parser", "run"]
 
 
-
 def add_parser(sub: Any, summary: str) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = sub.add_parser(
         "replay",

@@ -18,6 +18,10 @@ bound is reached. The trims here do the same for the four residuals of
    ageing goes there) is counted but not learnt, so that a gross fault present at first
    start is not half-learnt away. During this phase the air-path monitors are not ready (no
    DTC is set from them).
+   A commissioned engine (``learning_phase`` False, the setting ``trim_start = "commissioned"``
+   that ``fdi-service calibrate`` writes) has no such phase: its nominal engine is fitted
+   to it, the trims start at 0 and only track, so a fault present at first start is
+   diagnosed as any other.
 2. **Tracking**: afterwards only confident no-fault samples are learnt, by an exponentially
    weighted mean with a time constant of ``time_constant_samples`` (an hour by default: a
    leak that grows over minutes is reported long before the trims could follow it; ageing
@@ -61,6 +65,10 @@ class BaselineConfig:
     """Which residuals the learning phase learns (pressure, temperature, air flow, speed):
     not the speed, which the load moves as much as an engine's own offset (+-20 % load,
     +-5 % speed) and which a 10 s phase cannot tell apart; its trim is learnt by tracking."""
+    learning_phase: bool = True
+    """False for a commissioned engine (a nominal engine calibrated to it, docs/
+    commissioning.md): no learning phase, the trims start at 0 and only track, so that a
+    fault present at first start is not learnt away."""
 
     def __post_init__(self) -> None:
         if self.warmup_samples < 1:
@@ -99,7 +107,9 @@ class BaselineTrims:
 
     @property
     def learning(self) -> NDArray[np.bool_]:
-        """True while the learning phase is not complete (per engine)."""
+        """True while the learning phase is not complete (per engine); never without one."""
+        if not self.config.learning_phase:
+            return np.zeros(self.learnt_samples.shape, dtype=bool)
         return self.learnt_samples < self.config.warmup_samples
 
     @property

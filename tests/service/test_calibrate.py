@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.assembly import nominal_engine
+from service.assembly import load_classifier, nominal_engine
 from service.cli import main as service_main
 from service.features.nominal_engine import NominalEngine
 from service.settings import load_settings
 from simulator import model
 from simulator.cli import main as sim_main
+from simulator.engines import load_engine_file
 from simulator.faults import parse_fault
 from simulator.modes import Constant, OperatingMode, RandomSteps
 from simulator.params import EngineParameters
@@ -75,10 +76,10 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     }
 
 
-def calibrate(out: Path, config: Path, *logs: Path) -> int:
-    return service_main(
-        ["calibrate", *map(str, logs), "--config", str(config), "--out", str(out), "--no-plot"]
-    )
+def calibrate(out: Path, config: Path, *logs: Path, training_sets: int = 0) -> int:
+    """The command on the logs; without training (the fit's tests) unless asked."""
+    argv = ["calibrate", *map(str, logs), "--config", str(config), "--out", str(out)]
+    return service_main([*argv, "--no-plot", "--training-sets", str(training_sets)])
 
 
 def test_calibration_recovers_the_simulated_engines_steady_pressure(logs, tmp_path):
@@ -126,6 +127,38 @@ def test_the_written_config_replays(logs, tmp_path):
     assert report["log"]["format"] == "pid-csv"
 
 
+def test_calibrate_trains_a_model_for_the_engine_and_replay_uses_it(logs, tmp_path):
+    """One command from healthy logs to a config with its own model (a small training set:
+    3 sets), which ``replay --config`` takes from beside the config, from anywhere."""
+    out = tmp_path / "out"
+    assert calibrate(out, logs["config"], logs["a"], logs["b"], training_sets=3) == 0
+    written = (out / "fdi.toml").read_text()
+    assert 'model = "model.npz"' in written and 'trim_start = "commissioned"' in written
+    report = json.loads((out / "calibration.json").read_text())
+    training = report["training"]
+    assert len(training["sets"]) == 3 and training["runs"] == 3 * 17
+    # the training points lie in the drives' range, at the load factors that hold them
+    covered = report["covered"]
+    for point in training["points"]:
+        low, high = covered["throttle_deg"]
+        assert low - 1e-9 <= point["throttle_deg"] <= high + 1e-9
+    classifier, origin = load_classifier(load_settings(out / "fdi.toml", state_dir=tmp_path), None)
+    assert Path(origin).resolve() == (out / "model.npz").resolve()
+    assert classifier.features == "residual"
+    assert classifier.provenance["dataset"] == "commissioning"
+    # the calibrated engine, as an engine-sim file, is the fitted nominal engine
+    engine = load_engine_file(out / "engine.json")
+    fitted = nominal_engine(load_settings(out / "fdi.toml", state_dir=tmp_path))
+    assert engine.throttle_table_area is not None and fitted.throttle_table_area is not None
+    assert engine.throttle_table_area[1:] == fitted.throttle_table_area
+    assert engine.volumetric_efficiency == fitted.volumetric_efficiency
+    report_file = tmp_path / "replay.json"
+    argv = ["replay", str(logs["short"]), "--config", str(out / "fdi.toml"), "--no-plot"]
+    assert service_main([*argv, "--report", str(report_file)]) == 0
+    replayed = json.loads(report_file.read_text())
+    assert len(replayed["samples"]) > 100
+
+
 @pytest.mark.parametrize(
     ("case", "message"),
     [
@@ -162,7 +195,7 @@ def test_a_can_log_calibrates_beside_a_pid_log_with_a_plot(logs, tmp_path):
     assert sim_main([*argv, "--log", str(can_log)]) == 0
     out = tmp_path / "out"
     argv = ["calibrate", str(can_log), str(logs["short"]), "--config", str(logs["config"])]
-    assert service_main([*argv, "--out", str(out)]) == 0
+    assert service_main([*argv, "--out", str(out), "--training-sets", "0"]) == 0
     report = json.loads((out / "calibration.json").read_text())
     assert [Path(d["path"]).name for d in report["drives"]] == ["steps.blf", "short.csv"]
     assert report["drives"][0]["steady_samples"] > 200
