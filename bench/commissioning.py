@@ -12,8 +12,8 @@ and DTC memory) runs on that engine:
 - **commissioned**: the written config (its nominal engine, model and
   ``trim_start = "commissioned"``), faults at 60 s and faults present at first start (t = 0);
 - **uncalibrated**: the same engine with the default settings and the shipped model, the
-  faults at 60 s (after the trims' learning phase): it must fail visibly, P1110 or unknown,
-  never with a wrong DTC.
+  faults at 60 s (after the trims' learning phase) and from first start: the issue asks that
+  it fail visibly, P1110 or unknown, never with a wrong DTC.
 
 Each cell runs the fault (or none) for ``bench.robustness.FAULT_S`` after its onset. The
 figures are printed and written to the report.
@@ -54,11 +54,13 @@ ENGINE = DEFAULT_PARAMETERS.model_copy(
 )
 """The engine to commission: 1.6 L, throttle flow +20 %, volumetric efficiency -8 %, EGR 12 %."""
 
-LOG_S = 600.0
+IDLE_S, IDLE_MODE = 150.0, "12"
+DRIVE_S = 450.0
 LOG_MODE = "pid:random:1.8:4.2:12:5"
 LOG_LOAD = "random:0.8:1.2:25:5"
-"""The healthy drive: PID speed control to random speeds 1.8-4.2 krpm held 12 s, random
-load 0.8-1.2 held 25 s (covers the grid's conditions: throttle and speed of its modes)."""
+"""The healthy driving, 10 minutes in two logs: 150 s of idle (throttle 12 deg, 0.9 krpm),
+then 450 s of PID speed control to random speeds 1.8-4.2 krpm held 12 s with a random load
+0.8-1.2 held 25 s (the grid's conditions' throttle and speed)."""
 
 
 def grid(engine: EngineParameters, quick: bool) -> list[Condition]:
@@ -84,17 +86,23 @@ def grid(engine: EngineParameters, quick: bool) -> list[Condition]:
     ]
 
 
-def log_drive(engine: EngineParameters, folder: Path) -> Path:
+def log_drive(engine: EngineParameters, folder: Path) -> list[Path]:
     """10 minutes of healthy driving of ``engine`` as ``engine-sim run --log`` writes it."""
     engine_file = folder / "engine-under-test.json"
     write_engine_file(engine, engine_file)
-    log = folder / "healthy.blf"
-    argv = ["run", "-i", "virtual", "--speed", "max", "--duration", f"{LOG_S:g}"]
-    argv += ["--noise", "0.02", "--engine", str(engine_file), "--seed", "7"]
-    argv += ["--mode", LOG_MODE, "--load", LOG_LOAD, "--log", str(log)]
-    if engine_sim(argv) != 0:
-        raise RuntimeError(f"engine-sim {' '.join(argv)} failed")
-    return log
+    logs = []
+    for name, seconds, mode, load in (
+        ("idle", IDLE_S, IDLE_MODE, None),
+        ("drive", DRIVE_S, LOG_MODE, LOG_LOAD),
+    ):
+        log = folder / f"{name}.blf"
+        argv = ["run", "-i", "virtual", "--speed", "max", "--duration", f"{seconds:g}"]
+        argv += ["--noise", "0.02", "--engine", str(engine_file), "--seed", "7"]
+        argv += ["--mode", mode, "--log", str(log)] + ([] if load is None else ["--load", load])
+        if engine_sim(argv) != 0:
+            raise RuntimeError(f"engine-sim {' '.join(argv)} failed")
+        logs.append(log)
+    return logs
 
 
 def _pct(x: float) -> str:
@@ -161,18 +169,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     cases = fault_cases()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        log = log_drive(ENGINE, folder)
+        logs = log_drive(ENGINE, folder)
         logged = time.perf_counter()
         config = folder / "commissioned"
         settings = load_settings(None, state_dir=folder)
         done = commission(
-            [log], settings, config, plot=False, training_sets=args.training_sets, progress=True
+            logs, settings, config, plot=False, training_sets=args.training_sets, progress=True
         )
         commissioned_s = time.perf_counter() - logged
         fitted = load_settings(done.settings_file, state_dir=folder)
         assert done.model_file is not None
         conditions = grid(ENGINE, args.quick)
-        total = 3 * len(conditions) * len(cases)
+        total = 4 * len(conditions) * len(cases)
         results: dict[str, list[Cell]] = {}
         with tqdm(total=total, desc="grid", unit="engine") as bar:
             init_models(str(default_model_path("raw")), str(done.model_file))
@@ -187,6 +195,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             results["uncalibrated (shipped model, learning phase), fault at 60 s"] = grid_cells(
                 conditions, cases, config_name, progress=bar.update
             )
+            results["uncalibrated, fault from first start"] = grid_cells(
+                conditions, cases, config_name, progress=bar.update, onset_s=0.0
+            )
         report = done.report
     lines = [
         "# Commissioning in simulation (`python -m bench.commissioning`)",
@@ -199,8 +210,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "other work; the method is in the module's docstring and docs/commissioning.md.",
         "",
         "The engine: 1.6 L, throttle flow +20 %, volumetric efficiency -8 % (port-flow slope "
-        "x 0.92), EGR 12 % of the inflow (nominal: 1.275 L, 1/6). Its 10-minute healthy log: "
-        f"`engine-sim run --mode {LOG_MODE} --load {LOG_LOAD} --noise 0.02 --log healthy.blf`.",
+        "x 0.92), EGR 12 % of the inflow (nominal: 1.275 L, 1/6). Its 10 minutes of healthy "
+        f"driving, logged by `engine-sim run --noise 0.02 --log`: {IDLE_S:g} s at `--mode "
+        f"{IDLE_MODE}` (idle), {DRIVE_S:g} s at `--mode {LOG_MODE} --load {LOG_LOAD}`.",
         "",
         f"Calibration and training: {commissioned_s:.0f} s; fit on {report.fit['samples']} "
         f"quasi-steady samples, pressure residual p5 {report.fit['pressure']['p5_percent']:+.1f}"
