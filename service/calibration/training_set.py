@@ -56,6 +56,9 @@ IDLE_MARGIN_DEG = 0.35
 0.39 % sensor over 90 deg), so that the speed controller holds it with room on both sides:
 below the closed position the throttle table holds its edge and the controller has no say."""
 DECELERATION_S = 8.0
+OPEN_LOOP_MIN_LOAD = 0.2
+"""Points with at least this load factor are also run open loop (constant throttle and load):
+the load law k_b n^3 holds their speed stably."""
 SETS_PER_BATCH = 8
 """Sets simulated together (136 engines): big enough for the batch simulator's fixed cost
 per step to matter little, small enough for the progress bar to move."""
@@ -162,8 +165,11 @@ def training_spec(
     it ends at the next point); a deceleration from each point above the idle to the idle
     (the lowest-speed point at the closed throttle, else the lowest-speed point) over
     :data:`DECELERATION_S`, on which the controller closes the throttle, then the idle's
-    load over :data:`LOAD_RAMP_S`. The controller holds the points that a negative load
-    factor holds (a motored engine), which open loop would leave. ``max_sets`` (the
+    load over :data:`LOAD_RAMP_S`; and each point above the closed throttle of a load factor
+    of at least :data:`OPEN_LOOP_MIN_LOAD` held open loop too (constant throttle and load:
+    there a leak or an EGR fault moves the speed, which the controller hides). The
+    controller holds the points that a negative load factor holds (a motored engine), which
+    open loop would leave. ``max_sets`` (the
     calibrate command's ``--training-sets``) keeps that many sets, spread evenly over the
     list; each run :data:`RUN_S` long, a row every ``sample_s`` (the service's period)."""
     if not points:
@@ -184,6 +190,17 @@ def training_spec(
             held(Constant(value=p.speed_krpm), Constant(value=p.load_factor)),
         )
         for p in points
+    ]
+    # Open loop where the point is an open-loop equilibrium (a positive load): there a leak
+    # or an EGR fault moves the speed as well, which the controller would hide.
+    modes += [
+        (
+            f"throttle {p.throttle_deg:g} deg, load {p.load_factor:.2f} (open loop, "
+            f"{p.speed_krpm:g} krpm)",
+            OperatingMode.open_loop(Constant(value=p.throttle_deg), Constant(value=p.load_factor)),
+        )
+        for p in points
+        if p.load_factor >= OPEN_LOOP_MIN_LOAD and p.throttle_deg > closed_deg + 1e-9
     ]
     for a, b in zip(points, points[1:], strict=False):
         modes.append(

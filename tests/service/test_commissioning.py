@@ -46,16 +46,24 @@ def test_operating_points_cover_the_samples_and_hold_them_in_simulation() -> Non
     # every point held: the speed controller at the point's load keeps the speed there
     spec = training_spec(points, closed_deg=12.0)
     held = [s for s in spec.sets if "krpm at" in s.description]
-    assert len(held) == len(points)
+    open_loop = [s for s in spec.sets if "open loop" in s.description]
+    assert len(held) == len(points) and 0 < len(open_loop) <= len(points)
     runs = [EngineRun(mode=s.mode) for s in held]
     sim = BatchSimulation(runs)
     sim.advance_to(20.0)
     speeds = sim.states()[:, 2]
     assert np.allclose(speeds, [p.speed_krpm for p in points], rtol=0.01)
+    # open loop, the load factor alone holds the point's speed
+    stable = [p for p in points if p.load_factor >= 0.2 and p.throttle_deg > 12.0]
+    sim = BatchSimulation([EngineRun(mode=s.mode) for s in open_loop])
+    sim.advance_to(20.0)
+    assert np.allclose(sim.states()[:, 2], [p.speed_krpm for p in stable], rtol=0.01)
     # decelerations end at the idle (the lowest-speed closed-throttle point)
     decel = [s for s in spec.sets if s.description.startswith("deceleration")]
     assert decel and all(s.mode.speed_reference(39.0) < 0.85 for s in decel)
-    assert all(s.mode.pid.throttle_min_deg == 12.0 - BELOW_CLOSED_DEG for s in spec.sets)
+    closed_loop = [s for s in spec.sets if s.mode.closed_loop]
+    assert len(closed_loop) == len(spec.sets) - len(open_loop)
+    assert all(s.mode.pid.throttle_min_deg == 12.0 - BELOW_CLOSED_DEG for s in closed_loop)
 
 
 def test_a_calibrated_idle_below_the_models_friction_is_held_as_a_motored_engine() -> None:
@@ -86,7 +94,7 @@ def test_training_sets_can_be_sized() -> None:
     full = training_spec(points, closed_deg=10.0)
     small = training_spec(points, closed_deg=10.0, max_sets=4)
     # held, steps between neighbours, decelerations from above 1.2 x the idle speed
-    assert len(full.sets) == 6 + 5 + 4
+    assert len(full.sets) == 6 + 5 + 5 + 4  # and each point above closed open loop too
     assert len(small.sets) == 4
     assert [s.set_id for s in small.sets] == [0, 1, 2, 3]
     with pytest.raises(ValueError, match="nothing to train on"):
