@@ -28,7 +28,7 @@ from service.calibration.training_set import (
 from service.classifier.online import OnlineClassifier
 from service.classifier.training import train_classifier
 from service.settings import ServiceSettings
-from simulator.datasets import DEFAULT_NOISE, ENVELOPE_SETTLE_S
+from simulator.datasets import ENVELOPE_SETTLE_S
 
 __all__ = ["Retraining", "retrain", "training_runs"]
 
@@ -55,13 +55,11 @@ def retrain(
     max_sets: int | None = None,
     seed: int = 0,
     hidden: int = 60,
-    noise: float | None = None,
     progress: Callable[[int], object] | None = None,
     on_spec: Callable[[int], object] | None = None,
 ) -> Retraining:
     """Train the residual classifier for the engine of ``settings`` (their nominal engine:
-    the fitted one) over the quasi-steady samples' (throttle, speed) region, ``noise`` per
-    frame (default 2 %).
+    the fitted one) over the quasi-steady samples' (throttle, speed) region.
     ``on_spec(runs)`` is told how many runs will be simulated, ``progress(k)`` as k end."""
     started = time.perf_counter()
     engine = nominal_engine(settings)
@@ -70,8 +68,7 @@ def retrain(
     spec = training_spec(points, closed_deg, max_sets=max_sets, sample_s=settings.sample_period_s)
     if on_spec is not None:
         on_spec(training_runs(len(spec.sets)))
-    noise = DEFAULT_NOISE if noise is None else noise
-    data = build_training_data(params, spec, seed=seed, noise=noise, progress=progress)
+    data = build_training_data(params, spec, seed=seed, progress=progress)
     simulated = time.perf_counter()
     classifier = train_classifier(
         data,
@@ -112,7 +109,6 @@ def retrain(
         "simulation_s": round(simulated - started, 1),
         "training_s": round(time.perf_counter() - simulated, 1),
         "hidden_nodes": hidden,
-        "noise_fraction": round(noise, 4),
         "seed": seed,
     }
     return Retraining(classifier, info)

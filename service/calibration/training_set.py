@@ -27,8 +27,8 @@ from numpy.typing import ArrayLike
 
 from service.features.nominal_engine import NominalEngine
 from simulator import model
-from simulator.datasets import DEFAULT_NOISE, DatasetSpec, SetSpec, build_datasets
 from simulator.datasets import Dataset as SimulatedDataset
+from simulator.datasets import DatasetSpec, SetSpec, build_datasets
 from simulator.modes import Constant, OperatingMode, PidGains, Profile, Ramp, Step
 from simulator.params import DEFAULT_PARAMETERS, EngineParameters
 
@@ -39,7 +39,6 @@ __all__ = [
     "load_factor_for",
     "operating_points",
     "simulated_engine",
-    "training_noise",
     "training_spec",
 ]
 
@@ -57,7 +56,6 @@ IDLE_MARGIN_DEG = 0.35
 0.39 % sensor over 90 deg), so that the speed controller holds it with room on both sides:
 below the closed position the throttle table holds its edge and the controller has no say."""
 DECELERATION_S = 8.0
-MAX_NOISE = 0.05
 OPEN_LOOP_MIN_LOAD = 0.2
 """Points with at least this load factor are also run open loop (constant throttle and load):
 the load law k_b n^3 holds their speed stably."""
@@ -255,34 +253,22 @@ def training_spec(
     )
 
 
-def training_noise(pressure_p5: float, pressure_p95: float) -> float:
-    """The training data's noise: the simulator's 2 % per frame (Sec. 5.1), or more where the
-    fit's pressure residual spreads wider (p5-p95 over 3.29 standard deviations of a normal
-    law; at most 5 %): a car's 1.8 s polling, whole-kPa MAP and throttle counts leave about
-    +-6 % on quasi-steady samples, which a network trained on 2 % calls faults."""
-    sigma = (pressure_p95 - pressure_p5) / 3.29
-    return float(min(MAX_NOISE, max(DEFAULT_NOISE, sigma)))
-
-
 def build_training_data(
     params: EngineParameters,
     spec: DatasetSpec,
     *,
     seed: int = 0,
-    noise: float = DEFAULT_NOISE,
     progress: Callable[[int], object] | None = None,
     sets_per_batch: int = SETS_PER_BATCH,
 ) -> SimulatedDataset:
     """The data set of ``spec`` on the simulated calibrated engine, each row the mean of a
-    sample period's frames as the service samples them (as the shipped model's), with
-    ``noise`` per frame as a fraction of each signal (:func:`training_noise`), simulated
+    sample period's frames as the service samples them (as the shipped model's), simulated
     ``sets_per_batch`` sets at a time (``progress(k)`` after each batch of k runs)."""
     ids = [s.set_id for s in spec.sets]
     parts = [
         build_datasets(
             [spec],
             seed,
-            noise,
             params=params,
             period_mean_s=spec.sample_s,
             selection={spec.name: (ids[k : k + sets_per_batch], None)},

@@ -34,7 +34,7 @@ from service.calibration.report import (
 )
 from service.calibration.retraining import Retraining, retrain
 from service.calibration.samples import read_drive, stacked
-from service.calibration.training_set import simulated_engine, training_noise
+from service.calibration.training_set import simulated_engine
 from service.classifier.model_io import save_model
 from service.commands.run import add_settings_arguments, settings_from_args
 from service.replay.log_source import LogReadError
@@ -227,10 +227,6 @@ def _retrain(
             float(report.covered["closed_throttle_deg"]),
             max_sets=training_sets,
             seed=seed,
-            noise=training_noise(
-                report.fit["pressure"]["p5_percent"] / 100.0,
-                report.fit["pressure"]["p95_percent"] / 100.0,
-            ),
             progress=bar.update,
             on_spec=total,
         )

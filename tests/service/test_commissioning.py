@@ -14,7 +14,6 @@ from service.calibration.training_set import (
     load_factor_for,
     operating_points,
     simulated_engine,
-    training_noise,
     training_spec,
 )
 from service.features.baseline import BaselineConfig, BaselineTrims
@@ -140,11 +139,3 @@ def test_a_settings_file_names_files_relative_to_itself(tmp_path, monkeypatch) -
     # on the command line a relative path stays relative to the working directory
     with pytest.raises(SettingsError, match="model file model.npz does not exist"):
         load_settings(folder / "fdi.toml", state_dir=tmp_path, model="model.npz")
-
-
-def test_training_noise_follows_the_fits_residual_spread() -> None:
-    """2 % (Sec. 5.1) for a tight fit, the spread's standard deviation for a car's, at most
-    5 %."""
-    assert training_noise(-0.011, 0.011) == 0.02
-    assert training_noise(-0.053, 0.062) == pytest.approx(0.115 / 3.29)
-    assert training_noise(-0.2, 0.2) == 0.05
