@@ -1,9 +1,12 @@
-"""``fdi-service calibrate LOG... --out DIR``: fit the nominal engine to healthy drives.
+"""``fdi-service calibrate LOG... --out DIR``: commission the service for an engine.
 
 Thin: reads the drives (:mod:`service.calibration.samples`), fits (:mod:`.fit`), reports and
-refuses (:mod:`.report`), and writes ``DIR/fdi.toml`` (the settings given, with the fitted
-``nominal_engine``), ``DIR/calibration.json`` and ``DIR/calibration.png``, each atomically and
-only once every check has passed (docs/commissioning.md).
+refuses (:mod:`.report`), trains the classifier on the calibrated engine in simulation
+(:mod:`service.calibration.retraining`), and writes ``DIR/model.npz``, ``DIR/engine.json``,
+``DIR/calibration.json``, ``DIR/calibration.png`` and ``DIR/fdi.toml`` (the settings given,
+with the fitted ``nominal_engine``, the model and ``trim_start = "commissioned"``), each
+atomically and only once every check has passed (docs/commissioning.md).
+:func:`commission` is the command as a library function.
 """
 
 from __future__ import annotations
