@@ -220,7 +220,9 @@ class ServicePath:
 
 def _service(scratch: Path) -> tuple[Any, Callable[[], None]]:
     """A started ``Service`` that has diagnosed ``SETTLED_S`` of the nominal simulator's frames
-    (its monitors have run: ``19 02 FF`` lists only P2227 and P0071, as on a healthy engine)."""
+    (its monitors have run: ``19 02 FF`` lists only P2227, P0071 and P0068 as not completed, as on
+    a healthy engine: the first two need an engine-off reading, P0068 runs only with
+    ``engine_load = "vehicle"``)."""
     from service.runtime import Service
     from service.settings import load_settings
     from simulator.broadcast import SensorBroadcaster

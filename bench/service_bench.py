@@ -410,7 +410,8 @@ def report(
         "three DIDs and `19 0a` the first frame of the multi-frame answer; the tester then",
         "sends its flow control). `19 02 ff` lists the DTCs whose status matches: on this",
         "constant healthy engine, once the monitors have run, only P2227 and P0071, whose checks a",
-        "short drive at part throttle cannot run (testNotCompleted); every DTC before.",
+        "short drive at part throttle cannot run, and P0068, which runs only with",
+        '`engine_load = "vehicle"` (testNotCompleted); every DTC before.',
         "",
         "## Detection latency (simulated time)",
         "",
@@ -511,7 +512,7 @@ def hub_section(
         "the tester then sends the flow control and takes the whole answer).",
         f"Every process's bus is opened with acceptance filters, which the hub applies. n = "
         f"{len(hub.comparisons[0].echo_ms)} per request, ECU and condition. The UDS requests",
-        "wait until the service's monitors have run (`19 02 ff` lists only P2227 and P0071),",
+        "wait until the service's monitors have run (`19 02 ff` lists only P2227, P0071, P0068),",
         "so that its answers have the echo ECU's lengths ('bytes': the lengths each gave).",
         "",
         f"Load average (1 min) while measured: {before:.1f} at the start, {after:.1f} at the",

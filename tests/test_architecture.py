@@ -18,7 +18,15 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("dbc", "infra", "simulator", "service", "scantool")
 # The only service modules that may import the simulator or the scan tool: the demo runs all
 # three programs in one process, training builds the simulator's data sets.
-MAY_IMPORT_SIMULATOR = {"service.commands.demo", "service.commands.train"}
+# demo runs the simulator; train and the commissioning (calibrate) build their training data
+# with the batch simulator (issue 20: on the calibrated engine) and write its engine file.
+MAY_IMPORT_SIMULATOR = {
+    "service.commands.demo",
+    "service.commands.train",
+    "service.commands.calibrate",
+    "service.calibration.retraining",
+    "service.calibration.training_set",
+}
 MAY_IMPORT_SCANTOOL = {"service.commands.demo"}
 # The service's layers, bottom up; a module imports its own layer and those below (and dbc).
 SERVICE_LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (

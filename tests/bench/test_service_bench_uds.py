@@ -48,7 +48,7 @@ def test_the_service_answer_paths_give_well_formed_rows() -> None:
         for condition in ("idle process", "diagnosis thread busy")
         for request in SERVICE_REQUESTS
     ]
-    lengths = {b"\x3e\x00": 2, b"\x22\xf1\x90": 20, b"\x19\x02\xff": 11, b"\x19\x0a": 67}
+    lengths = {b"\x3e\x00": 2, b"\x22\xf1\x90": 20, b"\x19\x02\xff": 15, b"\x19\x0a": 75}
     for row in rows:
         assert len(row.total_ms) == len(row.handler_ms) == 4
         assert all(math.isfinite(v) and v > 0 for v in row.total_ms), row
