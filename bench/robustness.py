@@ -34,7 +34,8 @@ replaces that section of the report file (everything before its heading is kept 
 Then the cells of issue 21 (``bench/fault_pair_cells.py``: every pair of the four families,
 each fault outside Table 1, three at once), in a section of their own;
 ``--only-fault-pairs`` runs only those (as ``python -m bench.fault_pair_cells``) and
-rewrites just their section.
+rewrites just their section. ``--only sea-level`` runs everything before those two and keeps
+their sections of the report file as they are.
 
 Per cell: confirmed with the right DTC or not, time from onset to confirmation, the share of
 samples after it that name the right family and the right Table 1 size class (for a size
@@ -63,6 +64,7 @@ import numpy as np
 
 from dbc import load_engine_database
 from dbc.states import STATES, AnyFault, FaultFamily
+from infra.atomic_file import write_text_atomically
 from service.assembly import offline_recorder, residual_front_end
 from service.bus.sampling import Sample, SampleAssembler
 from service.classifier.model_io import load_model
@@ -958,6 +960,23 @@ def _train_models(
     )
 
 
+def _kept_sections(path: Path, parser: argparse.ArgumentParser) -> list[str]:
+    """``--only sea-level``: the report file's lines from the altitude and weather section
+    on (issues 19 and 21, kept as they are); a parser error naming the file without it."""
+    from bench.ambient_cells import SECTION
+
+    try:
+        text = path.read_text()
+    except OSError as error:
+        parser.error(f"--only sea-level: {path}: {error.strerror or error}")
+    at = text.find(f"\n{SECTION}\n")
+    if at < 0:
+        parser.error(
+            f"--only sea-level: {path}: no '{SECTION}' section to keep (run without --only)"
+        )
+    return text[at + 1 :].rstrip("\n").split("\n")
+
+
 def _shown(path: Path) -> Path:
     return path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
 
@@ -982,10 +1001,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument(
         "--only",
-        choices=("all", "ambient"),
+        choices=("all", "ambient", "sea-level"),
         default="all",
         help="ambient: only the altitude and weather cells, replacing their section of the "
-        "report file (all)",
+        "report file; sea-level: everything before that section, keeping it and the "
+        "sections after it as they are in the report file (all)",
     )
     args = parser.parse_args(argv)
     if args.only_fault_pairs:
@@ -996,6 +1016,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         from bench import ambient_cells
 
         return ambient_cells.main_only(parser, args)
+    kept: list[str] | None = None  # --only sea-level: the report file's later sections
+    if args.only == "sea-level":
+        kept = _kept_sections(args.out or OUT, parser)
     start = time.perf_counter()
     import tempfile
 
@@ -1016,9 +1039,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     from bench import ambient_cells, fault_pair_cells
 
-    pair_grid = fault_pair_cells.conditions(args.quick)
-    ambient_grid = ambient_cells.ambient_grid(args.quick)
-    ambient_drives, ambient_drive_s = ambient_cells.drive_plan(args.quick)
+    pair_grid = [] if kept is not None else fault_pair_cells.conditions(args.quick)
+    ambient_grid = [] if kept is not None else ambient_cells.ambient_grid(args.quick)
+    ambient_drives, ambient_drive_s = (
+        (0, 0.0) if kept is not None else ambient_cells.drive_plan(args.quick)
+    )
     total = len(grid) * len(fault_cases()) + len(drives) + len(slow)
     total += sum(len(c) for _, c in ambient_grid) * len(fault_cases())
     total += 2 * ambient_drives + (ambient_drives + 1) // 2  # sensor, learnt; auto every other
@@ -1036,32 +1061,38 @@ def main(argv: Sequence[str] | None = None) -> int:
             cells = grid_cells(grid, sweep=sweep, progress=bar.update)
             cells += drive_cells(drives, drive_s, sweep=sweep, progress=bar.update)
             slow_results = slow_leaks(slow, sweep=sweep, progress=bar.update)
-            ambient_start = time.perf_counter()
-            at_altitude = ambient_cells.ambient_fault_cells(
-                ambient_grid, sweep=sweep, progress=bar.update
-            )
-            ambient_free = ambient_cells.ambient_drive_cells(
-                ambient_drives, ambient_drive_s, sweep=sweep, progress=bar.update
-            )
-            ambient_wall = time.perf_counter() - ambient_start
-            pairs_start = time.perf_counter()
-            pairs = fault_pair_cells.multi_cells(pair_grid, sweep=sweep, progress=bar.update)
-            pairs_wall = time.perf_counter() - pairs_start
+            at_altitude, ambient_free, pairs = [], [], []
+            ambient_wall = pairs_wall = 0.0
+            if kept is None:
+                ambient_start = time.perf_counter()
+                at_altitude = ambient_cells.ambient_fault_cells(
+                    ambient_grid, sweep=sweep, progress=bar.update
+                )
+                ambient_free = ambient_cells.ambient_drive_cells(
+                    ambient_drives, ambient_drive_s, sweep=sweep, progress=bar.update
+                )
+                ambient_wall = time.perf_counter() - ambient_start
+                pairs_start = time.perf_counter()
+                pairs = fault_pair_cells.multi_cells(pair_grid, sweep=sweep, progress=bar.update)
+                pairs_wall = time.perf_counter() - pairs_start
     wall = time.perf_counter() - start
     if args.save_results is not None:
         import pickle
 
         results = (cells, slow_results, at_altitude, ambient_free, wall, ambient_wall, where)
         args.save_results.write_bytes(pickle.dumps(results))
-    ambient_lines = ambient_cells.report_lines(at_altitude, ambient_free, ambient_wall)
-    ambient_lines += ["", *fault_pair_cells.report_lines(pairs, pairs_wall, args.quick)]
+    if kept is not None:
+        ambient_lines = kept
+    else:
+        ambient_lines = ambient_cells.report_lines(at_altitude, ambient_free, ambient_wall)
+        ambient_lines += ["", *fault_pair_cells.report_lines(pairs, pairs_wall, args.quick)]
     text = report(
         cells, slow_results, args, wall, where, raw_origin, residual_origin, ambient_lines
     )
     print(text)
     if not args.quick or args.out:
         out = args.out or OUT
-        out.write_text(text)
+        write_text_atomically(out, text)
         _plot(cells, IMG / "robustness-conditions.png")
         print(f"wrote {out}")
     return 0
