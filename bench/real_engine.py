@@ -52,7 +52,15 @@ from service.settings import ServiceSettings, load_settings
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "real-engine.md"
 IMG = ROOT / "docs" / "img"
-DATA = ROOT.parent.parent / "shared" / "data" / "carOBD"
+# ../shared beside the checkout (a worktree under another folder: one level further up)
+DATA = next(
+    (
+        folder / "shared" / "data" / "carOBD"
+        for folder in (ROOT.parent, ROOT.parent.parent)
+        if (folder / "shared" / "data" / "carOBD").is_dir()
+    ),
+    ROOT.parent / "shared" / "data" / "carOBD",
+)
 
 DRIVES = ("drive1", "drive2", "drive3", "drive4", "drive5", "drive6")
 IDLES = ("idle1", "idle2")

@@ -147,6 +147,7 @@ def test_scenario_on_vcan0_with_can_utils_and_an_interface_fault(processes, tmp_
     # Interface fault: vcan0 down, then up, while both parts run.
     service, simulator = scenario.service, scenario.simulator
     assert service is not None and simulator is not None
+    before_down = len(service.log())
     subprocess.run(["ip", "link", "set", CHANNEL, "down"], check=True)
     time.sleep(10)
     down_log = service.log()
@@ -154,7 +155,15 @@ def test_scenario_on_vcan0_with_can_utils_and_an_interface_fault(processes, tmp_
     service.assert_alive()
     simulator.assert_alive()
     assert "not sent" in down_log and "Network is down" in down_log, down_log[-2000:]
-    assert "lost communication" in down_log, down_log[-2000:]
+    # The wall-clock watchdog queued lost communication within its 4 s; under emulation the
+    # diagnosis thread may still be working through the samples before it (a fault's pair
+    # test and the ambient front end cost ~20 ms a sample natively, tens of times that here),
+    # so its log line can come after the link is back up.
+    wait_for(
+        "lost communication to be diagnosed",
+        lambda: "lost communication" in service.log()[len(before_down) :] or None,
+        60 * TIME_SCALE,
+    )
 
     def since_up() -> str:
         return service.log()[len(down_log) :]
