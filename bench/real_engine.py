@@ -481,8 +481,9 @@ def markdown(splits: Sequence[SplitResult], command: str, elapsed_s: float) -> s
             f"## {split.name} split: calibrated on {', '.join(split.calibrated_on)} "
             f"({split.calibrate_s:.0f} s)",
             "",
-            f"Model: `{model}`; baseline trims start: `{split.trim_start}` (cal20's "
-            '`trim_start = "commissioned"`, once `calibrate` writes it, starts them at 0).',
+            f"Model: `{Path(str(model)).name}` as `calibrate` wrote it (trained on the "
+            f"calibrated engine); baseline trims start: `{split.trim_start}` "
+            '(`"commissioned"`: at 0, no learning phase).',
             "",
             "| held-out drive | min | confirmed | pending | monitors ran | classifier "
             "decided | readiness |",
