@@ -161,7 +161,7 @@ def test_scenario_on_vcan0_with_can_utils_and_an_interface_fault(processes, tmp_
     # so its log line can come after the link is back up.
     wait_for(
         "lost communication to be diagnosed",
-        lambda: "lost communication" in service.log()[len(before_down) :] or None,
+        lambda: "lost communication" in service.log()[before_down:] or None,
         60 * TIME_SCALE,
     )
 
