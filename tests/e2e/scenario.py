@@ -206,7 +206,9 @@ class Scenario:
         """
         assert self.simulator is not None and self.service is not None
         assert self.simulator.stop() == 0
-        assert self.service.stop() == 0, self.service.log()[-3000:]
+        # A clean stop records every sample still queued before it saves: under emulation
+        # (the SocketCAN VM) the diagnosis can be a minute of samples behind during a fault.
+        assert self.service.stop(timeout_s=300.0) == 0, self.service.log()[-3000:]
         assert "stopped: " in self.service.log()
         assert (self.state_dir / "dtc-memory.json").is_file()
         assert (self.state_dir / "adapted-model.npz").is_file()
