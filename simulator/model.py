@@ -423,6 +423,53 @@ def _steady_pressure(
     return float(brentq(imbalance, bottom, top, xtol=1e-12))
 
 
+def _balanced_state(
+    params: EngineParameters,
+    throttle_deg: float,
+    temp: float,
+    engine_speed_krpm: float,
+    leak_fraction: float,
+    egr_closed_fraction: float,
+    conditions: dict[str, float],
+) -> AirPathState:
+    """The manifold at its mass balance (eq. 1 at equilibrium) for a throttle, T_i and n;
+    ``conditions``: the ambient, EGR-open factor and air-filter drop as keywords."""
+    p = _steady_pressure(
+        params,
+        throttle_deg,
+        temp,
+        engine_speed_krpm,
+        leak_fraction,
+        egr_closed_fraction,
+        conditions["ambient_pressure_bar"],
+        conditions["ambient_temperature_k"],
+        conditions["egr_open_factor"],
+        conditions["air_filter_drop"],
+    )
+    return AirPathState(p, temp, engine_speed_krpm)
+
+
+def _speed_rate(
+    params: EngineParameters,
+    state: AirPathState,
+    throttle_deg: float,
+    leak_fraction: float,
+    egr_closed_fraction: float,
+    load_factor: float,
+    conditions: dict[str, float],
+) -> float:
+    """dn/dt of eq. 3 at ``state``: what the steady-state searches drive to zero."""
+    return derivatives(
+        params,
+        state,
+        throttle_deg,
+        leak_fraction=leak_fraction,
+        egr_closed_fraction=egr_closed_fraction,
+        load_factor=load_factor,
+        **conditions,
+    ).engine_speed_krpm_s
+
+
 def steady_state(
     params: EngineParameters,
     throttle_deg: float,
@@ -453,31 +500,20 @@ def steady_state(
     )
 
     def state_at(n: float) -> AirPathState:
-        p = _steady_pressure(
-            params,
-            throttle_deg,
-            temp,
-            n,
-            leak_fraction,
-            egr_closed_fraction,
-            pa,
-            ta,
-            egr_open_factor,
-            air_filter_drop,
+        return _balanced_state(
+            params, throttle_deg, temp, n, leak_fraction, egr_closed_fraction, ambient
         )
-        return AirPathState(p, temp, n)
 
     def speed_rate(n: float) -> float:
-        d = derivatives(
+        return _speed_rate(
             params,
             state_at(n),
             throttle_deg,
-            leak_fraction=leak_fraction,
-            egr_closed_fraction=egr_closed_fraction,
-            load_factor=load_factor,
-            **ambient,
+            leak_fraction,
+            egr_closed_fraction,
+            load_factor,
+            ambient,
         )
-        return d.engine_speed_krpm_s
 
     low, high = 0.2, 12.0
     if speed_rate(low) <= 0.0 or speed_rate(high) >= 0.0:
@@ -603,30 +639,20 @@ def _throttle_holding_speed(
     n = engine_speed_krpm
 
     def state_at(throttle: float) -> AirPathState:
-        p = _steady_pressure(
-            params,
-            throttle,
-            temp,
-            n,
-            leak_fraction,
-            egr_closed_fraction,
-            pa,
-            ta,
-            egr_open_factor,
-            air_filter_drop,
+        return _balanced_state(
+            params, throttle, temp, n, leak_fraction, egr_closed_fraction, conditions
         )
-        return AirPathState(p, temp, n)
 
     def speed_rate(throttle: float) -> float:
-        return derivatives(
+        return _speed_rate(
             params,
             state_at(throttle),
             throttle,
-            leak_fraction=leak_fraction,
-            egr_closed_fraction=egr_closed_fraction,
-            load_factor=load_factor,
-            **conditions,
-        ).engine_speed_krpm_s
+            leak_fraction,
+            egr_closed_fraction,
+            load_factor,
+            conditions,
+        )
 
     low, high = throttle_range_deg
     try:
