@@ -143,6 +143,9 @@ _PHYSICAL = {
 }
 
 
+_SENSORS = frozenset({FaultFamily.PRESSURE_SENSOR, FaultFamily.TEMP_SENSOR})
+
+
 def fits(
     engine: NominalEngine,
     x_raw: ArrayLike,
@@ -151,9 +154,11 @@ def fits(
     *,
     ambient_pressure_bar: float | None = None,
     ambient_temperature_k: float | None = None,
+    only: frozenset[FaultFamily] | None = None,
 ) -> dict[frozenset[FaultFamily], Fit]:
     """The best fit of no fault, of each family and of each pair to the trimmed residuals of
-    the raw sample ``[alpha, p, T, n]``."""
+    the raw sample ``[alpha, p, T, n]``; ``only``: that one set of families, from the grid
+    rows it needs alone (the rows are independent: the same fit, at a fraction of the cost)."""
     x = np.asarray(x_raw, dtype=np.float64)
     r = np.asarray(trimmed, dtype=np.float64)
     alpha, n = float(x[0]), float(x[3])
@@ -161,7 +166,13 @@ def fits(
         "ambient_pressure_bar": ambient_pressure_bar,
         "ambient_temperature_k": ambient_temperature_k,
     }
-    sig = physical_signatures(engine, alpha, n, _LEAK, _CLOSED, **amb)
+    rows = (
+        np.ones(len(_LEAK), dtype=bool)
+        if only is None
+        else _PHYSICAL[only & frozenset({FaultFamily.LEAK, FaultFamily.EGR})]
+    )
+    leak, closed = _LEAK[rows], _CLOSED[rows]
+    sig = physical_signatures(engine, alpha, n, leak, closed, **amb)
     lo, hi = SENSOR_GAIN_RANGE
     k_p = np.clip((1.0 + r[0]) / (1.0 + sig.pressure_residual), lo, hi)
     k_t = np.clip((1.0 + r[1]) / (1.0 + sig.temperature_residual), lo, hi)
@@ -174,18 +185,21 @@ def fits(
         (frozenset({FaultFamily.TEMP_SENSOR}), (ones, k_t)),
         (frozenset({FaultFamily.PRESSURE_SENSOR, FaultFamily.TEMP_SENSOR}), (k_p, k_t)),
     ):
+        if only is not None and sensors != only & _SENSORS:
+            continue
         rho = sensor_residuals(engine, alpha, n, sig, gain_p, gain_t, **amb)
         chi2 = np.sum(((r - rho) / scale) ** 2, axis=-1)
-        for physical, rows in _PHYSICAL.items():
+        for physical, physical_rows in _PHYSICAL.items():
             families = physical | sensors
-            if len(families) > 2:
+            if len(families) > 2 or (only is not None and families != only):
                 continue
-            index = np.flatnonzero(rows)[int(np.argmin(chi2[rows]))]
+            subset = physical_rows[rows]
+            index = np.flatnonzero(subset)[int(np.argmin(chi2[subset]))]
             sizes: dict[FaultFamily, float] = {}
             if FaultFamily.LEAK in families:
-                sizes[FaultFamily.LEAK] = 100.0 * float(_LEAK[index])
+                sizes[FaultFamily.LEAK] = 100.0 * float(leak[index])
             if FaultFamily.EGR in families:
-                sizes[FaultFamily.EGR] = 100.0 * float(_CLOSED[index])
+                sizes[FaultFamily.EGR] = 100.0 * float(closed[index])
             if FaultFamily.PRESSURE_SENSOR in families:
                 sizes[FaultFamily.PRESSURE_SENSOR] = 100.0 * (float(gain_p[index]) - 1.0)
             if FaultFamily.TEMP_SENSOR in families:
@@ -257,8 +271,6 @@ def isolate(
     pair = pair_found()
     if pair is not None:
         return report(pair)
-    if own.chi2 <= config.novelty_limit:
-        return report(own)
     return Isolation((), True, own.chi2)
 
 
@@ -275,18 +287,31 @@ def isolate_sample(
 ) -> Isolation:
     """:func:`isolate` on one sample; the grid search (about 5 ms) is skipped where the
     classifier says no fault and the residuals' chi2 is below ``pair_gain`` (no pair can then
-    beat no fault by that much)."""
+    beat no fault by that much), and narrowed to the classified family's own fit where that
+    fit is within ``novelty_limit`` (then it alone decides)."""
     r = np.asarray(trimmed, dtype=np.float64)
     terms = (r / np.asarray(config.sigma)) ** 2
     none_chi2 = float(np.sum(terms))
     if classified is FaultFamily.NONE and none_chi2 < config.pair_gain:  # no pair can beat it
         return Isolation((), chi2=none_chi2)
-    all_fits = fits(
-        engine,
-        x_raw,
-        r,
-        config.sigma,
-        ambient_pressure_bar=ambient_pressure_bar,
-        ambient_temperature_k=ambient_temperature_k,
-    )
+
+    def fit(only: frozenset[FaultFamily] | None = None) -> dict[frozenset[FaultFamily], Fit]:
+        return fits(
+            engine,
+            x_raw,
+            r,
+            config.sigma,
+            ambient_pressure_bar=ambient_pressure_bar,
+            ambient_temperature_k=ambient_temperature_k,
+            only=only,
+        )
+
+    if classified is not None and classified is not FaultFamily.NONE:
+        # The classifier's family stands while its own fit is within the novelty limit
+        # (isolate): that one fit decides, from its own grid rows (a fault's every sample).
+        hypothesis = frozenset({classified})
+        own = fit(hypothesis)[hypothesis]
+        if own.chi2 <= config.novelty_limit:
+            return Isolation(((classified, own.sizes[classified]),), chi2=own.chi2)
+    all_fits = fit()
     return isolate(classified, all_fits, config, previous_pair, float(np.sum(terms[:3])))

@@ -75,3 +75,27 @@ def test_bad_thresholds_are_refused() -> None:
         IsolationConfig(sigma=(0.01, 0.0, 0.01, 0.01))
     with pytest.raises(ValueError, match="fit_limit"):
         IsolationConfig(fit_limit=40.0, novelty_limit=36.0)
+
+
+def test_one_familys_fit_from_its_own_grid_rows_is_the_full_grids_and_decides_alike() -> None:
+    # isolate_sample narrows the grid to the classified family where that fit alone decides
+    # (a fault's every sample): the same fit, and the same decision as the full grid's.
+    import numpy as np
+
+    from service.diagnostics.isolation import fits, isolate_sample
+    from service.features.nominal_engine import NominalEngine
+
+    engine, config = NominalEngine(), IsolationConfig()
+    rng = np.random.default_rng(1)
+    for i in range(40):
+        x = np.array([rng.uniform(15.0, 45.0), 0.5, 310.0, rng.uniform(1.5, 4.5)])
+        r = rng.normal(0.0, 0.08, 4)
+        ambient = {} if i % 2 else {"ambient_pressure_bar": 0.8, "ambient_temperature_k": 260.0}
+        full = fits(engine, x, r, config.sigma, **ambient)
+        for family in FAMILIES:
+            one = frozenset({family})
+            assert fits(engine, x, r, config.sigma, only=one, **ambient) == {one: full[one]}
+            manifold = float(np.sum((r[:3] / np.asarray(config.sigma[:3])) ** 2))
+            assert isolate_sample(engine, x, r, family, config, **ambient) == isolate(
+                family, full, config, None, manifold
+            )
